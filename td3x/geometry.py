@@ -1,0 +1,568 @@
+"""Pure jnp geometry for td3x: quaternions, orientation error and signed surface distances.
+
+Everything here is stateless `jax.numpy` math with no MJX dependency. Every function is jittable,
+operates on the last axis (or the last two for 3x3 matrices) and broadcasts over leading batch
+dimensions, unless its docstring says it is per-item (then the caller vmaps).
+
+Quaternion conventions: MuJoCo stores quaternions as (w, x, y, z); the paper's observation uses
+(x, y, z, w). Functions carry the order in their name (`_wxyz` / `_xyzw`).
+
+Distances are signed surface distances in metres: positive is the gap between two surfaces,
+negative means the shapes penetrate. The robot's links are capsules (segment a-b plus radius);
+obstacles are spheres, capsules, boxes and half-space planes. Cylinders are not a separate shape:
+the env maps each cylinder to its enclosing capsule (same radius, same half-length, plus the two
+hemispherical caps), which over-approximates the cylinder and so can only report a distance that is
+smaller (more conservative) than the true one.
+
+The paper's robot-obstacle distance d_o = min_i d_oi (eq. 8) measures only joint centres; here
+d_o is taken over the link capsules instead, since links are what collide.
+"""
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+# Squared lengths below this (m^2) mark a segment as degenerate (a point).
+_DEGENERATE_EPS = 1e-12
+# Segments with sin^2(angle) below this are handled as parallel.
+_PARALLEL_EPS = 1e-10
+# 1 / golden ratio, the bracket shrink factor of golden-section search.
+_INV_PHI = 0.6180339887498949
+# Iterations of golden-section search in `capsule_box_distance`.
+GOLDEN_ITERATIONS = 40
+
+
+# ---------------------------------------------------------------------------------------------
+# Small helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def _dot(x: jax.Array, y: jax.Array) -> jax.Array:
+    """Dot product over the last axis, broadcasting leading axes."""
+    return jnp.sum(x * y, axis=-1)
+
+
+def _safe_norm(x: jax.Array) -> jax.Array:
+    """Euclidean norm over the last axis, exactly 0 at 0 with a finite (zero) gradient there."""
+    sq = _dot(x, x)
+    positive = sq > 0.0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
+
+
+def _normalize(x: jax.Array) -> jax.Array:
+    """Scales x to unit length over the last axis (a zero vector stays zero)."""
+    norm = _safe_norm(x)[..., None]
+    return x / jnp.where(norm > 0.0, norm, 1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Quaternions
+# ---------------------------------------------------------------------------------------------
+
+
+def quat_wxyz_to_xyzw(q: jax.Array) -> jax.Array:
+    """Reorders a quaternion from MuJoCo's (w, x, y, z) to the paper's (x, y, z, w).
+
+    Args:
+        q: Quaternions (..., 4) in (w, x, y, z) order.
+
+    Returns:
+        The same quaternions (..., 4) in (x, y, z, w) order.
+    """
+    return jnp.concatenate([q[..., 1:], q[..., :1]], axis=-1)
+
+
+def quat_xyzw_to_wxyz(q: jax.Array) -> jax.Array:
+    """Reorders a quaternion from the paper's (x, y, z, w) to MuJoCo's (w, x, y, z).
+
+    Args:
+        q: Quaternions (..., 4) in (x, y, z, w) order.
+
+    Returns:
+        The same quaternions (..., 4) in (w, x, y, z) order.
+    """
+    return jnp.concatenate([q[..., 3:], q[..., :3]], axis=-1)
+
+
+def quat_conjugate_xyzw(q: jax.Array) -> jax.Array:
+    """Quaternion conjugate, eq. 5: q* = [-q_x, -q_y, -q_z, q_w].
+
+    Args:
+        q: Quaternions (..., 4) in (x, y, z, w) order.
+
+    Returns:
+        The conjugates (..., 4) in (x, y, z, w) order (the inverse rotation for unit q).
+    """
+    return jnp.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
+
+
+def quat_mul_xyzw(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Hamilton product a * b in (x, y, z, w) order.
+
+    With a = (v_a, w_a), b = (v_b, w_b):
+    a * b = (w_a v_b + w_b v_a + v_a x v_b,  w_a w_b - v_a . v_b).
+    As rotations, a * b applies b first, then a.
+
+    Args:
+        a: Left quaternions (..., 4), (x, y, z, w).
+        b: Right quaternions (..., 4), (x, y, z, w); broadcasts against `a`.
+
+    Returns:
+        The products (..., 4) in (x, y, z, w) order.
+    """
+    v_a, w_a = a[..., :3], a[..., 3:]
+    v_b, w_b = b[..., :3], b[..., 3:]
+    v = w_a * v_b + w_b * v_a + jnp.cross(v_a, v_b)
+    w = w_a * w_b - _dot(v_a, v_b)[..., None]
+    return jnp.concatenate([v, w], axis=-1)
+
+
+def mat_to_quat_wxyz(m: jax.Array) -> jax.Array:
+    """Rotation matrix to unit quaternion (w, x, y, z), Shepperd's method without branches.
+
+    The four candidates 4w^2 = 1 + m00 + m11 + m22, 4x^2 = 1 + m00 - m11 - m22,
+    4y^2 = 1 - m00 + m11 - m22, 4z^2 = 1 - m00 - m11 + m22 each give a full quaternion by dividing
+    the off-diagonal sums/differences by 4 times that component. The candidate with the largest
+    value (always >= 1 for a rotation, since the four sum to 4) is selected with `argmax`, so the
+    division never loses precision, including at 180 degree rotations where w = 0. The result is
+    normalized and its sign chosen so that w >= 0.
+
+    Args:
+        m: Rotation matrices (..., 3, 3) (e.g. MuJoCo's xmat reshaped), m[i, j] = row i, column j.
+
+    Returns:
+        Unit quaternions (..., 4) in (w, x, y, z) order with w >= 0.
+    """
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    t = jnp.stack(
+        [
+            1.0 + m00 + m11 + m22,
+            1.0 + m00 - m11 - m22,
+            1.0 - m00 + m11 - m22,
+            1.0 - m00 - m11 + m22,
+        ],
+        axis=-1,
+    )
+    candidates = jnp.stack(
+        [
+            jnp.stack([t[..., 0], m21 - m12, m02 - m20, m10 - m01], axis=-1),
+            jnp.stack([m21 - m12, t[..., 1], m01 + m10, m02 + m20], axis=-1),
+            jnp.stack([m02 - m20, m01 + m10, t[..., 2], m12 + m21], axis=-1),
+            jnp.stack([m10 - m01, m02 + m20, m12 + m21, t[..., 3]], axis=-1),
+        ],
+        axis=-2,
+    )
+    candidates = candidates * (0.5 / jnp.sqrt(jnp.maximum(t, 1e-12)))[..., None]
+    best = jnp.argmax(t, axis=-1)
+    q = jnp.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
+    q = _normalize(q)
+    return jnp.where(q[..., :1] < 0.0, -q, q)
+
+
+def orientation_error(q_t: jax.Array, q_g: jax.Array) -> jax.Array:
+    """Rotation angle theta between the current and the target orientation, eqs. 5-7.
+
+    q_rel = q_t* . q_g (eqs. 5-6) and theta = 2 atan2(||v_rel||, |w_rel|), where
+    q_rel = (v_rel, w_rel). For a unit q_rel, ||v_rel|| = sin(theta/2) and |w_rel| = cos(theta/2),
+    so this equals eq. 7, theta = 2 arccos(w_rel), mathematically (for w_rel >= 0). This form is
+    used because: arccos loses precision near w = 1 (in float32 eq. 7 is off by up to ~4e-5 rad
+    at theta = 0.01 rad, the paper's pose tolerance) while atan2 keeps full relative precision at
+    small angles; it cannot see a |w| rounded above 1 (arccos would return NaN); and |w_rel| folds
+    the double cover (q and -q are the same rotation), so theta is the shortest rotation angle.
+    Inputs are normalized first.
+
+    Args:
+        q_t: Current end-effector orientations (..., 4), (x, y, z, w).
+        q_g: Target orientations (..., 4), (x, y, z, w); broadcasts against `q_t`.
+
+    Returns:
+        theta (...,) in radians, in [0, pi].
+    """
+    q_rel = quat_mul_xyzw(quat_conjugate_xyzw(_normalize(q_t)), _normalize(q_g))
+    return 2.0 * jnp.arctan2(_safe_norm(q_rel[..., :3]), jnp.abs(q_rel[..., 3]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Primitive distances
+# ---------------------------------------------------------------------------------------------
+
+
+def closest_points_segment_segment(
+    p1: jax.Array, q1: jax.Array, p2: jax.Array, q2: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Closest points between segments p1-q1 and p2-q2 (Ericson, Real-Time Collision Det. 5.1.9).
+
+    With d1 = q1 - p1, d2 = q2 - p2, r = p1 - p2, c1 = p1 + s d1, c2 = p2 + t d2:
+    for non-parallel segments s = clamp(((p2 - p1) x d2) . n / |n|^2, 0, 1) with n = d1 x d2
+    (the cross-product form of Ericson's (b f - c e) / (a e - b^2), which avoids cancellation for
+    nearly parallel segments); then t = (d2 . (c1 - p2)) / |d2|^2, and if t leaves [0, 1] it is
+    clamped and s recomputed as the projection of the clamped c2 onto segment 1. Parallel segments
+    (sin^2 angle < 1e-10) start from s = 0; zero-length segments are points. All branches are
+    `jnp.where` selections with guarded divisions, so no input produces NaN.
+
+    Args:
+        p1: Start of segment 1 (..., 3).
+        q1: End of segment 1 (..., 3).
+        p2: Start of segment 2 (..., 3).
+        q2: End of segment 2 (..., 3). All four broadcast together.
+
+    Returns:
+        (c1, c2): the closest point on segment 1 and on segment 2, each (..., 3).
+    """
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e = _dot(d1, d1), _dot(d2, d2)
+    b, c, f = _dot(d1, d2), _dot(d1, r), _dot(d2, r)
+    a_ok, e_ok = a > _DEGENERATE_EPS, e > _DEGENERATE_EPS
+    a_safe, e_safe = jnp.where(a_ok, a, 1.0), jnp.where(e_ok, e, 1.0)
+
+    n = jnp.cross(d1, d2)
+    denom = _dot(n, n)
+    crossing = denom > _PARALLEL_EPS * a * e
+    s_line = _dot(jnp.cross(-r, d2), n) / jnp.where(crossing, denom, 1.0)
+    s_gen = jnp.where(crossing, jnp.clip(s_line, 0.0, 1.0), 0.0)
+    t_gen = (b * s_gen + f) / e_safe
+    s_gen = jnp.where(
+        t_gen < 0.0,
+        jnp.clip(-c / a_safe, 0.0, 1.0),
+        jnp.where(t_gen > 1.0, jnp.clip((b - c) / a_safe, 0.0, 1.0), s_gen),
+    )
+    t_gen = jnp.clip(t_gen, 0.0, 1.0)
+
+    s = jnp.where(a_ok, jnp.where(e_ok, s_gen, jnp.clip(-c / a_safe, 0.0, 1.0)), 0.0)
+    t = jnp.where(e_ok, jnp.where(a_ok, t_gen, jnp.clip(f / e_safe, 0.0, 1.0)), 0.0)
+    return p1 + s[..., None] * d1, p2 + t[..., None] * d2
+
+
+def _closest_point_on_segment(p: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+    """Projection of p onto segment a-b: a + clamp((p - a) . (b - a) / |b - a|^2, 0, 1) (b - a)."""
+    ab = b - a
+    len_sq = _dot(ab, ab)
+    ok = len_sq > _DEGENERATE_EPS
+    s = jnp.where(ok, _dot(p - a, ab) / jnp.where(ok, len_sq, 1.0), 0.0)
+    return a + jnp.clip(s, 0.0, 1.0)[..., None] * ab
+
+
+def point_segment_distance(p: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+    """Euclidean distance from point p to segment a-b: ||p - proj_[a,b](p)||.
+
+    Args:
+        p: Points (..., 3).
+        a: Segment starts (..., 3).
+        b: Segment ends (..., 3); a zero-length segment is the point a.
+
+    Returns:
+        Distances (...,) >= 0, metres.
+    """
+    return _safe_norm(p - _closest_point_on_segment(p, a, b))
+
+
+def capsule_sphere_distance(
+    a: jax.Array, b: jax.Array, r_c: jax.Array, center: jax.Array, r_s: jax.Array
+) -> jax.Array:
+    """Signed distance capsule-sphere: dist(center, segment a-b) - r_c - r_s (exact).
+
+    Args:
+        a: Capsule axis starts (..., 3).
+        b: Capsule axis ends (..., 3).
+        r_c: Capsule radii (...,).
+        center: Sphere centres (..., 3).
+        r_s: Sphere radii (...,).
+
+    Returns:
+        Signed distances (...,), negative when penetrating.
+    """
+    return point_segment_distance(center, a, b) - r_c - r_s
+
+
+def capsule_capsule_distance(
+    a1: jax.Array, b1: jax.Array, r1: jax.Array, a2: jax.Array, b2: jax.Array, r2: jax.Array
+) -> jax.Array:
+    """Signed distance capsule-capsule: ||c1 - c2|| - r1 - r2 with c1, c2 the closest axis points.
+
+    Exact: the surface gap of two capsules is the axis-segment distance minus both radii.
+
+    Args:
+        a1: Capsule 1 axis starts (..., 3).
+        b1: Capsule 1 axis ends (..., 3).
+        r1: Capsule 1 radii (...,).
+        a2: Capsule 2 axis starts (..., 3).
+        b2: Capsule 2 axis ends (..., 3).
+        r2: Capsule 2 radii (...,).
+
+    Returns:
+        Signed distances (...,), negative when penetrating.
+    """
+    c1, c2 = closest_points_segment_segment(a1, b1, a2, b2)
+    return _safe_norm(c1 - c2) - r1 - r2
+
+
+def box_sdf(p_local: jax.Array, half_sizes: jax.Array) -> jax.Array:
+    """Signed distance from a point to an axis-aligned box centred at the origin.
+
+    With q = |p| - h: sdf = ||max(q, 0)|| + min(max(q_x, q_y, q_z), 0), i.e. the Euclidean
+    distance to the box outside and minus the distance to the nearest face inside.
+
+    Args:
+        p_local: Points in the box frame (..., 3).
+        half_sizes: Box half extents h (..., 3), > 0.
+
+    Returns:
+        Signed distances (...,), negative inside the box.
+    """
+    q = jnp.abs(p_local) - half_sizes
+    outside = _safe_norm(jnp.maximum(q, 0.0))
+    inside = jnp.minimum(jnp.max(q, axis=-1), 0.0)
+    return outside + inside
+
+
+@struct.dataclass
+class _GoldenBracket:
+    """Carry of golden-section search on [lo, hi] with interior probes x1 < x2.
+
+    Attributes:
+        lo: Lower end of the bracket.
+        hi: Upper end of the bracket.
+        x1: Left probe, hi - (1/phi) (hi - lo).
+        x2: Right probe, lo + (1/phi) (hi - lo).
+        f1: Objective at x1.
+        f2: Objective at x2.
+    """
+
+    lo: jax.Array
+    hi: jax.Array
+    x1: jax.Array
+    x2: jax.Array
+    f1: jax.Array
+    f2: jax.Array
+
+
+def capsule_box_distance(
+    a: jax.Array,
+    b: jax.Array,
+    r: jax.Array,
+    box_pos: jax.Array,
+    box_rot: jax.Array,
+    half_sizes: jax.Array,
+) -> jax.Array:
+    """Signed distance capsule-box: min_{s in [0,1]} box_sdf(a_l + s (b_l - a_l)) - r.
+
+    The axis is moved into the box frame, x_l = R^T (x - box_pos). The SDF of a convex set is
+    convex, so f(s) = box_sdf along the segment is convex in s and golden-section search finds its
+    minimum; the endpoints s = 0, 1 are evaluated too. Accuracy: after GOLDEN_ITERATIONS = 40 steps
+    the bracket is 0.618^40 ~ 4e-9 of the segment, and f is |b - a|-Lipschitz in s, so the search
+    error is below 1e-8 m for a 1 m segment; float32 rounding (~1e-7 m at 1 m scale) dominates.
+    Outside the box the result is the exact surface distance; when the axis enters the box it is
+    (minus the deepest axis point's distance to the nearest face) - r, a penetration measure.
+
+    Args:
+        a: Capsule axis starts (..., 3), world frame.
+        b: Capsule axis ends (..., 3), world frame.
+        r: Capsule radii (...,).
+        box_pos: Box centres (..., 3), world frame.
+        box_rot: World-from-box rotations (..., 3, 3), columns are the box axes (MuJoCo's
+            geom_xmat reshaped to 3x3).
+        half_sizes: Box half extents (..., 3).
+
+    Returns:
+        Signed distances (...,), negative when penetrating.
+    """
+    rot_t = jnp.swapaxes(box_rot, -1, -2)
+    a_l = jnp.matmul(rot_t, (a - box_pos)[..., None])[..., 0]
+    b_l = jnp.matmul(rot_t, (b - box_pos)[..., None])[..., 0]
+    d_l = b_l - a_l
+
+    def sdf_at(s: jax.Array) -> jax.Array:
+        return box_sdf(a_l + s[..., None] * d_l, half_sizes)
+
+    zero = jnp.zeros(jnp.broadcast_shapes(a_l.shape, half_sizes.shape)[:-1], a_l.dtype)
+    one = jnp.ones_like(zero)
+    x1, x2 = one - _INV_PHI, zero + _INV_PHI
+    init = _GoldenBracket(lo=zero, hi=one, x1=x1, x2=x2, f1=sdf_at(x1), f2=sdf_at(x2))
+
+    def shrink(_: int, g: _GoldenBracket) -> _GoldenBracket:
+        left = g.f1 < g.f2  # the minimum lies in [lo, x2]
+        lo = jnp.where(left, g.lo, g.x1)
+        hi = jnp.where(left, g.x2, g.hi)
+        x_new = jnp.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
+        f_new = sdf_at(x_new)
+        return _GoldenBracket(
+            lo=lo,
+            hi=hi,
+            x1=jnp.where(left, x_new, g.x2),
+            x2=jnp.where(left, g.x1, x_new),
+            f1=jnp.where(left, f_new, g.f2),
+            f2=jnp.where(left, g.f1, f_new),
+        )
+
+    g = jax.lax.fori_loop(0, GOLDEN_ITERATIONS, shrink, init)
+    f_min = jnp.minimum(jnp.minimum(g.f1, g.f2), jnp.minimum(sdf_at(zero), sdf_at(one)))
+    return f_min - r
+
+
+def capsule_plane_distance(
+    a: jax.Array, b: jax.Array, r: jax.Array, point: jax.Array, normal: jax.Array
+) -> jax.Array:
+    """Signed distance capsule-plane: min(n . (a - point), n . (b - point)) - r, n = unit normal.
+
+    The plane bounds a solid half-space: everything on the side opposite to `normal` is solid,
+    so a capsule below the plane gets a negative distance (exact, since the distance to a
+    half-space is affine along the axis and its minimum is at an endpoint).
+
+    Args:
+        a: Capsule axis starts (..., 3).
+        b: Capsule axis ends (..., 3).
+        r: Capsule radii (...,).
+        point: A point on each plane (..., 3).
+        normal: Plane normals (..., 3), pointing out of the solid; need not be unit length.
+
+    Returns:
+        Signed distances (...,), negative when penetrating.
+    """
+    n = _normalize(normal)
+    return jnp.minimum(_dot(a - point, n), _dot(b - point, n)) - r
+
+
+# ---------------------------------------------------------------------------------------------
+# Aggregates over fixed-shape sets of capsules and obstacles
+# ---------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class Capsules:
+    """A set of L capsules, e.g. the robot's links in world coordinates.
+
+    Attributes:
+        a: Axis start points (L, 3), metres.
+        b: Axis end points (L, 3), metres (equal to `a` for a sphere).
+        radius: Radii (L,), metres.
+    """
+
+    a: jax.Array
+    b: jax.Array
+    radius: jax.Array
+
+
+@struct.dataclass
+class Obstacles:
+    """Static obstacles of a scene, grouped by shape, in world coordinates (metres).
+
+    Any group may have count 0 (leading dimension 0); shapes are fixed per scene.
+
+    Attributes:
+        sphere_pos: Sphere centres (Ns, 3).
+        sphere_radius: Sphere radii (Ns,).
+        capsule_a: Capsule axis starts (Nc, 3) (cylinders enter as their enclosing capsule).
+        capsule_b: Capsule axis ends (Nc, 3).
+        capsule_radius: Capsule radii (Nc,).
+        box_pos: Box centres (Nb, 3).
+        box_rot: World-from-box rotations (Nb, 3, 3); columns are the box axes.
+        box_half: Box half extents (Nb, 3).
+        plane_point: A point on each plane (Np, 3).
+        plane_normal: Plane normals (Np, 3), pointing out of the solid half-space.
+    """
+
+    sphere_pos: jax.Array
+    sphere_radius: jax.Array
+    capsule_a: jax.Array
+    capsule_b: jax.Array
+    capsule_radius: jax.Array
+    box_pos: jax.Array
+    box_rot: jax.Array
+    box_half: jax.Array
+    plane_point: jax.Array
+    plane_normal: jax.Array
+
+    @classmethod
+    def empty(cls) -> "Obstacles":
+        """Obstacles with every group of count 0 (float32).
+
+        Returns:
+            An `Obstacles` whose arrays all have leading dimension 0; use `.replace(...)` to fill
+            in the groups a scene has.
+        """
+        vec = jnp.zeros((0, 3), jnp.float32)
+        scalar = jnp.zeros((0,), jnp.float32)
+        return cls(
+            sphere_pos=vec,
+            sphere_radius=scalar,
+            capsule_a=vec,
+            capsule_b=vec,
+            capsule_radius=scalar,
+            box_pos=vec,
+            box_rot=jnp.zeros((0, 3, 3), jnp.float32),
+            box_half=vec,
+            plane_point=vec,
+            plane_normal=vec,
+        )
+
+
+def _row_min(d: jax.Array) -> jax.Array:
+    """Minimum over the last axis, +inf for a zero-length axis."""
+    return jnp.min(d, axis=-1, initial=jnp.inf)
+
+
+def capsules_obstacles_distances(
+    caps: Capsules, obs: Obstacles, plane_mask: jax.Array | None = None
+) -> jax.Array:
+    """Per-capsule minimum signed distance to any obstacle: d_l = min_j dist(capsule_l, obstacle_j).
+
+    All (L x N) pairs of each shape group are evaluated at once by broadcasting; per-item (one
+    capsule set, one obstacle set): vmap for batches of environments.
+
+    Args:
+        caps: L capsules.
+        obs: The obstacles; any group may be empty.
+        plane_mask: Optional (L,) bool; capsules where it is False are not checked against planes
+            (e.g. the base link, which stands on the floor). Default: all capsules are checked.
+
+    Returns:
+        (L,) signed distances in metres; +inf for a capsule with no obstacle to check.
+    """
+    a, b, r = caps.a[:, None, :], caps.b[:, None, :], caps.radius[:, None]
+    d_sphere = capsule_sphere_distance(a, b, r, obs.sphere_pos[None], obs.sphere_radius[None])
+    d_capsule = capsule_capsule_distance(
+        a, b, r, obs.capsule_a[None], obs.capsule_b[None], obs.capsule_radius[None]
+    )
+    d_box = capsule_box_distance(a, b, r, obs.box_pos[None], obs.box_rot[None], obs.box_half[None])
+    d_plane = capsule_plane_distance(a, b, r, obs.plane_point[None], obs.plane_normal[None])
+    if plane_mask is not None:
+        d_plane = jnp.where(plane_mask[:, None], d_plane, jnp.inf)
+    per_group = jnp.stack([_row_min(d) for d in (d_sphere, d_capsule, d_box, d_plane)], axis=0)
+    return jnp.min(per_group, axis=0)
+
+
+def min_obstacle_distance(
+    caps: Capsules, obs: Obstacles, plane_mask: jax.Array | None = None
+) -> jax.Array:
+    """Robot-obstacle distance d_o = min over capsules and obstacles of the signed distance.
+
+    The paper's d_o = min_i d_oi (eq. 8) uses joint centres; this uses the link capsules.
+
+    Args:
+        caps: L capsules (the robot's links).
+        obs: The obstacles; any group may be empty.
+        plane_mask: Optional (L,) bool of capsules checked against planes (default all).
+
+    Returns:
+        Scalar d_o in metres; +inf when there is nothing to check.
+    """
+    return jnp.min(capsules_obstacles_distances(caps, obs, plane_mask), initial=jnp.inf)
+
+
+def self_collision_distance(caps: Capsules, pairs: jax.Array) -> jax.Array:
+    """Minimum signed capsule-capsule distance over the listed pairs (robot self-collision).
+
+    Args:
+        caps: L capsules (the robot's links).
+        pairs: (P, 2) integer indices into `caps` (normally non-adjacent links); P may be 0.
+
+    Returns:
+        Scalar minimum distance in metres; +inf when P == 0.
+    """
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = capsule_capsule_distance(
+        caps.a[i], caps.b[i], caps.radius[i], caps.a[j], caps.b[j], caps.radius[j]
+    )
+    return jnp.min(d, initial=jnp.inf)
