@@ -1,0 +1,691 @@
+"""The paper's MDP as a vectorizable MJX environment with brax's Env API.
+
+One env instance describes one scene; `reset` and `step` act on a single simulation and are vmapped
+(or wrapped by `brax.envs.training.wrap`) to step thousands at once under ``jax.jit``.
+
+Per step (eqs. 1-3, 9-17 of the paper):
+
+1. The action ``a`` in [-1, 1]^6 is scaled to joint-angle increments (eq. 2), ``dq = a * max_increment``.
+2. ``dq`` passes the Butterworth low-pass filter, whose state lives in the env state.
+3. The kinematic constraints of eq. 3 project the filtered velocity ``dq / dt`` onto what the joint
+   position, velocity and acceleration limits allow (`td3x.limits`); the filter comes first so that
+   nothing after the projection can break a limit.
+4. ``kinematic`` mode sets the joint angles directly and runs MJX forward kinematics; ``dynamic`` mode
+   sends them as position-actuator targets and integrates MJX physics over the control period.
+5. The tool pose, the distances d_t, theta (eqs. 4-7) and d_o (link capsules against obstacle
+   primitives, `td3x.geometry`) give the observation (eq. 1), the composite reward (eqs. 9-17,
+   `td3x.reward`) and termination.
+
+Episode starts and targets come from a pool of valid problems drawn once, at construction, by
+rejection sampling from the scene's joint boxes (collision-free starts; targets that are forward
+kinematics of collision-free configurations, far enough from the start). Reset then costs a gather,
+which keeps auto-reset under vmap cheap. With obstacle jitter on, the pool is drawn against obstacles
+inflated by the largest jitter, so every problem stays valid under any jitter.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when optional warp is absent
+    from brax.envs.base import Env, State, Wrapper
+    from mujoco import mjx
+
+from td3x import filters, geometry, limits, reward, scenes
+
+OBS_SIZE = 20
+_POOL_BATCH = 512
+_POOL_MAX_BATCHES = 64
+_PAIRING_SHIFTS = 16
+MODES = ("kinematic", "dynamic")
+METRIC_KEYS = (
+    "R_a", "R_s", "R_t", "R_l", "R_o", "R_suc",
+    "d_t", "angle", "d_o", "d_self", "collision", "position_reached", "pose_reached",
+    "success", "nan", "path_length",
+)  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static environment settings; every field may be overridden in `make_env`.
+
+    Attributes:
+      mode: ``"kinematic"`` (the paper's: joint angles set directly, MJX forward kinematics) or
+        ``"dynamic"`` (MJX physics, position actuators tracking the commanded angles).
+      control_dt: control period in seconds (not published; 0.05 s = 20 Hz).
+      max_increment: joint-angle increment (rad) that an action of 1 asks for; None means
+        ``max_joint_velocity * control_dt``, so a full action asks for full speed.
+      filter_order: Butterworth filter order; 0 switches the filter off.
+      filter_cutoff_hz: Butterworth cutoff frequency in Hz (must be below ``0.5 / control_dt``).
+      max_joint_velocity: per-joint override of the model's ``td3x_max_joint_velocity`` (rad/s).
+      max_joint_acceleration: per-joint override of ``td3x_max_joint_acceleration`` (rad/s^2).
+      reward: the composite reward's constants; its ``max_steps_one_episode`` is the step limit.
+      self_collision_margin: non-adjacent arm capsules closer than this (m) are a collision.
+      min_target_distance: least tool distance (m) between an episode's start and its target.
+      obstacle_jitter: half-width (m) of the uniform per-episode shift of each obstacle (domain
+        randomization); 0 keeps the scene fixed.
+      pool_size: number of (start, target) problems drawn at construction.
+      pool_seed: seed of that draw.
+    """
+
+    mode: str = "kinematic"
+    control_dt: float = 0.05
+    max_increment: float | None = None
+    filter_order: int = 2
+    filter_cutoff_hz: float = 3.0
+    max_joint_velocity: tuple[float, ...] | None = None
+    max_joint_acceleration: tuple[float, ...] | None = None
+    reward: reward.RewardConfig = dataclasses.field(default_factory=reward.RewardConfig)
+    self_collision_margin: float = 0.0
+    min_target_distance: float = 0.15
+    obstacle_jitter: float = 0.0
+    pool_size: int = 4096
+    pool_seed: int = 0
+
+
+@struct.dataclass
+class Problem:
+    """One episode's task: where the arm starts and the pose it must reach.
+
+    Attributes:
+      start_q: start joint angles (rad).
+      target_q: a joint configuration whose tool pose is the target (rad).
+      target_pos: target tool position, world frame (m).
+      target_quat: target tool orientation, quaternion (x, y, z, w).
+      start_pos: tool position at the start (m).
+      start_quat: tool orientation at the start, (x, y, z, w).
+    """
+
+    start_q: jax.Array
+    target_q: jax.Array
+    target_pos: jax.Array
+    target_quat: jax.Array
+    start_pos: jax.Array
+    start_quat: jax.Array
+
+
+@struct.dataclass
+class ArmState:
+    """Everything that evolves within an episode (brax's ``State.pipeline_state``).
+
+    Attributes:
+      q: joint angles (rad); in dynamic mode, the measured ones.
+      qd: joint velocities (rad/s).
+      q_cmd: the commanded joint angles after the constraint projection (rad).
+      qd_cmd: the commanded joint velocities (rad/s), which the acceleration limit acts on.
+      filter_state: the Butterworth filter's delay lines.
+      problem: the episode's start and target.
+      obstacles: the episode's obstacles (jittered when domain randomization is on).
+      tool_pos: tool position (m).
+      tool_quat: tool orientation (x, y, z, w).
+      d_t: distance from tool to target (m), eq. 4.
+      angle: orientation error (rad), eq. 7.
+      path_length: tool path length travelled so far in the episode (m).
+      step: control steps taken in the episode.
+      data: the MJX simulation state (dynamic mode only, else None).
+    """
+
+    q: jax.Array
+    qd: jax.Array
+    q_cmd: jax.Array
+    qd_cmd: jax.Array
+    filter_state: filters.FilterState
+    problem: Problem
+    obstacles: geometry.Obstacles
+    tool_pos: jax.Array
+    tool_quat: jax.Array
+    d_t: jax.Array
+    angle: jax.Array
+    path_length: jax.Array
+    step: jax.Array
+    data: mjx.Data | None
+
+
+@struct.dataclass
+class Kinematics:
+    """Tool pose and link capsules at one configuration."""
+
+    tool_pos: jax.Array
+    tool_quat: jax.Array
+    capsules: geometry.Capsules
+
+
+class ArmReachEnv(Env):
+    """The FR5 reach-a-pose task in a confined cell (brax Env API)."""
+
+    def __init__(self, scene: scenes.Scene, config: EnvConfig):
+        """Builds the env; prefer `td3x.make_env`.
+
+        Args:
+          scene: the parsed scene.
+          config: the static settings.
+        """
+        if config.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got '{config.mode}'")
+        if config.control_dt <= 0:
+            raise ValueError(f"control_dt must be positive, got {config.control_dt}")
+        if config.pool_size < 1:
+            raise ValueError(f"pool_size must be at least 1, got {config.pool_size}")
+        if config.obstacle_jitter < 0:
+            raise ValueError(f"obstacle_jitter must be >= 0, got {config.obstacle_jitter}")
+        self.scene = scene
+        self.config = config
+        model = scene.model
+        model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        self._substeps = max(1, round(config.control_dt / model.opt.timestep))
+        self._mjx_model = mjx.put_model(model)
+        self.limits = limits.limits_from_model(
+            model, scene.joint_ids, config.max_joint_velocity, config.max_joint_acceleration
+        )
+        qd_max = np.asarray(self.limits.qd_max)
+        increment = (
+            qd_max * config.control_dt if config.max_increment is None else config.max_increment
+        )
+        self._max_increment = jnp.asarray(np.broadcast_to(increment, qd_max.shape), jnp.float32)
+        self.filter = (
+            filters.make_butterworth(
+                config.filter_order, config.filter_cutoff_hz, config.control_dt
+            )
+            if config.filter_order > 0
+            else filters.identity_filter()
+        )
+        self._obstacles = jax.tree.map(jnp.asarray, scene.obstacles)
+        self._capsule_geoms = jnp.asarray(scene.capsule_geoms)
+        self._capsule_radius = jnp.asarray(scene.capsule_radius, jnp.float32)
+        self._capsule_half = jnp.asarray(scene.capsule_half_length, jnp.float32)
+        self._obstacle_capsules = jnp.asarray(scene.obstacle_capsules)
+        self._plane_mask = jnp.asarray(scene.plane_mask)
+        self._self_pairs = jnp.asarray(scene.self_pairs)
+        self.pool = self._draw_pool()
+
+    # -- brax Env API ------------------------------------------------------------------------
+
+    @property
+    def observation_size(self) -> int:
+        """20 floats: A (6 angles), P (3 position + 4 quaternion), D (3 + 1), T (3 flags)."""
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        """One joint-angle increment per joint."""
+        return self.scene.num_joints
+
+    @property
+    def dt(self) -> float:
+        """The control period in seconds."""
+        return self.config.control_dt
+
+    @property
+    def backend(self) -> str:
+        """The simulator behind the env."""
+        return "mjx"
+
+    @property
+    def max_steps(self) -> int:
+        """The episode step limit (the reward's ``max_steps_one_episode``)."""
+        return int(self.config.reward.max_steps_one_episode)
+
+    def reset(self, rng: jax.Array) -> State:
+        """Starts an episode on a problem drawn from the pool, obstacles jittered if configured.
+
+        Args:
+          rng: a PRNG key (``jax.random.PRNGKey``).
+
+        Returns:
+          The episode's first state.
+        """
+        k_problem, k_jitter = jax.random.split(rng)
+        index = jax.random.randint(k_problem, (), 0, self.pool.start_q.shape[0])
+        problem = jax.tree.map(lambda x: x[index], self.pool)
+        return self._start(problem, self._jittered_obstacles(k_jitter))
+
+    def reset_to(self, start_q, target_pos, target_quat=None) -> State:
+        """Starts an episode on a given problem, checked in Python first.
+
+        Args:
+          start_q: start joint angles (rad), inside the joint limits and collision-free.
+          target_pos: target tool position (m), inside the arm's reach and above the floor.
+          target_quat: target orientation (x, y, z, w); None keeps the start orientation.
+
+        Returns:
+          The episode's first state.
+
+        Raises:
+          ValueError: an input has the wrong shape, a joint is out of its limits, the start is in
+            collision, or the target lies outside the workspace.
+        """
+        start_q = np.asarray(start_q, dtype=np.float32)
+        target_pos = np.asarray(target_pos, dtype=np.float32)
+        n = self.action_size
+        if start_q.shape != (n,):
+            raise ValueError(f"start_q must have shape ({n},), got {start_q.shape}")
+        if target_pos.shape != (3,) or not np.all(np.isfinite(target_pos)):
+            raise ValueError(f"target_pos must be 3 finite numbers, got {target_pos}")
+        low, high = np.asarray(self.limits.q_min), np.asarray(self.limits.q_max)
+        bad = np.flatnonzero((start_q < low) | (start_q > high))
+        if bad.size:
+            raise ValueError(
+                f"start_q joint(s) {list(bad + 1)} outside their limits [{low}, {high}]"
+            )
+        reach = self._reach()
+        offset = np.linalg.norm(target_pos - self._shoulder())
+        if offset > reach or target_pos[2] < 0:
+            raise ValueError(
+                f"target_pos {target_pos.tolist()} is outside the workspace: {offset:.3f} m from "
+                f"the shoulder (reach {reach:.3f} m), z must be >= 0"
+            )
+        kin = jax.tree.map(lambda x: jnp.asarray(x[0]), self._native_kinematics(start_q[None]))
+        d_o, d_self = self._distances(kin.capsules, self._obstacles)
+        if not (
+            float(d_o) > self.config.reward.r_D
+            and float(d_self) > self.config.self_collision_margin
+        ):
+            raise ValueError(f"start_q {start_q.tolist()} is in collision (d_o {float(d_o):.3f} m)")
+        quat = kin.tool_quat if target_quat is None else jnp.asarray(target_quat, jnp.float32)
+        if quat.shape != (4,):
+            raise ValueError(f"target_quat must be (x, y, z, w), got shape {quat.shape}")
+        problem = Problem(
+            start_q=jnp.asarray(start_q),
+            target_q=jnp.asarray(start_q),
+            target_pos=jnp.asarray(target_pos),
+            target_quat=quat / jnp.linalg.norm(quat),
+            start_pos=kin.tool_pos,
+            start_quat=kin.tool_quat,
+        )
+        return self._start(problem, self._obstacles)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Advances one control period.
+
+        Args:
+          state: the current state.
+          action: joint-angle increments in [-1, 1] (values outside are clipped).
+
+        Returns:
+          The next state; ``done`` is 1 on success, collision, a non-finite simulation or the step
+          limit, and ``info`` holds ``termination`` and ``truncation`` apart.
+        """
+        if action.shape[-1:] != (self.action_size,):
+            raise ValueError(
+                f"action must have a trailing dimension of {self.action_size} (one increment per "
+                f"joint), got shape {action.shape}"
+            )
+        prev: ArmState = state.pipeline_state
+        increment = jnp.clip(action, -1.0, 1.0) * self._max_increment
+        filtered, filter_state = filters.apply(self.filter, prev.filter_state, increment)
+        dt = self.config.control_dt
+        q_cmd, qd_cmd = limits.step_positions(
+            self.limits, prev.q_cmd, prev.qd_cmd, filtered / dt, dt
+        )
+        if self.config.mode == "kinematic":
+            q, qd, data = q_cmd, qd_cmd, None
+        else:
+            data = self._simulate(prev.data, q_cmd)
+            q, qd = data.qpos, data.qvel
+        kin = self._kinematics(q)
+        arm = ArmState(
+            q=q,
+            qd=qd,
+            q_cmd=q_cmd,
+            qd_cmd=qd_cmd,
+            filter_state=filter_state,
+            problem=prev.problem,
+            obstacles=prev.obstacles,
+            tool_pos=kin.tool_pos,
+            tool_quat=kin.tool_quat,
+            d_t=jnp.linalg.norm(kin.tool_pos - prev.problem.target_pos),
+            angle=geometry.orientation_error(kin.tool_quat, prev.problem.target_quat),
+            path_length=prev.path_length + jnp.linalg.norm(kin.tool_pos - prev.tool_pos),
+            step=prev.step + 1,
+            data=data,
+        )
+        d_o, d_self = self._distances(kin.capsules, prev.obstacles)
+        hit_self = d_self <= self.config.self_collision_margin
+        d_eff = jnp.where(hit_self, 0.0, d_o)
+        cfg = self.config.reward
+        total, terms = reward.composite_reward(
+            cfg,
+            d_prev=prev.d_t,
+            d_t=arm.d_t,
+            angle_prev=prev.angle,
+            angle_t=arm.angle,
+            q=q,
+            qdot=qd,
+            step=arm.step,
+            path_length=arm.path_length,
+            d_o=d_eff,
+        )
+        collision = reward.in_collision(cfg, d_eff)
+        pos_ok, pose_ok = reward.reached_flags(cfg, arm.d_t, arm.angle)
+        obs = self._observation(arm, collision, pos_ok, pose_ok)
+        finite = _all_finite((obs, total, q, qd, d_eff))
+        success = pos_ok & pose_ok & ~collision
+        terminated = success | collision | ~finite
+        truncated = (arm.step >= self.max_steps) & ~terminated
+        metrics = dict(terms)
+        metrics.update(
+            d_t=arm.d_t,
+            angle=arm.angle,
+            d_o=d_o,
+            d_self=d_self,
+            collision=collision,
+            position_reached=pos_ok,
+            pose_reached=pose_ok,
+            success=success,
+            nan=~finite,
+            path_length=arm.path_length,
+        )
+        # A non-finite simulation ends its episode with zero reward, a finite observation (the last
+        # one) and the previous arm state, so nothing non-finite can reach a learner.
+        metrics = {k: jnp.where(finite, v, 0.0).astype(jnp.float32) for k, v in metrics.items()}
+        metrics["nan"] = (~finite).astype(jnp.float32)
+        info = dict(state.info)
+        info.update(
+            termination=terminated.astype(jnp.float32), truncation=truncated.astype(jnp.float32)
+        )
+        return State(
+            pipeline_state=jax.tree.map(lambda new, old: jnp.where(finite, new, old), arm, prev),
+            obs=jnp.where(finite, obs, state.obs),
+            reward=jnp.where(finite, total, 0.0).astype(jnp.float32),
+            done=(terminated | truncated).astype(jnp.float32),
+            metrics=metrics,
+            info=info,
+        )
+
+    # -- pieces ---------------------------------------------------------------------------------
+
+    def _start(self, problem: Problem, obstacles: geometry.Obstacles) -> State:
+        n = self.action_size
+        zeros = jnp.zeros(n, jnp.float32)
+        data = None
+        if self.config.mode == "dynamic":
+            data = mjx.make_data(self._mjx_model)
+            qpos = data.qpos.at[self.scene.qpos_adr].set(problem.start_q)
+            data = data.replace(qpos=qpos, ctrl=problem.start_q)
+        arm = ArmState(
+            q=problem.start_q,
+            qd=zeros,
+            q_cmd=problem.start_q,
+            qd_cmd=zeros,
+            filter_state=filters.init_state(self.filter, n),
+            problem=problem,
+            obstacles=obstacles,
+            tool_pos=problem.start_pos,
+            tool_quat=problem.start_quat,
+            d_t=jnp.linalg.norm(problem.start_pos - problem.target_pos),
+            angle=geometry.orientation_error(problem.start_quat, problem.target_quat),
+            path_length=jnp.zeros((), jnp.float32),
+            step=jnp.zeros((), jnp.int32),
+            data=data,
+        )
+        false = jnp.zeros((), bool)
+        obs = self._observation(arm, false, false, false)
+        zero = jnp.zeros((), jnp.float32)
+        return State(
+            pipeline_state=arm,
+            obs=obs,
+            reward=zero,
+            done=zero,
+            metrics={k: zero for k in METRIC_KEYS},
+            info={"termination": zero, "truncation": zero},
+        )
+
+    def _observation(self, arm: ArmState, collision, pos_ok, pose_ok) -> jax.Array:
+        """Eq. 1: s_t = [A, P, D, T]."""
+        flags = jnp.stack([collision, pos_ok, pose_ok]).astype(jnp.float32)
+        delta = arm.problem.target_pos - arm.tool_pos
+        return jnp.concatenate(
+            [arm.q, arm.tool_pos, arm.tool_quat, delta, arm.angle[None], flags]
+        ).astype(jnp.float32)
+
+    def _kinematics(self, q: jax.Array) -> Kinematics:
+        """Forward kinematics through MJX: tool pose and world-frame link capsules."""
+        data = mjx.make_data(self._mjx_model)
+        data = data.replace(qpos=data.qpos.at[self.scene.qpos_adr].set(q))
+        data = mjx.kinematics(self._mjx_model, data)
+        return self._read_kinematics(data)
+
+    def _read_kinematics(self, data: mjx.Data) -> Kinematics:
+        site = self.scene.tcp_site
+        quat = geometry.mat_to_quat_wxyz(data.site_xmat[site].reshape(3, 3))
+        xpos = data.geom_xpos[self._capsule_geoms]
+        axis = data.geom_xmat[self._capsule_geoms].reshape(-1, 3, 3)[:, :, 2]
+        half = self._capsule_half[:, None] * axis
+        return Kinematics(
+            tool_pos=data.site_xpos[site],
+            tool_quat=geometry.quat_wxyz_to_xyzw(quat),
+            capsules=geometry.Capsules(a=xpos - half, b=xpos + half, radius=self._capsule_radius),
+        )
+
+    def _simulate(self, data: mjx.Data, q_cmd: jax.Array) -> mjx.Data:
+        """Dynamic mode: position actuators track ``q_cmd`` over one control period."""
+        data = data.replace(ctrl=q_cmd)
+
+        def substep(d, _):
+            return mjx.step(self._mjx_model, d), None
+
+        data, _ = jax.lax.scan(substep, data, None, length=self._substeps)
+        return mjx.kinematics(self._mjx_model, data)
+
+    def _distances(self, caps: geometry.Capsules, obstacles: geometry.Obstacles):
+        """d_o over the moving capsules and the self-collision distance over the listed pairs."""
+        return self._clearance(caps, obstacles), geometry.self_collision_distance(
+            caps, self._self_pairs
+        )
+
+    def _clearance(self, caps: geometry.Capsules, obstacles: geometry.Obstacles) -> jax.Array:
+        moving = jax.tree.map(lambda x: x[self._obstacle_capsules], caps)
+        return geometry.min_obstacle_distance(moving, obstacles, self._plane_mask)
+
+    def _jittered_obstacles(self, key: jax.Array) -> geometry.Obstacles:
+        jitter = self.config.obstacle_jitter
+        if jitter == 0:
+            return self._obstacles
+        obs = self._obstacles
+        k_s, k_c, k_b = jax.random.split(key, 3)
+
+        def shift(k, n):
+            return jax.random.uniform(k, (n, 3), minval=-jitter, maxval=jitter)
+
+        ds, dc, db = (
+            shift(k_s, obs.sphere_pos.shape[0]),
+            shift(k_c, obs.capsule_a.shape[0]),
+            shift(k_b, obs.box_pos.shape[0]),
+        )
+        return obs.replace(
+            sphere_pos=obs.sphere_pos + ds,
+            capsule_a=obs.capsule_a + dc,
+            capsule_b=obs.capsule_b + dc,
+            box_pos=obs.box_pos + db,
+        )
+
+    def _shoulder(self) -> np.ndarray:
+        model, data = self.scene.model, mujoco.MjData(self.scene.model)
+        mujoco.mj_kinematics(model, data)
+        return data.xpos[model.jnt_bodyid[self.scene.joint_ids[1]]].copy()
+
+    def _reach(self) -> float:
+        """Largest tool distance from the shoulder over the joint limits (sampled, plus 1%)."""
+        model, data = self.scene.model, mujoco.MjData(self.scene.model)
+        low, high = self.scene.model.jnt_range[self.scene.joint_ids].T
+        rng, shoulder, best = np.random.default_rng(0), self._shoulder(), 0.0
+        for _ in range(256):
+            data.qpos[self.scene.qpos_adr] = rng.uniform(low, high)
+            mujoco.mj_kinematics(model, data)
+            best = max(best, float(np.linalg.norm(data.site_xpos[self.scene.tcp_site] - shoulder)))
+        return 1.01 * best
+
+    # -- the problem pool --------------------------------------------------------------------
+
+    def _draw_pool(self) -> Problem:
+        """Rejection-samples ``pool_size`` valid (start, target) problems.
+
+        Candidates come from the PRNG key ``pool_seed``; their forward kinematics runs in native
+        MuJoCo (float64, no compile) and their distances through the same jitted functions the
+        step uses.
+        """
+        cfg, scene = self.config, self.scene
+        margin = cfg.reward.r_D + math.sqrt(3.0) * cfg.obstacle_jitter
+        k_start, k_target = jax.random.split(jax.random.PRNGKey(cfg.pool_seed))
+        distances = jax.jit(jax.vmap(self._distances, in_axes=(0, None)))
+        start = self._sample_valid(
+            distances, k_start, scene.start_low, scene.start_high, margin, "start"
+        )
+        target = self._sample_valid(
+            distances, k_target, scene.target_low, scene.target_high, margin, "target"
+        )
+        # Pair start i with target i + k for the first k that puts the target far enough away.
+        n = cfg.pool_size
+        shifts = (np.arange(n)[:, None] + np.arange(_PAIRING_SHIFTS)[None, :]) % n
+        gap = np.linalg.norm(start[1][:, None, :] - target[1][shifts], axis=-1)
+        far = gap >= cfg.min_target_distance
+        keep = np.flatnonzero(far.any(axis=1))
+        if keep.size == 0:
+            raise ValueError(
+                f"scene '{scene.name}': no target lies min_target_distance="
+                f"{cfg.min_target_distance} m from any start; lower it or widen the joint boxes"
+            )
+        rows = keep[np.arange(n) % keep.size]
+        pick = shifts[rows, np.argmax(far[rows], axis=1)]
+        return Problem(
+            start_q=jnp.asarray(start[0][rows]),
+            target_q=jnp.asarray(target[0][pick]),
+            target_pos=jnp.asarray(target[1][pick]),
+            target_quat=jnp.asarray(target[2][pick]),
+            start_pos=jnp.asarray(start[1][rows]),
+            start_quat=jnp.asarray(start[2][rows]),
+        )
+
+    def _sample_valid(
+        self, distances, key, low, high, margin: float, what: str
+    ) -> list[np.ndarray]:
+        """``pool_size`` collision-free configurations from a joint box: (q, tool_pos, tool_quat)."""
+        found: list[list[np.ndarray]] = []
+        count = 0
+        for _ in range(_POOL_MAX_BATCHES):
+            key, k_batch = jax.random.split(key)
+            q = np.asarray(
+                jax.random.uniform(k_batch, (_POOL_BATCH, len(low)), minval=low, maxval=high)
+            )
+            kin = self._native_kinematics(q)
+            d_o, d_self = (np.asarray(d) for d in distances(kin.capsules, self._obstacles))
+            valid = (d_o > margin) & (d_self > self.config.self_collision_margin)
+            found.append([q[valid], kin.tool_pos[valid], kin.tool_quat[valid]])
+            count += int(valid.sum())
+            if count >= self.config.pool_size:
+                return [
+                    np.concatenate(col)[: self.config.pool_size] for col in zip(*found, strict=True)
+                ]
+        raise ValueError(
+            f"scene '{self.scene.name}': only {count} collision-free {what} configurations in "
+            f"{_POOL_MAX_BATCHES * _POOL_BATCH} samples of its {what} joint box (need pool_size="
+            f"{self.config.pool_size}); check td3x_{what}_qlow/qhigh"
+        )
+
+    def _native_kinematics(self, qs: np.ndarray) -> Kinematics:
+        """`_kinematics` for a batch (B, n) in native MuJoCo, as float32 numpy arrays."""
+        scene = self.scene
+        model, data = scene.model, mujoco.MjData(scene.model)
+        pos, mats, xpos, xmat = [], [], [], []
+        for q in qs:
+            data.qpos[scene.qpos_adr] = q
+            mujoco.mj_kinematics(model, data)
+            pos.append(data.site_xpos[scene.tcp_site].copy())
+            mats.append(data.site_xmat[scene.tcp_site].copy())
+            xpos.append(data.geom_xpos[scene.capsule_geoms].copy())
+            xmat.append(data.geom_xmat[scene.capsule_geoms].copy())
+        quat = np.zeros((len(qs), 4))
+        for i, m in enumerate(mats):
+            mujoco.mju_mat2Quat(quat[i], m)
+        quat *= np.where(quat[:, :1] < 0, -1.0, 1.0)
+        axis = np.stack(xmat).reshape(len(qs), -1, 3, 3)[..., 2]
+        half = scene.capsule_half_length[None, :, None] * axis
+        centre = np.stack(xpos)
+        f32 = np.float32
+        return Kinematics(
+            tool_pos=np.stack(pos).astype(f32),
+            tool_quat=quat[:, [1, 2, 3, 0]].astype(f32),
+            capsules=geometry.Capsules(
+                a=(centre - half).astype(f32),
+                b=(centre + half).astype(f32),
+                radius=np.broadcast_to(
+                    scene.capsule_radius, (len(qs), len(scene.capsule_radius))
+                ).astype(f32),
+            ),
+        )
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = jax.tree.leaves(tree)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+class AutoResetWrapper(Wrapper):
+    """Starts a fresh problem, drawn with a new key, wherever an episode ended.
+
+    Unlike brax's wrapper of the same name (which replays each env's first start forever) it draws
+    a new problem from the pool, and it keeps the last observation of the ended episode in
+    ``info["final_obs"]`` so a learner can bootstrap a truncated episode from its true last state.
+    Expects batched states (wrap a `brax.envs.training.VmapWrapper`).
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        """Resets every env from a batch of keys (N, 2), keeping a next-reset key per env."""
+        keys = jax.vmap(jax.random.split)(rng)
+        state = self.env.reset(keys[:, 0])
+        info = dict(state.info)
+        info.update(final_obs=state.obs, reset_rng=keys[:, 1])
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Steps every env, then resets those that are done."""
+        state = self.env.step(state, action)
+        keys = jax.vmap(jax.random.split)(state.info["reset_rng"])
+        fresh = self.env.reset(keys[:, 0])
+        done = state.done.astype(bool)
+
+        def where_done(new, old):
+            mask = done.reshape(done.shape + (1,) * (new.ndim - done.ndim))
+            return jnp.where(mask, new, old)
+
+        info = dict(state.info)
+        info.update(final_obs=state.obs, reset_rng=keys[:, 1])
+        return state.replace(
+            pipeline_state=jax.tree.map(where_done, fresh.pipeline_state, state.pipeline_state),
+            obs=where_done(fresh.obs, state.obs),
+            info=info,
+        )
+
+
+def make_env(
+    scene: str | os.PathLike = "open", mode: str = "kinematic", **overrides
+) -> ArmReachEnv:
+    """Builds the environment for a bundled scene name or a user's MJCF file.
+
+    Args:
+      scene: a name from `td3x.list_scenes()` or the path of an MJCF file.
+      mode: ``"kinematic"`` or ``"dynamic"``.
+      **overrides: any `EnvConfig` field; a `reward.RewardConfig` goes in ``reward=``.
+
+    Returns:
+      The env (single simulation; vmap it or wrap it with `brax.envs.training.wrap`).
+
+    Raises:
+      ValueError: an unknown scene, a malformed MJCF, or an unknown or invalid override.
+    """
+    fields = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown env option(s) {unknown}; known: {sorted(fields)}")
+    config = EnvConfig(mode=mode, **overrides)
+    return ArmReachEnv(scenes.load_scene(scene), config)

@@ -1,0 +1,285 @@
+"""Env contract tests: every scene, both modes, limits, termination, NaN containment, bad input."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.wrappers import training as brax_training
+
+import td3x
+from td3x import env as env_lib
+from td3x import reward
+
+N_ENVS = 8
+SMALL_POOL = 64
+
+
+@functools.cache
+def small_env(scene: str, mode: str = "kinematic", **overrides) -> env_lib.ArmReachEnv:
+    return td3x.make_env(scene, mode=mode, pool_size=SMALL_POOL, **overrides)
+
+
+@functools.cache
+def batched(env):
+    """Jitted, vmapped reset and step, compiled once per env and shared by the tests."""
+    return jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+
+
+def add_batch(state):
+    return jax.tree.map(lambda x: x[None], state)
+
+
+def autoreset(env):
+    return env_lib.AutoResetWrapper(brax_training.VmapWrapper(env))
+
+
+def rollout(venv, state, actions):
+    """Steps through `actions` (T, N, 6); returns the stacked per-step states."""
+
+    def body(s, a):
+        s = venv.step(s, a)
+        return s, s
+
+    return jax.jit(lambda s, a: jax.lax.scan(body, s, a))(state, actions)
+
+
+def check_limits(env, q, q_prev, qd, qd_prev):
+    lim = env.limits
+    dt = env.dt
+    tol = 1e-5
+    assert np.all(q >= np.asarray(lim.q_min) - tol) and np.all(q <= np.asarray(lim.q_max) + tol)
+    assert np.all(np.abs(qd) <= np.asarray(lim.qd_max) * (1 + tol))
+    assert np.all(np.abs((q - q_prev) / dt) <= np.asarray(lim.qd_max) * (1 + 1e-3) + tol)
+    assert np.all(np.abs(qd - qd_prev) <= np.asarray(lim.qdd_max) * dt * (1 + 1e-3) + tol)
+
+
+def test_list_scenes_has_open_and_three_confined():
+    names = td3x.list_scenes()
+    assert "open" in names
+    assert len([n for n in names if n != "open"]) >= 3
+
+
+@pytest.mark.parametrize("scene", td3x.list_scenes())
+def test_scene_contract_and_limits(scene):
+    env = small_env(scene)
+    venv = autoreset(env)
+    state = jax.jit(venv.reset)(jax.random.split(jax.random.PRNGKey(0), N_ENVS))
+    assert state.obs.shape == (N_ENVS, env_lib.OBS_SIZE) and state.obs.dtype == jnp.float32
+    assert env.action_size == 6
+    steps = 200
+    random_actions = jax.random.uniform(
+        jax.random.PRNGKey(1), (steps, N_ENVS, 6), minval=-1, maxval=1
+    )
+    sign = jnp.where(jnp.arange(steps) % 2 == 0, 1.0, -1.0)
+    extreme_actions = jnp.broadcast_to(sign[:, None, None], (steps, N_ENVS, 6))
+    for actions in (random_actions, extreme_actions):
+        assert actions.shape[1:] == (N_ENVS, env.action_size)
+        _, states = rollout(venv, state, actions)
+        obs, done = np.asarray(states.obs), np.asarray(states.done)
+        assert obs.shape == (steps, N_ENVS, env_lib.OBS_SIZE)
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(np.asarray(states.reward)))
+        assert set(np.unique(obs[..., -3:])) <= {0.0, 1.0}
+        assert set(np.unique(done)) <= {0.0, 1.0}
+        arm = states.pipeline_state
+        q = np.concatenate([np.asarray(state.pipeline_state.q_cmd)[None], np.asarray(arm.q_cmd)])
+        qd = np.concatenate([np.asarray(state.pipeline_state.qd_cmd)[None], np.asarray(arm.qd_cmd)])
+        # An env that finished at step t shows its fresh start there; the others continue.
+        live = done == 0
+        check_limits(env, q[1:][live], q[:-1][live], qd[1:][live], qd[:-1][live])
+
+
+def test_observation_layout_matches_eq1():
+    env = small_env("open")
+    reset, _ = batched(env)
+    state = jax.tree.map(lambda x: x[0], reset(jax.random.split(jax.random.PRNGKey(3), 2)))
+    arm = state.pipeline_state
+    obs = np.asarray(state.obs)
+    np.testing.assert_allclose(obs[:6], arm.q)
+    np.testing.assert_allclose(obs[6:9], arm.tool_pos)
+    np.testing.assert_allclose(obs[9:13], arm.tool_quat)
+    np.testing.assert_allclose(np.linalg.norm(obs[9:13]), 1.0, atol=1e-5)
+    np.testing.assert_allclose(obs[13:16], arm.problem.target_pos - arm.tool_pos, atol=1e-6)
+    np.testing.assert_allclose(obs[16], arm.angle)
+    np.testing.assert_array_equal(obs[17:], [0, 0, 0])
+
+
+def test_reset_draws_valid_distinct_problems():
+    env = small_env("shelf")
+    reset, _ = batched(env)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 16))
+    arm = state.pipeline_state
+    assert len({tuple(np.round(np.asarray(q), 5)) for q in arm.q}) > 1
+    gap = np.linalg.norm(np.asarray(arm.tool_pos - arm.problem.target_pos), axis=1)
+    assert np.all(gap >= env.config.min_target_distance - 1e-6)
+    # Targets are reachable: the tool pose at target_q is the target pose.
+    kin = env._native_kinematics(np.asarray(arm.problem.target_q))
+    np.testing.assert_allclose(kin.tool_pos, arm.problem.target_pos, atol=1e-5)
+
+
+def test_success_terminates_with_success_reward():
+    env = small_env("open")
+    start = np.asarray(env.scene.home, np.float32)
+    kin = jax.tree.map(lambda x: x[0], env._native_kinematics(start[None]))
+    state = add_batch(env.reset_to(start, kin.tool_pos, kin.tool_quat))
+    _, step = batched(env)
+    new = jax.tree.map(lambda x: x[0], step(state, jnp.zeros((1, 6))))
+    assert float(new.metrics["success"]) == 1.0
+    assert float(new.info["termination"]) == 1.0 and float(new.info["truncation"]) == 0.0
+    assert float(new.done) == 1.0
+    assert float(new.metrics["R_suc"]) == 2000.0
+    np.testing.assert_array_equal(np.asarray(new.obs[-3:]), [0, 1, 1])
+
+
+SHORT = reward.RewardConfig(max_steps_one_episode=3)
+
+
+def test_step_limit_truncates_not_terminates():
+    env = small_env("open", reward=SHORT)
+    _, step = batched(env)
+    state = jax.tree.map(
+        lambda x: x[:1], jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    )
+    for t in range(3):
+        state = step(state, jnp.zeros((1, 6)))
+        expected = 1.0 if t == 2 else 0.0
+        assert float(state.info["truncation"][0]) == expected
+        assert float(state.info["termination"][0]) == 0.0
+    assert float(state.done[0]) == 1.0
+
+
+def test_collision_with_obstacle_terminates():
+    env = small_env("pillars")
+    reset, step = batched(env)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), N_ENVS))
+    # Sweep joint 1 (and lift the arm) until the first env hits a pillar or itself.
+    hit = False
+    for _ in range(300):
+        state = step(state, jnp.tile(jnp.array([1.0, 0.3, 0.3, 0.0, 0.0, 0.0]), (N_ENVS, 1)))
+        if float(state.done[0]):
+            hit = float(state.metrics["collision"][0]) == 1.0
+            break
+    assert hit, "sweeping the arm around the pillars cell never collided"
+    state = jax.tree.map(lambda x: x[0], state)
+    assert float(state.info["termination"]) == 1.0
+    assert float(state.metrics["R_o"]) == -100.0
+    assert (
+        float(state.metrics["d_o"]) <= env.config.reward.r_D or float(state.metrics["d_self"]) <= 0
+    )
+
+
+def test_step_compiles_once():
+    env = small_env("open")
+    traces = []
+
+    def counted(state, action):
+        traces.append(1)
+        return env.step(state, action)
+
+    step = jax.jit(jax.vmap(counted))
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    for i in range(5):
+        state = step(state, jnp.full((4, 6), 0.1 * i))
+    assert len(traces) == 1
+
+
+def test_nan_in_one_env_is_contained():
+    env = small_env("open")
+    reset, step = batched(env)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 4))
+    arm = state.pipeline_state
+    poisoned = state.replace(pipeline_state=arm.replace(q_cmd=arm.q_cmd.at[2, 0].set(jnp.nan)))
+    action = jnp.full((4, 6), 0.5)
+    clean = step(state, action)
+    out = step(poisoned, action)
+    assert np.all(np.isfinite(np.asarray(out.obs)))
+    assert float(out.reward[2]) == 0.0 and float(out.done[2]) == 1.0
+    assert float(out.metrics["nan"][2]) == 1.0
+    np.testing.assert_array_equal(np.asarray(out.obs[2]), np.asarray(state.obs[2]))
+    others = np.array([0, 1, 3])
+    np.testing.assert_array_equal(np.asarray(out.obs)[others], np.asarray(clean.obs)[others])
+    np.testing.assert_array_equal(np.asarray(out.metrics["nan"])[others], 0.0)
+
+
+def test_autoreset_restarts_on_a_fresh_problem_with_fresh_keys():
+    env = autoreset(small_env("open", reward=SHORT))
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 4))
+    first_problem = np.asarray(state.pipeline_state.problem.start_q)
+    keys = [np.asarray(state.info["reset_rng"])]
+    for _ in range(3):
+        state = step(state, jnp.zeros((4, 6)))
+        keys.append(np.asarray(state.info["reset_rng"]))
+    assert np.all(np.asarray(state.done) == 1.0)
+    assert np.all(np.asarray(state.pipeline_state.step) == 0)
+    assert not np.array_equal(np.asarray(state.pipeline_state.problem.start_q), first_problem)
+    assert not np.array_equal(np.asarray(state.info["final_obs"]), np.asarray(state.obs))
+    flat = [tuple(k.reshape(-1)) for k in keys]
+    assert len(set(flat)) == len(flat)
+
+
+def test_brax_training_wrap_runs():
+    env = brax_training.wrap(small_env("open"), episode_length=10)
+    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+    state = jax.jit(env.step)(state, jnp.zeros((2, 6)))
+    assert state.obs.shape == (2, env_lib.OBS_SIZE)
+
+
+def test_obstacle_jitter_changes_obstacles_per_episode():
+    env = small_env("shelf", obstacle_jitter=0.02)
+    reset, _ = batched(env)
+    boxes = np.asarray(
+        reset(jax.random.split(jax.random.PRNGKey(0), 2)).pipeline_state.obstacles.box_pos
+    )
+    nominal = np.asarray(env.scene.obstacles.box_pos)
+    assert not np.allclose(boxes[0], boxes[1])
+    assert np.all(np.abs(boxes - nominal) <= 0.02 + 1e-6)
+
+
+def test_dynamic_mode_shapes_and_tracking():
+    env = small_env("open", mode="dynamic")
+    reset, step = batched(env)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    for _ in range(3):
+        state = step(state, jnp.full((2, 6), 0.5))
+    assert state.obs.shape == (2, env_lib.OBS_SIZE)
+    assert np.all(np.isfinite(np.asarray(state.obs)))
+    arm = state.pipeline_state
+    # Position actuators follow the commanded angles closely.
+    assert np.max(np.abs(np.asarray(arm.q - arm.q_cmd))) < 0.1
+
+
+def test_unknown_scene_lists_known_ones():
+    with pytest.raises(ValueError, match="known scenes: .*open"):
+        td3x.make_env("no_such_scene")
+
+
+def test_malformed_mjcf_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body><geom type='capsule'</worldbody></mujoco>")
+    with pytest.raises(ValueError, match="malformed MJCF"):
+        td3x.make_env(bad)
+
+
+def test_unknown_option_and_bad_mode():
+    with pytest.raises(ValueError, match="unknown env option"):
+        td3x.make_env("open", num_legs=4)
+    with pytest.raises(ValueError, match="mode must be one of"):
+        td3x.make_env("open", mode="teleport", pool_size=SMALL_POOL)
+
+
+def test_wrong_action_shape_is_a_clear_error():
+    env = small_env("open")
+    reset, step = batched(env)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    with pytest.raises(ValueError, match="trailing dimension of 6"):
+        step(state, jnp.zeros((2, 5)))
+
+
+def test_target_outside_workspace_is_a_clear_error():
+    env = small_env("open")
+    with pytest.raises(ValueError, match="outside the workspace"):
+        env.reset_to(env.scene.home, [3.0, 0.0, 0.5])
+    with pytest.raises(ValueError, match="outside their limits"):
+        env.reset_to(np.full(6, 10.0), [0.4, 0.0, 0.4])
