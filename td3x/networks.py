@@ -1,0 +1,346 @@
+"""Actor and twin-critic networks for TD3, and a running observation normalizer.
+
+The agent layer knows only array shapes: an observation is a float vector of `obs_size`, an action
+a float vector of `action_size` in [-1, 1] (the environment maps it to joint-angle increments).
+
+- `MLP`, `Actor` (tanh-squashed deterministic policy pi(s)) and `Critic` (scalar Q(s, a)) are
+  flax.linen modules; the activation is named by a string from `ACTIVATIONS`.
+- `make_networks(...) -> Networks` bundles the modules with pure init/apply helpers. `Networks` is a
+  frozen (hashable) dataclass, static under jit, not a pytree. The twin critics follow rejax: their
+  parameters come from `jax.vmap(critic.init)` over two keys, so every leaf is stacked on a leading
+  axis of size 2, and they are applied with `jax.vmap(critic.apply, in_axes=(0, None, None))`.
+- `ObsNormalizer` holds running mean/variance statistics (parallel Welford / Chan et al. merge).
+  It is carried in the trainer's state; whether it is used (the `enabled` switch) is the trainer's
+  choice. The replay buffer stores raw observations; the trainer normalizes `obs` and `next_obs` of
+  a sampled batch with the current statistics before calling the TD3 update, and normalizes the
+  observations it feeds the policy when acting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+
+import flax.linen as nn
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "relu": nn.relu,
+    "silu": nn.silu,
+    "elu": nn.elu,
+    "tanh": nn.tanh,
+    "gelu": nn.gelu,
+}
+"""Registry of hidden-layer activations, by the name used in configs."""
+
+NUM_CRITICS: int = 2
+"""TD3's twin critics (clipped double Q-learning)."""
+
+
+def get_activation(name: str) -> Callable[[jax.Array], jax.Array]:
+    """Looks up an activation function by name.
+
+    Args:
+        name: One of the keys of `ACTIVATIONS`.
+
+    Returns:
+        The activation function.
+
+    Raises:
+        ValueError: If `name` is not registered; the message lists the registered names.
+    """
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {name!r}")
+    return ACTIVATIONS[name]
+
+
+class MLP(nn.Module):
+    """A stack of Dense layers, each followed by the activation (no output layer)."""
+
+    hidden_sizes: tuple[int, ...]
+    """Widths of the hidden layers, input to output."""
+    activation: str = "relu"
+    """Name of the activation, a key of `ACTIVATIONS`."""
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """Applies the hidden layers.
+
+        Args:
+            x: Input of shape (..., in_features).
+
+        Returns:
+            Features of shape (..., hidden_sizes[-1]) (x itself when there are no hidden layers).
+        """
+        act = get_activation(self.activation)
+        for size in self.hidden_sizes:
+            x = act(nn.Dense(size)(x))
+        return x
+
+
+class Actor(nn.Module):
+    """Deterministic policy pi(s): an MLP followed by a tanh-squashed linear head in [-1, 1]."""
+
+    action_size: int
+    """Dimension of the action vector."""
+    hidden_sizes: tuple[int, ...]
+    """Widths of the hidden layers."""
+    activation: str = "relu"
+    """Name of the hidden activation, a key of `ACTIVATIONS`."""
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        """Computes the action.
+
+        Args:
+            obs: Observations of shape (..., obs_size).
+
+        Returns:
+            Actions of shape (..., action_size), each component in [-1, 1].
+        """
+        x = MLP(self.hidden_sizes, self.activation)(obs)
+        return jnp.tanh(nn.Dense(self.action_size, name="action_head")(x))
+
+
+class Critic(nn.Module):
+    """Action-value Q(s, a): an MLP on the concatenated (s, a) followed by a scalar linear head."""
+
+    hidden_sizes: tuple[int, ...]
+    """Widths of the hidden layers."""
+    activation: str = "relu"
+    """Name of the hidden activation, a key of `ACTIVATIONS`."""
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """Computes Q(s, a).
+
+        Args:
+            obs: Observations of shape (..., obs_size).
+            action: Actions of shape (..., action_size).
+
+        Returns:
+            Q values of shape (...).
+        """
+        x = MLP(self.hidden_sizes, self.activation)(jnp.concatenate([obs, action], axis=-1))
+        return nn.Dense(1, name="q_head")(x)[..., 0]
+
+
+@flax.struct.dataclass
+class AgentParams:
+    """Freshly initialized parameters of the actor and of the twin critics."""
+
+    actor: dict
+    """Actor parameters (a flax variables dict)."""
+    critic: dict
+    """Twin critic parameters: every leaf stacked on a leading axis of size `NUM_CRITICS`."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Networks:
+    """The TD3 modules and pure helpers to initialize and apply them.
+
+    Static (frozen and hashable, so usable as a static jit argument), not a pytree. Build with
+    `make_networks`.
+    """
+
+    obs_size: int
+    """Dimension of the observation vector."""
+    action_size: int
+    """Dimension of the action vector."""
+    actor: Actor
+    """The policy module pi(s)."""
+    critic: Critic
+    """One critic module Q(s, a); the twins share it and differ by their parameters."""
+
+    def init_actor(self, key: jax.Array) -> dict:
+        """Initializes actor parameters.
+
+        Args:
+            key: PRNG key, consumed.
+
+        Returns:
+            Actor parameters.
+        """
+        return self.actor.init(key, jnp.zeros((1, self.obs_size), jnp.float32))
+
+    def init_critics(self, key: jax.Array) -> dict:
+        """Initializes the twin critics from two independent keys (rejax's `vmap(critic.init)`).
+
+        Args:
+            key: PRNG key, consumed.
+
+        Returns:
+            Critic parameters, every leaf stacked on a leading axis of size `NUM_CRITICS`.
+        """
+        obs = jnp.zeros((1, self.obs_size), jnp.float32)
+        action = jnp.zeros((1, self.action_size), jnp.float32)
+        keys = jax.random.split(key, NUM_CRITICS)
+        return jax.vmap(self.critic.init, in_axes=(0, None, None))(keys, obs, action)
+
+    def init(self, key: jax.Array) -> AgentParams:
+        """Initializes the actor and the twin critics.
+
+        Args:
+            key: PRNG key, consumed.
+
+        Returns:
+            The actor and twin-critic parameters.
+        """
+        k_actor, k_critic = jax.random.split(key)
+        return AgentParams(actor=self.init_actor(k_actor), critic=self.init_critics(k_critic))
+
+    def policy(self, actor_params: dict, obs: jax.Array) -> jax.Array:
+        """Applies the actor: a = pi(s).
+
+        Args:
+            actor_params: Actor parameters.
+            obs: Observations of shape (..., obs_size).
+
+        Returns:
+            Actions of shape (..., action_size) in [-1, 1].
+        """
+        return self.actor.apply(actor_params, obs)
+
+    def q_values(self, critic_params: dict, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """Applies both critics: Q_i(s, a) for i = 0, 1.
+
+        Args:
+            critic_params: Stacked twin critic parameters.
+            obs: Observations of shape (..., obs_size).
+            action: Actions of shape (..., action_size).
+
+        Returns:
+            Q values of shape (NUM_CRITICS, ...).
+        """
+        return jax.vmap(self.critic.apply, in_axes=(0, None, None))(critic_params, obs, action)
+
+
+def make_networks(
+    obs_size: int,
+    action_size: int,
+    actor_hidden: Sequence[int] = (256, 256),
+    critic_hidden: Sequence[int] = (256, 256),
+    activation: str = "relu",
+) -> Networks:
+    """Builds the actor and critic modules (sizes checked here, before any tracing).
+
+    Args:
+        obs_size: Dimension of the observation vector, >= 1.
+        action_size: Dimension of the action vector, >= 1.
+        actor_hidden: Hidden-layer widths of the actor (cleanrl/TD3 paper default: 256, 256).
+        critic_hidden: Hidden-layer widths of each critic.
+        activation: Hidden activation name, a key of `ACTIVATIONS`.
+
+    Returns:
+        The `Networks` bundle.
+
+    Raises:
+        ValueError: On a non-positive size or an unknown activation, naming the argument.
+    """
+    for name, size in (("obs_size", obs_size), ("action_size", action_size)):
+        if not isinstance(size, int) or size < 1:
+            raise ValueError(f"{name} must be a positive int, got {size!r}")
+    actor_hidden, critic_hidden = tuple(actor_hidden), tuple(critic_hidden)
+    for name, sizes in (("actor_hidden", actor_hidden), ("critic_hidden", critic_hidden)):
+        if not all(isinstance(s, int) and s >= 1 for s in sizes):
+            raise ValueError(f"{name} must hold positive ints, got {sizes!r}")
+    get_activation(activation)
+    return Networks(
+        obs_size=obs_size,
+        action_size=action_size,
+        actor=Actor(action_size=action_size, hidden_sizes=actor_hidden, activation=activation),
+        critic=Critic(hidden_sizes=critic_hidden, activation=activation),
+    )
+
+
+# --- running observation normalization ---
+
+NORMALIZER_EPS: float = 1e-8
+"""Added to the variance before the square root in `normalize`."""
+
+
+@flax.struct.dataclass
+class ObsNormalizer:
+    """Running per-dimension statistics of the observations seen so far."""
+
+    mean: jax.Array
+    """Running mean, float32 of shape (obs_size,)."""
+    var: jax.Array
+    """Running population variance, float32 of shape (obs_size,); 1 before any data."""
+    count: jax.Array
+    """Number of observations merged so far, a float32 scalar (exact up to 2**24, then rounded)."""
+
+
+def init_normalizer(obs_size: int) -> ObsNormalizer:
+    """Creates empty statistics (mean 0, variance 1, count 0): `normalize` is then the identity.
+
+    Args:
+        obs_size: Dimension of the observation vector.
+
+    Returns:
+        The initial normalizer.
+    """
+    return ObsNormalizer(
+        mean=jnp.zeros((obs_size,), jnp.float32),
+        var=jnp.ones((obs_size,), jnp.float32),
+        count=jnp.zeros((), jnp.float32),
+    )
+
+
+def update_normalizer(
+    norm: ObsNormalizer, batch_obs: jax.Array, mask: jax.Array | None = None
+) -> ObsNormalizer:
+    """Merges a batch into the statistics (Chan et al.'s parallel mean/variance update).
+
+    The batch's own mean and centred second moment are computed first and then merged, which stays
+    accurate in float32 when the mean is large compared with the spread.
+
+    Args:
+        norm: Current statistics.
+        batch_obs: Observations of shape (..., obs_size); all leading axes are batch axes.
+        mask: Optional boolean/0-1 array of shape batch_obs.shape[:-1]; rows where it is false are
+            left out (use it to keep NaN or otherwise invalid observations out of the statistics).
+
+    Returns:
+        The updated statistics; unchanged if the batch holds no valid row.
+    """
+    x = batch_obs.reshape(-1, batch_obs.shape[-1]).astype(jnp.float32)
+    valid = jnp.ones(x.shape[0], bool) if mask is None else mask.reshape(-1).astype(bool)
+    x = jnp.where(valid[:, None], x, 0.0)
+    w = valid.astype(jnp.float32)
+
+    b_count = jnp.sum(w)
+    safe_b_count = jnp.maximum(b_count, 1.0)
+    b_mean = jnp.sum(x * w[:, None], axis=0) / safe_b_count
+    b_m2 = jnp.sum(jnp.square(x - b_mean) * w[:, None], axis=0)
+
+    total = norm.count + b_count
+    safe_total = jnp.maximum(total, 1.0)
+    delta = b_mean - norm.mean
+    mean = norm.mean + delta * (b_count / safe_total)
+    m2 = norm.var * norm.count + b_m2 + jnp.square(delta) * (norm.count * b_count / safe_total)
+    var = m2 / safe_total
+
+    has_data = b_count > 0
+    return ObsNormalizer(
+        mean=jnp.where(has_data, mean, norm.mean),
+        var=jnp.where(has_data, var, norm.var),
+        count=total,
+    )
+
+
+def normalize(norm: ObsNormalizer, obs: jax.Array, clip: float = 10.0) -> jax.Array:
+    """Standardizes observations with the running statistics and clips them.
+
+    Args:
+        norm: Statistics from `update_normalizer`.
+        obs: Observations of shape (..., obs_size).
+        clip: Symmetric bound applied after standardization.
+
+    Returns:
+        clip((obs - mean) / sqrt(var + 1e-8), -clip, clip), same shape as obs.
+    """
+    z = (obs - norm.mean) / jnp.sqrt(norm.var + NORMALIZER_EPS)
+    return jnp.clip(z, -clip, clip)
