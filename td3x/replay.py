@@ -1,0 +1,645 @@
+"""Device-resident, jittable replay buffer for td3x: uniform and prioritized (PER) sampling.
+
+The buffer is a `BufferState` pytree plus pure functions, as in brax's `replay_buffers.py`:
+`init_buffer` -> `insert` -> `sample` (`sample_uniform` / `sample_prioritized`) ->
+`update_priorities`. Every function is jittable and vmappable (a population of buffers is a
+`BufferState` with a leading population axis). Sizes are checked in Python, before any work
+starts: `check_buffer_fits` refuses a buffer larger than a memory budget and a batch larger than
+the buffer, and `insert` / `sample` raise at trace time on shapes that cannot work. A transition
+is any pytree of arrays; the buffer stores it with a leading `capacity` axis and never looks
+inside it, so td3x's other modules are not imported here.
+
+Insertion is a fixed-shape masked ring-buffer write. Of the N rows offered, only those with
+`valid[n]` True and no NaN in any floating leaf are stored (environments flag NaN episodes; such
+rows must never reach the learner). Stored row n goes to slot (insert_pos + rank_n) % capacity,
+rank_n = cumsum(stored)_n - 1, so the stored rows keep their order and the oldest are overwritten
+first; the other rows are scattered to an out-of-range index and dropped.
+
+Prioritized experience replay (Schaul et al., 2016, proportional variant):
+    p_i = |delta_i| + eps                      (stored in `BufferState.priorities`)
+    P(i) = p_i^alpha / sum_{j < size} p_j^alpha (0 for unfilled slots)
+    w_i = (size * P(i))^-beta / max_{j in batch} (size * P(j))^-beta
+The stored value is p_i *before* the alpha exponent, so alpha can be a traced, vmapped value
+(a sweep or GA gene, even a schedule) without rewriting the priorities. The weights are
+normalised by their maximum over the sampled batch (as Schaul et al. do in practice), so the
+largest weight in every batch is exactly 1 and the weights only scale updates down. New rows get
+`max_priority`, the largest p ever written (1.0 before any update), so they are likely to be
+replayed before their TD error is known.
+
+Sampling is stratified: the total mass is cut into `batch_size` equal segments and one draw is
+taken per segment. It uses a two-level cumulative sum instead of one flat CDF: the capacity is cut
+into blocks of K ~ sqrt(capacity) slots (K a power of two); a block is picked by `jnp.searchsorted`
+of the stratified draw in the CDF of block masses, then a slot inside the block by a binary search
+of a fresh uniform draw in that block's own CDF. A flat float32 CDF over 1e6 slots quantises
+every slot's mass to ulp(sum) (~6% of a typical slot, and a slot lighter than ulp/2 is never
+drawn); in two levels the error is ~ulp relative to a block sum, about sqrt(capacity) times
+smaller. The expected count of slot i in a batch is still batch_size * P(i) (up to float32
+rounding); only the stratification is at block rather than slot granularity.
+
+Why our own implementation and not flashbax's prioritised buffer (flashbax 0.1.3, sum tree).
+Speed does not decide it on CPU: flashbax is as fast at capacity 1e4-1e5 and 2-10x faster at 1e6,
+because its sum tree is updated incrementally (O((N + B) log C) per cycle) while this sampler
+re-derives p^alpha and both CDF levels from all C priorities on every draw (O(C): ~8 ms at 1e6 on
+2 CPU cores). Measured with
+
+    PYTHONPATH=. python benchmarks/replay_sampling.py --capacities 10000 100000 1000000 \
+        --batch-sizes 256 4096 32768 --insert-size 1024 --repeats 20
+    (and --capacities 100000 1000000 --batch-sizes 4096 --insert-size 4096)
+
+on CPU, 2 shared cores (load ~4), jax 0.9.2, flashbax 0.1.3, Python 3.11.7; median ms per
+insert + sample + priority-update cycle, obs_dim 32, act_dim 6 (ratio > 1: td3x faster):
+
+    capacity  batch  insert  td3x-per  fbx-scan  fbx-bincount  fbx-scan/td3x  fbx-bincount/td3x
+       10000    256    1024      0.84      0.83          0.77            1.0                0.9
+       10000   4096    1024      0.96      1.46          1.19            1.5                1.2
+      100000    256    1024      1.41      0.74          1.07            0.5                0.8
+      100000   4096    1024      2.41      2.19          2.16            0.9                0.9
+      100000  32768    1024      7.50     10.47          5.74            1.4                0.8
+     1000000    256    1024      9.12      0.85          3.40            0.1                0.4
+     1000000   4096    1024      9.61      1.61          4.12            0.2                0.4
+     1000000  32768    1024     13.26      6.77          8.98            0.5                0.7
+      100000   4096    4096      2.03      3.31          2.25            1.6                1.1
+     1000000   4096    4096      9.62      2.46          4.88            0.3                0.5
+
+(fbx-scan is flashbax's CPU path, fbx-bincount its GPU/TPU path run on CPU; uniform sampling with
+the same insert costs 0.4-1.3 ms.) On a GPU the O(C) passes are memory-bound elementwise and
+scan work (4 MB each at 1e6) while flashbax's tree walk is 20 dependent gather levels; not
+measured yet: rerun the script there with `--impls td3x-per td3x-uniform` (flashbax is not on the
+GPU host) before tuning. What decides it is what td3x needs and flashbax 0.1.3 cannot give:
+
+- Masked insert: flashbax's `add` writes and advances by all N rows. NaN-flagged rows could at
+  best get priority 0, but would still evict valid rows, stay in the buffer and its checkpoints,
+  and be drawn by uniform sampling.
+- alpha as a vmappable hyperparameter: flashbax closes over `priority_exponent` (a Python float)
+  in `set_priorities` and stores p^alpha in the tree, so alpha can be neither traced (sweeps,
+  GA genes) nor changed without rewriting every priority. Here alpha is a sampling argument.
+- Correctness, checked here with 0.1.3: new items get the max priority rounded to an integer
+  (2.7 -> 2.0; `jnp.full_like` on the int index array, fixed upstream after 0.1.3), and the
+  float32 tree accumulates update deltas: root - sum(leaves) grew 0.05 -> 0.12 within 3000
+  updates of 256 at capacity 4096 (flashbax issue #52: long runs end up sampling all-zero
+  experiences; the upstream fix is a float64 tree, i.e. jax_enable_x64, which td3x does not
+  enable). Recomputing from the priorities each draw has no drift.
+- A flat state of plain arrays with no static fields for orbax, deterministic duplicate
+  handling in `update_priorities`, and no extra package to bring to the GPU host.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Transition = Any
+"""A pytree of arrays (one transition unbatched, or with a leading batch axis)."""
+
+INITIAL_MAX_PRIORITY: float = 1.0
+"""`max_priority` of an empty buffer: the priority given to rows inserted before any update."""
+
+_INDEX_BYTES = 4
+"""Bytes of one int32 index or float32 priority / weight."""
+
+
+@flax.struct.dataclass
+class BufferState:
+    """A replay buffer: the stored transitions, their priorities and the ring-buffer pointers.
+
+    Every field is a plain array (no static fields), so orbax checkpoints and restores it as is,
+    and a population of buffers is the same dataclass with a leading population axis.
+    """
+
+    data: Transition
+    """Stored transitions: the transition pytree with a leading `capacity` axis on every leaf.
+    Slots [0, size) hold data; the rest are zeros."""
+
+    priorities: jax.Array
+    """(capacity,) float32: p_i = |delta_i| + eps, before the alpha exponent; `max_priority` at
+    insertion for rows not yet updated; 0 for unfilled slots."""
+
+    insert_pos: jax.Array
+    """int32 scalar: the slot the next valid row is written to (the oldest row once full)."""
+
+    size: jax.Array
+    """int32 scalar: number of filled slots, min(rows ever stored, capacity)."""
+
+    max_priority: jax.Array
+    """float32 scalar: the largest p_i ever written (starts at 1.0); given to new rows. It never
+    decreases, even after the row that set it is overwritten or updated."""
+
+
+class ReplaySample(NamedTuple):
+    """A sampled batch. A NamedTuple, so it unpacks as `items, indices, weights`."""
+
+    items: Transition
+    """The sampled transitions, leading axis `batch_size`."""
+
+    indices: jax.Array
+    """(batch_size,) int32 slots they came from (pass them to `update_priorities`)."""
+
+    weights: jax.Array
+    """(batch_size,) float32 importance weights w_i (all ones for uniform sampling)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Sizes, checked in Python before jit
+
+
+def _format_bytes(num_bytes: int) -> str:
+    """Human-readable binary size, e.g. 3435973837 -> "3.2 GiB"."""
+    units = ("B", "KiB", "MiB", "GiB", "TiB")
+    value, exponent = float(num_bytes), 0
+    while value >= 1024.0 and exponent < len(units) - 1:
+        value, exponent = value / 1024.0, exponent + 1
+    return f"{num_bytes} B" if exponent == 0 else f"{value:.1f} {units[exponent]}"
+
+
+def _check_positive_int(name: str, value: Any) -> None:
+    """Raise a ValueError naming `name` unless `value` is a Python or numpy int >= 1."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"{name} must be an int, got {value!r} of type {type(value).__name__}")
+    if value < 1:
+        raise ValueError(f"{name} must be >= 1, got {value}")
+
+
+def _check_batch_size(batch_size: Any, capacity: int) -> None:
+    """Raise a ValueError naming `batch_size` unless 1 <= batch_size <= capacity."""
+    _check_positive_int("batch_size", batch_size)
+    if batch_size > capacity:
+        raise ValueError(f"batch_size ({batch_size}) must not exceed the capacity ({capacity})")
+
+
+def _leaf_shape_dtype(leaf: Any) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype of an array-like leaf (arrays, ShapeDtypeStructs, Python scalars)."""
+    if not (hasattr(leaf, "shape") and hasattr(leaf, "dtype")):
+        leaf = jnp.asarray(leaf)
+    return tuple(int(d) for d in leaf.shape), np.dtype(leaf.dtype)
+
+
+def _example_leaves(example_item: Transition) -> list[Any]:
+    """The leaves of `example_item`; a ValueError if it has none."""
+    leaves = jax.tree.leaves(example_item)
+    if not leaves:
+        raise ValueError("example_item must contain at least one array leaf")
+    return leaves
+
+
+def _row_nbytes(example_item: Transition) -> int:
+    """Bytes of one stored transition."""
+    total = 0
+    for leaf in _example_leaves(example_item):
+        shape, dtype = _leaf_shape_dtype(leaf)
+        total += math.prod(shape) * dtype.itemsize
+    return total
+
+
+def _block_size(capacity: int) -> int:
+    """Slots per block of the two-level CDF: the power of two nearest above sqrt(capacity)."""
+    return 1 << math.ceil(math.log2(math.sqrt(capacity)))
+
+
+def buffer_nbytes(capacity: int, example_item: Transition) -> int:
+    """Bytes of the `BufferState` for `capacity` rows of `example_item`, from shapes and dtypes.
+
+    Args:
+        capacity: Number of slots.
+        example_item: One unbatched transition (arrays or `jax.ShapeDtypeStruct`s).
+
+    Returns:
+        capacity * (bytes of one transition + 4 for its float32 priority) + 12 for the scalars.
+
+    Raises:
+        ValueError: If `capacity` is not an int >= 1 or `example_item` has no leaves.
+    """
+    _check_positive_int("capacity", capacity)
+    return int(capacity) * (_row_nbytes(example_item) + _INDEX_BYTES) + 3 * _INDEX_BYTES
+
+
+def check_buffer_fits(
+    capacity: int, batch_size: int, example_item: Transition, memory_budget_bytes: int
+) -> int:
+    """Refuse, before any work starts, a buffer that cannot work or does not fit a memory budget.
+
+    The bytes counted are the buffer itself (`buffer_nbytes`), one sampled batch (transitions,
+    int32 indices, float32 weights) and the prioritized sampler's scratch (two float32 arrays over
+    the block-padded capacity: the masses p^alpha and their in-block CDF). Not counted: XLA's
+    copy of the buffer when a jitted insert does not donate its input state (run inserts inside a
+    `lax.scan` or jit them with `donate_argnums`).
+
+    Args:
+        capacity: Number of slots.
+        batch_size: Transitions per sampled batch.
+        example_item: One unbatched transition (arrays or `jax.ShapeDtypeStruct`s).
+        memory_budget_bytes: Bytes the buffer may use on its device.
+
+    Returns:
+        The number of bytes counted, when it fits.
+
+    Raises:
+        ValueError: Naming the field, if capacity, batch_size or memory_budget_bytes is not an
+            int >= 1, or batch_size > capacity; saying how many bytes are needed (e.g.
+            "3.2 GiB") and what the budget is, if the buffer does not fit.
+    """
+    _check_positive_int("capacity", capacity)
+    _check_batch_size(batch_size, capacity)
+    _check_positive_int("memory_budget_bytes", memory_budget_bytes)
+    state_bytes = buffer_nbytes(capacity, example_item)
+    batch_bytes = int(batch_size) * (_row_nbytes(example_item) + 2 * _INDEX_BYTES)
+    block = _block_size(capacity)
+    scratch_bytes = 2 * _INDEX_BYTES * block * math.ceil(capacity / block)
+    needed = state_bytes + batch_bytes + scratch_bytes
+    if needed > memory_budget_bytes:
+        raise ValueError(
+            f"replay buffer with capacity={capacity}, batch_size={batch_size} needs "
+            f"{_format_bytes(needed)} ({needed} bytes: buffer {_format_bytes(state_bytes)}, "
+            f"sampled batch {_format_bytes(batch_bytes)}, sampler scratch "
+            f"{_format_bytes(scratch_bytes)}), more than memory_budget_bytes="
+            f"{_format_bytes(memory_budget_bytes)} ({memory_budget_bytes} bytes)"
+        )
+    return needed
+
+
+# ---------------------------------------------------------------------------------------------
+# Init and insert
+
+
+def init_buffer(capacity: int, example_item: Transition) -> BufferState:
+    """An empty buffer for `capacity` transitions shaped like `example_item`.
+
+    Args:
+        capacity: Number of slots (static).
+        example_item: One unbatched transition; only its structure, shapes and dtypes are used.
+
+    Returns:
+        A `BufferState` with zero data and priorities, insert_pos = size = 0 and
+        max_priority = `INITIAL_MAX_PRIORITY`.
+
+    Raises:
+        ValueError: If `capacity` is not an int >= 1 or `example_item` has no leaves.
+    """
+    _check_positive_int("capacity", capacity)
+    _example_leaves(example_item)
+
+    def zeros(leaf: Any) -> jax.Array:
+        shape, dtype = _leaf_shape_dtype(leaf)
+        return jnp.zeros((capacity, *shape), dtype)
+
+    return BufferState(
+        data=jax.tree.map(zeros, example_item),
+        priorities=jnp.zeros((capacity,), jnp.float32),
+        insert_pos=jnp.zeros((), jnp.int32),
+        size=jnp.zeros((), jnp.int32),
+        max_priority=jnp.asarray(INITIAL_MAX_PRIORITY, jnp.float32),
+    )
+
+
+def _capacity(state: BufferState) -> int:
+    """Static capacity of a (possibly vmapped-over) buffer."""
+    return state.priorities.shape[0]
+
+
+def _check_items(state: BufferState, items: Transition) -> int:
+    """Check `items` against the buffer's layout at trace time; return the row count N."""
+    data_leaves, data_def = jax.tree.flatten(state.data)
+    if jax.tree.structure(items) != data_def:
+        raise ValueError(
+            f"items structure {jax.tree.structure(items)} does not match the buffer's {data_def}"
+        )
+    item_leaves = jax.tree_util.tree_flatten_with_path(items)[0]
+    num_rows = None
+    for (path, item), stored in zip(item_leaves, data_leaves, strict=True):
+        name = jax.tree_util.keystr(path) or "items"
+        if item.ndim < 1 or item.shape[1:] != stored.shape[1:]:
+            raise ValueError(
+                f"items{name} has shape {item.shape}, expected (N, *{stored.shape[1:]})"
+            )
+        if item.dtype != stored.dtype:
+            raise ValueError(
+                f"items{name} has dtype {item.dtype}, the buffer stores {stored.dtype}"
+            )
+        if num_rows is not None and item.shape[0] != num_rows:
+            raise ValueError(f"items{name} has {item.shape[0]} rows, other leaves {num_rows}")
+        num_rows = item.shape[0]
+    if num_rows == 0:
+        raise ValueError("items must have at least one row")
+    return num_rows
+
+
+def _rows_without_nan(items: Transition, num_rows: int) -> jax.Array:
+    """(N,) bool: True where no floating leaf of the row holds a NaN (inf is allowed)."""
+    clean = jnp.ones((num_rows,), bool)
+    for leaf in jax.tree.leaves(items):
+        if jnp.issubdtype(leaf.dtype, jnp.inexact):
+            clean &= ~jnp.any(jnp.isnan(leaf.reshape(num_rows, -1)), axis=1)
+    return clean
+
+
+def insert(state: BufferState, items: Transition, valid: jax.Array) -> BufferState:
+    """Store the valid rows of a batch of transitions, ring-buffer style.
+
+    Row n is stored iff `valid[n]` and none of its floating leaves holds a NaN. Stored rows go to
+    slots (insert_pos + rank) % capacity in their batch order, rank = cumsum(stored) - 1,
+    overwriting the oldest rows once the buffer is full; each gets priority `max_priority`.
+    Rows not stored are scattered out of range and dropped, so the shapes are fixed: N is static,
+    the number stored is traced.
+
+    Args:
+        state: The buffer.
+        items: Transitions with a leading axis N (static, N <= capacity), same structure, trailing
+            shapes and dtypes as the buffer's `data`.
+        valid: (N,) bool; False rows (e.g. NaN-flagged episodes) are not stored.
+
+    Returns:
+        The buffer with insert_pos and size advanced by the number of rows stored.
+
+    Raises:
+        ValueError: At trace time, if `items` does not match the buffer's layout, `valid` is not
+            (N,), or N > capacity.
+    """
+    capacity = _capacity(state)
+    num_rows = _check_items(state, items)
+    if num_rows > capacity:
+        raise ValueError(
+            f"cannot insert {num_rows} rows into a buffer of capacity {capacity}: "
+            "insert at most capacity rows per call"
+        )
+    valid = jnp.asarray(valid)
+    if valid.shape != (num_rows,):
+        raise ValueError(f"valid has shape {valid.shape}, expected ({num_rows},)")
+    stored = valid.astype(bool) & _rows_without_nan(items, num_rows)
+    rank = jnp.cumsum(stored.astype(jnp.int32)) - 1
+    slots = jnp.where(stored, (state.insert_pos + rank) % capacity, capacity)
+    data = jax.tree.map(lambda buf, item: buf.at[slots].set(item, mode="drop"), state.data, items)
+    num_stored = jnp.sum(stored, dtype=jnp.int32)
+    return state.replace(
+        data=data,
+        priorities=state.priorities.at[slots].set(state.max_priority, mode="drop"),
+        insert_pos=(state.insert_pos + num_stored) % capacity,
+        size=jnp.minimum(state.size + num_stored, capacity),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Sampling
+
+
+def _gather(data: Transition, indices: jax.Array) -> Transition:
+    return jax.tree.map(lambda leaf: leaf[indices], data)
+
+
+def sample_uniform(state: BufferState, key: jax.Array, batch_size: int) -> ReplaySample:
+    """Draw `batch_size` transitions uniformly, with replacement, from the filled slots.
+
+    Args:
+        state: The buffer; size must be >= 1 (an empty buffer returns slot 0's zeros).
+        key: PRNG key.
+        batch_size: Transitions to draw (static, 1 <= batch_size <= capacity).
+
+    Returns:
+        `ReplaySample` with indices uniform in [0, size) and weights all 1.
+
+    Raises:
+        ValueError: At trace time, if batch_size is not an int in [1, capacity].
+    """
+    _check_batch_size(batch_size, _capacity(state))
+    indices = jax.random.randint(key, (batch_size,), 0, state.size, dtype=jnp.int32)
+    return ReplaySample(
+        items=_gather(state.data, indices),
+        indices=indices,
+        weights=jnp.ones((batch_size,), jnp.float32),
+    )
+
+
+def _sampling_masses(state: BufferState, alpha: jax.Array | float) -> jax.Array:
+    """(capacity,) p_i^alpha on filled slots with p_i > 0, else 0 (also when alpha = 0).
+
+    Computed as exp(alpha * log p_i): with a traced alpha, XLA's `pow` is ~6x slower on CPU.
+    """
+    alpha = jnp.asarray(alpha, jnp.float32)
+    priorities = state.priorities
+    sampleable = (jnp.arange(_capacity(state)) < state.size) & (priorities > 0.0)
+    safe_log = jnp.log(jnp.where(sampleable, priorities, 1.0))
+    return jnp.where(sampleable, jnp.exp(alpha * safe_log), 0.0)
+
+
+def _normalized_weights(probs: jax.Array, beta: jax.Array | float) -> jax.Array:
+    """w_i = (N P_i)^-beta / max_j (N P_j)^-beta = (min_j P_j / P_i)^beta over the batch."""
+    return (jnp.min(probs) / probs) ** jnp.asarray(beta, jnp.float32)
+
+
+def importance_weights(
+    state: BufferState, indices: jax.Array, alpha: jax.Array | float, beta: jax.Array | float
+) -> jax.Array:
+    """PER importance weights of given slots, normalised by their maximum over `indices`.
+
+    This is what `sample_prioritized` returns for the slots it draws, exposed so the weights can
+    be checked for chosen indices: P(i) = p_i^alpha / sum_{j < size} p_j^alpha and
+    w_i = (size * P(i))^-beta / max_{k in indices} (size * P(k))^-beta.
+
+    Args:
+        state: The buffer.
+        indices: (B,) int filled slots (indices of unfilled slots give NaN).
+        alpha: Priority exponent alpha >= 0 (may be traced).
+        beta: Importance-sampling exponent beta in [0, 1] (may be traced).
+
+    Returns:
+        (B,) float32 weights in (0, 1], the largest exactly 1.
+    """
+    masses = _sampling_masses(state, alpha)
+    return _normalized_weights(masses[indices] / _mass_cdfs(masses).blocks[-1], beta)
+
+
+def _search_rows(cdf_rows: jax.Array, rows: jax.Array, targets: jax.Array) -> jax.Array:
+    """For each j, the smallest column k with cdf_rows[rows[j], k] > targets[j] (binary search).
+
+    Args:
+        cdf_rows: (R, K) rows of non-decreasing values.
+        rows: (B,) int row of each search.
+        targets: (B,) values to search for.
+
+    Returns:
+        (B,) int32 columns in [0, K - 1] (K - 1 when no column exceeds the target).
+    """
+    num_cols = cdf_rows.shape[1]
+
+    def halve(_: int, bounds: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        low, high = bounds
+        mid = (low + high) // 2
+        go_right = cdf_rows[rows, mid] <= targets
+        return jnp.where(go_right, mid + 1, low), jnp.where(go_right, high, mid)
+
+    low = jnp.zeros(rows.shape, jnp.int32)
+    high = jnp.full(rows.shape, num_cols - 1, jnp.int32)
+    low, _ = jax.lax.fori_loop(0, math.ceil(math.log2(num_cols)), halve, (low, high))
+    return low
+
+
+class _MassCDFs(NamedTuple):
+    """Two-level cumulative sums of the sampling masses (see the module docstring)."""
+
+    in_block: jax.Array
+    """(num_blocks, block) CDF of the masses inside each block."""
+
+    blocks: jax.Array
+    """(num_blocks,) CDF of the block masses; its last entry is the total mass."""
+
+
+def _mass_cdfs(masses: jax.Array) -> _MassCDFs:
+    """Cut the (capacity,) masses into blocks of `_block_size` slots and cumulate both levels."""
+    capacity = masses.shape[0]
+    block = _block_size(capacity)
+    num_blocks = math.ceil(capacity / block)
+    padded = jnp.pad(masses, (0, num_blocks * block - capacity)).reshape(num_blocks, block)
+    in_block = jnp.cumsum(padded, axis=1)
+    return _MassCDFs(in_block=in_block, blocks=jnp.cumsum(in_block[:, -1]))
+
+
+def _stratified_indices(
+    cdfs: _MassCDFs, size: jax.Array, key: jax.Array, batch_size: int
+) -> jax.Array:
+    """Draw slots with probability mass_i / total mass, one draw per equal-mass stratum.
+
+    Two levels (see the module docstring): a block by the stratified draw in the CDF of block
+    masses, then a slot by a fresh uniform draw in the block's own CDF. Zero-mass slots are never
+    returned; the result is also clipped to the filled prefix [0, size) (slot 0 when empty).
+    """
+    block = cdfs.in_block.shape[1]
+    k_stratum, k_in_block = jax.random.split(key)
+    strata = jnp.arange(batch_size, dtype=jnp.float32)
+    fractions = (strata + jax.random.uniform(k_stratum, (batch_size,))) / batch_size
+    last_slot = jnp.maximum(size, 1) - 1
+    block_idx = jnp.searchsorted(cdfs.blocks, fractions * cdfs.blocks[-1], side="right")
+    block_idx = jnp.minimum(block_idx, last_slot // block).astype(jnp.int32)
+    targets = jax.random.uniform(k_in_block, (batch_size,)) * cdfs.in_block[block_idx, -1]
+    slots = block_idx * block + _search_rows(cdfs.in_block, block_idx, targets)
+    return jnp.minimum(slots, last_slot)
+
+
+def sample_prioritized(
+    state: BufferState,
+    key: jax.Array,
+    batch_size: int,
+    alpha: jax.Array | float,
+    beta: jax.Array | float,
+) -> ReplaySample:
+    """Draw `batch_size` transitions with P(i) = p_i^alpha / sum_{j < size} p_j^alpha (PER).
+
+    Stratified: one draw per equal-mass segment of the total (see the module docstring for the
+    two-level CDF). Unfilled slots have probability 0.
+
+    Args:
+        state: The buffer; size must be >= 1 (an empty buffer returns slot 0 and NaN weights).
+        key: PRNG key.
+        batch_size: Transitions to draw (static, 1 <= batch_size <= capacity).
+        alpha: Priority exponent alpha >= 0; 0 is uniform (may be traced / vmapped).
+        beta: Importance-sampling exponent beta in [0, 1] (may be traced / vmapped), usually
+            annealed to 1 by `beta_schedule`.
+
+    Returns:
+        `ReplaySample` with importance weights w_i = (size P(i))^-beta normalised by their
+        maximum over the batch (equal to `importance_weights(state, indices, alpha, beta)`).
+
+    Raises:
+        ValueError: At trace time, if batch_size is not an int in [1, capacity].
+    """
+    _check_batch_size(batch_size, _capacity(state))
+    masses = _sampling_masses(state, alpha)
+    cdfs = _mass_cdfs(masses)
+    indices = _stratified_indices(cdfs, state.size, key, batch_size)
+    weights = _normalized_weights(masses[indices] / cdfs.blocks[-1], beta)
+    return ReplaySample(items=_gather(state.data, indices), indices=indices, weights=weights)
+
+
+def sample(
+    state: BufferState,
+    key: jax.Array,
+    batch_size: int,
+    prioritized: bool,
+    alpha: jax.Array | float,
+    beta: jax.Array | float,
+) -> ReplaySample:
+    """The trainer's entry point: `sample_prioritized` if `prioritized`, else `sample_uniform`.
+
+    Args:
+        state: The buffer (size >= 1).
+        key: PRNG key.
+        batch_size: Transitions to draw (static, 1 <= batch_size <= capacity).
+        prioritized: Static switch between PER and uniform sampling.
+        alpha: PER priority exponent (unused when uniform; may be traced).
+        beta: PER importance-sampling exponent (unused when uniform; may be traced).
+
+    Returns:
+        The `ReplaySample`.
+    """
+    if prioritized:
+        return sample_prioritized(state, key, batch_size, alpha, beta)
+    return sample_uniform(state, key, batch_size)
+
+
+# ---------------------------------------------------------------------------------------------
+# Priorities
+
+
+def update_priorities(
+    state: BufferState,
+    indices: jax.Array,
+    td_errors: jax.Array,
+    eps: jax.Array | float,
+) -> BufferState:
+    """Set p_i = |delta_i| + eps for the sampled slots and raise max_priority to their maximum.
+
+    Duplicate indices in one batch: the last (finite) occurrence wins. Duplicates are resolved
+    explicitly (a scatter-max of batch positions into a (capacity,) int32 scratch picks the last
+    occurrence of each slot), so the priority write has unique indices and is deterministic on
+    every backend; XLA leaves the order of duplicate scatter writes unspecified. (A stable sort of
+    the indices does the same in O(B log B) but is ~20x slower on CPU at B = 32768.) A non-finite
+    delta (a diverging critic) leaves that slot's priority unchanged, so one NaN cannot poison the
+    sampling distribution of the whole buffer.
+
+    Args:
+        state: The buffer.
+        indices: (B,) int slots, as returned by `sample`.
+        td_errors: (B,) TD errors delta_i.
+        eps: eps > 0, so that every filled slot keeps a nonzero probability (may be traced).
+
+    Returns:
+        The buffer with the new priorities and max_priority.
+    """
+    capacity = _capacity(state)
+    new_p = jnp.abs(td_errors).astype(jnp.float32) + jnp.asarray(eps, jnp.float32)
+    finite = jnp.isfinite(new_p)
+    position = jnp.arange(indices.shape[0], dtype=jnp.int32)
+    last_position = (
+        jnp.full((capacity,), -1, jnp.int32)
+        .at[indices]
+        .max(jnp.where(finite, position, -1), mode="drop")
+    )
+    write = finite & (last_position[indices] == position)
+    slots = jnp.where(write, indices, capacity)
+    return state.replace(
+        priorities=state.priorities.at[slots].set(new_p, mode="drop"),
+        max_priority=jnp.maximum(state.max_priority, jnp.max(jnp.where(write, new_p, 0.0))),
+    )
+
+
+def beta_schedule(
+    beta0: jax.Array | float, step: jax.Array | int, anneal_steps: jax.Array | int
+) -> jax.Array:
+    """PER's importance-sampling exponent, annealed linearly from beta0 to 1.
+
+    beta(t) = beta0 + (1 - beta0) * min(t / T, 1), T = anneal_steps (values below 1 are treated
+    as 1, as in `td3x.noise`).
+
+    Args:
+        beta0: beta at step 0 (Schaul et al. use 0.4 to 0.5).
+        step: Current step t >= 0 (may be traced).
+        anneal_steps: T, steps until beta reaches 1 (may be traced).
+
+    Returns:
+        float32 beta(t).
+    """
+    beta0 = jnp.asarray(beta0, jnp.float32)
+    t = jnp.asarray(step, jnp.float32) / jnp.maximum(jnp.asarray(anneal_steps, jnp.float32), 1.0)
+    return beta0 + (1.0 - beta0) * jnp.clip(t, 0.0, 1.0)
