@@ -255,6 +255,23 @@ def test_unknown_scene_lists_known_ones():
         td3x.make_env("no_such_scene")
 
 
+def test_user_scene_file_by_path(tmp_path):
+    from td3x import scenes
+
+    text = (scenes.MJCF_DIR / "scenes" / "open.xml").read_text()
+    fr5 = (scenes.MJCF_DIR / "fr5.xml").resolve()
+    user = tmp_path / "my_cell.xml"
+    user.write_text(
+        text.replace('file="../fr5.xml"', f'file="{fr5}"').replace(
+            "<worldbody>",
+            '<worldbody><geom name="obstacle_ball" type="sphere" pos="-0.5 0.5 0.3" size="0.05"/>',
+        )
+    )
+    env = td3x.make_env(user, pool_size=16)
+    assert env.scene.name == "my_cell"
+    assert env.scene.obstacles.sphere_pos.shape == (1, 3)
+
+
 def test_malformed_mjcf_is_a_clear_error(tmp_path):
     bad = tmp_path / "bad.xml"
     bad.write_text("<mujoco><worldbody><body><geom type='capsule'</worldbody></mujoco>")
