@@ -37,8 +37,9 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from td3x.wrappers import Env, State
+
 with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when optional warp is absent
-    from brax.envs.base import Env, State, Wrapper
     from mujoco import mjx
 
 from td3x import filters, geometry, limits, reward, scenes
@@ -572,7 +573,9 @@ class ArmReachEnv(Env):
         """``pool_size`` collision-free configurations from a joint box: (q, tool_pos, tool_quat)."""
         found: list[list[np.ndarray]] = []
         count = 0
-        for _ in range(_POOL_MAX_BATCHES):
+        # Enough batches for an acceptance rate down to 1/8 (the bundled scenes have >= 1/2).
+        batches = max(_POOL_MAX_BATCHES, math.ceil(8 * self.config.pool_size / _POOL_BATCH))
+        for _ in range(batches):
             key, k_batch = jax.random.split(key)
             q = np.asarray(
                 jax.random.uniform(k_batch, (_POOL_BATCH, len(low)), minval=low, maxval=high)
@@ -588,7 +591,7 @@ class ArmReachEnv(Env):
                 ]
         raise ValueError(
             f"scene '{self.scene.name}': only {count} collision-free {what} configurations in "
-            f"{_POOL_MAX_BATCHES * _POOL_BATCH} samples of its {what} joint box (need pool_size="
+            f"{batches * _POOL_BATCH} samples of its {what} joint box (need pool_size="
             f"{self.config.pool_size}); check td3x_{what}_qlow/qhigh"
         )
 
@@ -628,43 +631,6 @@ class ArmReachEnv(Env):
 def _all_finite(tree) -> jax.Array:
     leaves = jax.tree.leaves(tree)
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
-
-
-class AutoResetWrapper(Wrapper):
-    """Starts a fresh problem, drawn with a new key, wherever an episode ended.
-
-    Unlike brax's wrapper of the same name (which replays each env's first start forever) it draws
-    a new problem from the pool, and it keeps the last observation of the ended episode in
-    ``info["final_obs"]`` so a learner can bootstrap a truncated episode from its true last state.
-    Expects batched states (wrap a `brax.envs.training.VmapWrapper`).
-    """
-
-    def reset(self, rng: jax.Array) -> State:
-        """Resets every env from a batch of keys (N, 2), keeping a next-reset key per env."""
-        keys = jax.vmap(jax.random.split)(rng)
-        state = self.env.reset(keys[:, 0])
-        info = dict(state.info)
-        info.update(final_obs=state.obs, reset_rng=keys[:, 1])
-        return state.replace(info=info)
-
-    def step(self, state: State, action: jax.Array) -> State:
-        """Steps every env, then resets those that are done."""
-        state = self.env.step(state, action)
-        keys = jax.vmap(jax.random.split)(state.info["reset_rng"])
-        fresh = self.env.reset(keys[:, 0])
-        done = state.done.astype(bool)
-
-        def where_done(new, old):
-            mask = done.reshape(done.shape + (1,) * (new.ndim - done.ndim))
-            return jnp.where(mask, new, old)
-
-        info = dict(state.info)
-        info.update(final_obs=state.obs, reset_rng=keys[:, 1])
-        return state.replace(
-            pipeline_state=jax.tree.map(where_done, fresh.pipeline_state, state.pipeline_state),
-            obs=where_done(fresh.obs, state.obs),
-            info=info,
-        )
 
 
 def make_env(

@@ -6,10 +6,8 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State
-from brax.envs.wrappers import training as brax_training
 
-from td3x.env import AutoResetWrapper
+from td3x.wrappers import AutoResetWrapper, Env, State, brax_training
 
 Policy = Callable[[jax.Array, jax.Array], jax.Array]
 """``policy(obs (N, obs_size), key) -> actions (N, action_size)`` in [-1, 1]."""
@@ -82,3 +80,53 @@ def episode_summary(metrics: dict[str, jax.Array]) -> dict[str, float]:
     for term in ("R_a", "R_s", "R_t", "R_l", "R_o", "R_suc"):
         summary[term] = float(metrics[term].mean())
     return summary
+
+
+def first_episode_stats(env: Env, policy: Policy, num_envs: int, seed: int = 0) -> dict[str, float]:
+    """Runs each of ``num_envs`` fresh episodes to its end and scores the first episode of each.
+
+    Args:
+      env: a single (unbatched) env with ``max_steps`` and td3x's metrics.
+      policy: maps a batch of observations and a key to actions.
+      num_envs: episodes, run at once.
+      seed: key of the problem draw and of the policy's keys.
+
+    Returns:
+      ``success_rate``, ``collision_rate``, ``episode_length`` (steps), ``execution_time_s`` (mean
+      over successful episodes, steps x dt; NaN when none succeeded), ``final_d_t`` (m) and
+      ``final_angle`` (rad), means over the episodes.
+    """
+    venv = brax_training.VmapWrapper(env)
+
+    def run(key: jax.Array) -> dict[str, jax.Array]:
+        k_reset, k_run = jax.random.split(key)
+        state = venv.reset(jax.random.split(k_reset, num_envs))
+
+        def body(carry, k):
+            state, alive, length, final = carry
+            state = venv.step(state, policy(state.obs, k))
+            ends = alive & (state.done > 0)
+            final = jax.tree.map(
+                lambda old, new: jnp.where(ends, new, old),
+                final,
+                {name: state.metrics[name] for name in final},
+            )
+            return (state, alive & ~ends, length + alive, final), None
+
+        final = {name: jnp.zeros(num_envs) for name in ("success", "collision", "d_t", "angle")}
+        carry = (state, jnp.ones(num_envs, bool), jnp.zeros(num_envs), final)
+        (_, _, length, final), _ = jax.lax.scan(body, carry, jax.random.split(k_run, env.max_steps))
+        return {"length": length, **final}
+
+    out = jax.device_get(jax.jit(run)(jax.random.PRNGKey(seed)))
+    success = out["success"] > 0
+    return {
+        "success_rate": float(success.mean()),
+        "collision_rate": float((out["collision"] > 0).mean()),
+        "episode_length": float(out["length"].mean()),
+        "execution_time_s": float((out["length"][success] * env.dt).mean())
+        if success.any()
+        else float("nan"),
+        "final_d_t": float(out["d_t"].mean()),
+        "final_angle": float(out["angle"].mean()),
+    }

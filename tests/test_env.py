@@ -10,7 +10,7 @@ from brax.envs.wrappers import training as brax_training
 
 import td3x
 from td3x import env as env_lib
-from td3x import reward
+from td3x import reward, wrappers
 
 N_ENVS = 8
 SMALL_POOL = 64
@@ -32,7 +32,7 @@ def add_batch(state):
 
 
 def autoreset(env):
-    return env_lib.AutoResetWrapper(brax_training.VmapWrapper(env))
+    return wrappers.AutoResetWrapper(brax_training.VmapWrapper(env))
 
 
 def rollout(venv, state, actions):

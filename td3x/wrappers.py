@@ -1,0 +1,56 @@
+"""Generic brax-Env wrappers td3x's trainer and rollouts rely on (no MJX, no scene).
+
+Importing brax through this module also keeps MJX's notice about its optional warp backend off the
+console.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+
+import jax
+import jax.numpy as jnp
+
+with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when optional warp is absent
+    from brax.envs.base import Env, State, Wrapper
+    from brax.envs.wrappers import training as brax_training
+
+__all__ = ["AutoResetWrapper", "Env", "State", "Wrapper", "brax_training"]
+
+
+class AutoResetWrapper(Wrapper):
+    """Starts a fresh problem, drawn with a new key, wherever an episode ended.
+
+    Unlike brax's wrapper of the same name (which replays each env's first start forever) it draws
+    a new problem from the pool, and it keeps the last observation of the ended episode in
+    ``info["final_obs"]`` so a learner can bootstrap a truncated episode from its true last state.
+    Expects batched states (wrap a `brax.envs.training.VmapWrapper`).
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        """Resets every env from a batch of keys (N, 2), keeping a next-reset key per env."""
+        keys = jax.vmap(jax.random.split)(rng)
+        state = self.env.reset(keys[:, 0])
+        info = dict(state.info)
+        info.update(final_obs=state.obs, reset_rng=keys[:, 1])
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Steps every env, then resets those that are done."""
+        state = self.env.step(state, action)
+        keys = jax.vmap(jax.random.split)(state.info["reset_rng"])
+        fresh = self.env.reset(keys[:, 0])
+        done = state.done.astype(bool)
+
+        def where_done(new, old):
+            mask = done.reshape(done.shape + (1,) * (new.ndim - done.ndim))
+            return jnp.where(mask, new, old)
+
+        info = dict(state.info)
+        info.update(final_obs=state.obs, reset_rng=keys[:, 1])
+        return state.replace(
+            pipeline_state=jax.tree.map(where_done, fresh.pipeline_state, state.pipeline_state),
+            obs=where_done(fresh.obs, state.obs),
+            info=info,
+        )
