@@ -1,0 +1,961 @@
+"""The TD3 training loop: `make_train(config, env) -> Trainer` of pure, jittable functions.
+
+Built like purejaxrl's `make_train` and brax SAC's `train.py`: a static `TrainConfig` (shapes and
+scan lengths) and a vmappable `Hparams` pytree (learning rates, noise, PER exponents) go in, and
+out come pure functions of arrays:
+
+- `init(key, hparams) -> TrainState`: networks, optimizer, buffer, env reset, then a prefill scan
+  of uniform random actions (transitions stored, no learning).
+- `epoch(state, hparams) -> (state, metrics)`: a `lax.scan` over `steps_per_epoch` vectorized env
+  steps; each acts with exploration noise, steps the env, stores the transition (unless the env
+  flagged NaN), updates the observation statistics and runs `updates_per_step` TD3 updates.
+- `evaluate(state, key) -> metrics`: the deterministic policy on `eval_envs` fresh episodes.
+- `train(key, hparams) -> (state, RunMetrics)`: the whole run, `init` then `num_evals` rounds of
+  [`eval_every` epochs, `evaluate`], one pure function to `jax.jit` or `jax.vmap` (seeds, a
+  population of hparams).
+
+The agent layer stays env-agnostic: any brax `Env` is batched with
+`td3x.wrappers.AutoResetWrapper(VmapWrapper(env))`, which supplies `info["final_obs"]` (the last
+observation before an automatic reset). Termination is `info.get("termination", done)`; the
+metrics "success", "collision" and "nan" are read when the env provides them and are zero
+otherwise. A truncated episode bootstraps (discount 1); a termination does not (discount 0); a
+step flagged NaN is never stored.
+
+Compile once: every value that may change between calls is an array in `TrainState` or `Hparams`;
+shapes come only from `TrainConfig`. Jit an epoch with its input donated, so the buffer is updated
+in place rather than copied: `epoch = jax.jit(trainer.epoch, donate_argnums=0)` (the state passed
+in must not be used afterwards). `jax.jit(trainer.train)` needs no donation (it owns its state).
+
+PRNG: the key given to `init` is split once into named keys (networks, env reset, per-env noise,
+prefill, the carried key); every step splits the carried key again, and no key is used twice.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from td3x import noise, replay, td3
+from td3x.networks import (
+    Networks,
+    ObsNormalizer,
+    get_activation,
+    init_normalizer,
+    make_networks,
+    normalize,
+    update_normalizer,
+)
+from td3x.td3 import TD3Hparams, TD3State, Transition
+from td3x.wrappers import AutoResetWrapper, Env, State, brax_training
+
+GIB: int = 2**30
+"""Bytes per unit of `TrainConfig.memory_budget_gb` (GiB)."""
+
+
+# --- configuration ---
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Static training settings: shapes, scan lengths and switches (changing one recompiles)."""
+
+    num_envs: int = 64
+    """Parallel environments stepped together (one vectorized env step = num_envs transitions)."""
+    total_env_steps: int = 1_000_000
+    """Environment transitions to collect in the whole run, prefill included (the run may go a
+    little past it: see `Trainer.num_epochs`)."""
+    steps_per_epoch: int = 50
+    """Vectorized env steps per jitted epoch (num_envs * steps_per_epoch transitions)."""
+    prefill_env_steps: int = 10_000
+    """Transitions collected with uniform random actions before learning starts, >= batch_size
+    (rounded up to a whole number of vectorized steps)."""
+    updates_per_step: int = 4
+    """Update-to-data ratio: TD3 gradient steps per vectorized env step, an int >= 1."""
+    batch_size: int = 512
+    """Transitions per sampled minibatch, <= buffer_capacity."""
+    buffer_capacity: int = 1_000_000
+    """Replay buffer slots; the oldest transitions are overwritten once it is full."""
+    policy_delay: int = 2
+    """Critic updates per actor (and target) update, TD3's d, an int >= 1."""
+    actor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden-layer widths of the actor pi(s)."""
+    critic_hidden: tuple[int, ...] = (256, 256)
+    """Hidden-layer widths of each twin critic Q_i(s, a)."""
+    activation: str = "relu"
+    """Hidden activation of all networks, a key of `td3x.networks.ACTIVATIONS`."""
+    normalize_obs: bool = True
+    """Standardize observations with running statistics (for acting and for updates)."""
+    prioritized: bool = False
+    """Prioritized experience replay (PER, proportional) instead of uniform sampling."""
+    noise_schedule: str = "constant"
+    """Exploration-noise decay ("dynamic noise attenuation"): one of `td3x.noise.SCHEDULES`,
+    "constant", "linear", "exponential" or "cosine", over env steps."""
+    per_env_noise: bool = False
+    """FastTD3-style per-environment noise: each env's sigma is drawn once in
+    [Hparams.noise_low, Hparams.noise_high] and follows the schedule's relative decay."""
+    eval_every: int = 10
+    """Epochs between evaluations; the run is a whole number of such rounds."""
+    eval_envs: int = 64
+    """Fresh episodes (one per env) run by each evaluation."""
+    eval_steps: int = 200
+    """Evaluation episode length, used only when the env has no `max_steps` attribute."""
+    memory_budget_gb: float = 8.0
+    """Device memory (GiB) the replay buffer and one sampled batch may use; checked before jit."""
+    seed: int = 0
+    """Root seed for callers (the CLI): the run's key is `jax.random.PRNGKey(seed)`, given to
+    `init` / `train`; the trainer itself never reads it."""
+
+
+@flax.struct.dataclass
+class Hparams:
+    """Vmappable hyperparameters: every leaf a float32 scalar (or stacked for a population).
+
+    Build with `default_hparams(**overrides)`; a population is a stack of them along axis 0.
+    """
+
+    td3: TD3Hparams
+    """TD3's learning rates, gamma, tau and target smoothing noise."""
+    noise_start: jax.Array
+    """Exploration sigma at env step 0 (in units of the [-1, 1] action)."""
+    noise_floor: jax.Array
+    """Lowest exploration sigma, reached after noise_decay_steps (0 <= floor <= start)."""
+    noise_decay_steps: jax.Array
+    """Env steps (transitions, prefill included) over which the schedule decays, >= 1."""
+    noise_low: jax.Array
+    """Lower end of the per-env sigma range (used when TrainConfig.per_env_noise)."""
+    noise_high: jax.Array
+    """Upper end of the per-env sigma range (used when TrainConfig.per_env_noise)."""
+    per_alpha: jax.Array
+    """PER priority exponent alpha >= 0: P(i) ~ p_i^alpha (0 is uniform)."""
+    per_beta0: jax.Array
+    """PER importance-sampling exponent beta at env step 0, in [0, 1], annealed to 1."""
+    per_eps: jax.Array
+    """PER priority offset eps > 0: p_i = |delta_i| + eps."""
+    per_beta_anneal_steps: jax.Array
+    """Env steps over which beta rises linearly from per_beta0 to 1, >= 1."""
+
+
+_HPARAM_DEFAULTS: dict[str, float] = {
+    "noise_start": 0.1,
+    "noise_floor": 0.05,
+    "noise_decay_steps": 1_000_000.0,
+    "noise_low": noise.FASTTD3_SIGMA_LOW,
+    "noise_high": noise.FASTTD3_SIGMA_HIGH,
+    "per_alpha": 0.6,
+    "per_beta0": 0.4,
+    "per_eps": 1e-6,
+    "per_beta_anneal_steps": 1_000_000.0,
+}
+_TD3_FIELDS: frozenset[str] = frozenset(f.name for f in dataclasses.fields(TD3Hparams))
+
+
+def default_hparams(**overrides: Any) -> Hparams:
+    """Hyperparameters as float32 scalars, with overrides.
+
+    TD3 fields may be given by name (`actor_lr=1e-3`) or whole (`td3=td3.default_hparams(...)`).
+    Defaults: TD3's (`td3x.td3.TD3Hparams`), sigma 0.1 (floor 0.05, decayed over 1e6 env steps
+    when the schedule is not "constant"), FastTD3's per-env range [0.001, 0.4], PER alpha 0.6,
+    beta0 0.4 (annealed over 1e6 env steps), eps 1e-6.
+
+    Args:
+        **overrides: Field values of `Hparams` or of `TD3Hparams`.
+
+    Returns:
+        An `Hparams` whose every leaf is a float32 array.
+
+    Raises:
+        ValueError: On a name that is neither an `Hparams` nor a `TD3Hparams` field.
+    """
+    unknown = sorted(set(overrides) - set(_HPARAM_DEFAULTS) - _TD3_FIELDS - {"td3"})
+    if unknown:
+        known = sorted(set(_HPARAM_DEFAULTS) | _TD3_FIELDS)
+        raise ValueError(f"unknown hyperparameter(s) {unknown}; known: {known}")
+    td3_overrides = {k: v for k, v in overrides.items() if k in _TD3_FIELDS}
+    td3_hparams = overrides.get("td3", td3.TD3Hparams())
+    td3_hparams = td3.default_hparams(**{**dataclasses.asdict(td3_hparams), **td3_overrides})
+    values = {**_HPARAM_DEFAULTS, **{k: v for k, v in overrides.items() if k in _HPARAM_DEFAULTS}}
+    return Hparams(td3=td3_hparams, **{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+
+# --- presets ---
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """A named bundle of overrides for the three layers of settings."""
+
+    config: dict[str, Any]
+    """`TrainConfig` fields to replace."""
+    hparams: dict[str, float]
+    """`Hparams` fields to replace (float values)."""
+    env: dict[str, Any]
+    """Keyword overrides for `td3x.make_env` (e.g. `filter_order`)."""
+
+
+PAPER_NOISE_START: float = 0.3
+"""Initial exploration sigma of the "paper" preset."""
+PAPER_NOISE_FLOOR: float = 0.05
+"""Final exploration sigma of the "paper" preset."""
+PAPER_NOISE_DECAY_FRACTION: float = 0.6
+"""Fraction of the run's env steps over which the "paper" preset's noise decays."""
+VANILLA_NOISE: float = 0.1
+"""Constant exploration sigma of the "vanilla" preset (the TD3 paper's)."""
+
+
+def paper_preset(config: TrainConfig) -> Preset:
+    """The improved TD3: dynamic noise attenuation, PER and the Butterworth action filter.
+
+    Noise decays linearly from 0.3 to 0.05 over 60% of total_env_steps (the paper publishes no
+    schedule); PER with alpha 0.6 and beta 0.4 annealed to 1 over the whole run (Schaul et al.);
+    a 2nd-order Butterworth filter on the action (env `filter_order=2`).
+
+    Args:
+        config: The config the preset is applied to (its total_env_steps sets the schedules).
+
+    Returns:
+        The overrides.
+    """
+    return Preset(
+        config={"prioritized": True, "noise_schedule": "linear"},
+        hparams={
+            "noise_start": PAPER_NOISE_START,
+            "noise_floor": PAPER_NOISE_FLOOR,
+            "noise_decay_steps": PAPER_NOISE_DECAY_FRACTION * config.total_env_steps,
+            "per_alpha": 0.6,
+            "per_beta0": 0.4,
+            "per_beta_anneal_steps": float(config.total_env_steps),
+        },
+        env={"filter_order": 2},
+    )
+
+
+def vanilla_preset(config: TrainConfig) -> Preset:
+    """Plain TD3: constant Gaussian noise 0.1, uniform replay, no action filter, same reward.
+
+    Args:
+        config: The config the preset is applied to (unused: nothing depends on the run length).
+
+    Returns:
+        The overrides.
+    """
+    del config
+    return Preset(
+        config={"prioritized": False, "noise_schedule": "constant", "per_env_noise": False},
+        hparams={"noise_start": VANILLA_NOISE, "noise_floor": VANILLA_NOISE},
+        env={"filter_order": 0},
+    )
+
+
+PRESETS: dict[str, Callable[[TrainConfig], Preset]] = {
+    "paper": paper_preset,
+    "vanilla": vanilla_preset,
+}
+"""Registry of presets by name: each maps a `TrainConfig` to its `Preset` overrides."""
+
+
+def apply_preset(
+    name: str, config: TrainConfig, hparams: Hparams
+) -> tuple[TrainConfig, Hparams, dict[str, Any]]:
+    """Applies a named preset to a config and hyperparameters (both returned as new objects).
+
+    Args:
+        name: A key of `PRESETS`.
+        config: Base static config.
+        hparams: Base hyperparameters.
+
+    Returns:
+        (config, hparams, env_overrides): env_overrides go to `td3x.make_env(**env_overrides)`.
+
+    Raises:
+        ValueError: If `name` is not a preset; the message lists the preset names.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; presets: {sorted(PRESETS)}")
+    preset = PRESETS[name](config)
+    hparam_values = {k: jnp.asarray(v, jnp.float32) for k, v in preset.hparams.items()}
+    return (
+        dataclasses.replace(config, **preset.config),
+        hparams.replace(**hparam_values),
+        dict(preset.env),
+    )
+
+
+# --- checks, in Python before jit ---
+
+
+def _require_int(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise ValueError(f"TrainConfig.{name} must be an int >= {minimum}, got {value!r}")
+
+
+def _require_all(name: str, value: Any, ok: Callable[[np.ndarray], np.ndarray], rule: str) -> None:
+    array = np.asarray(value, np.float64)
+    if not np.all(np.isfinite(array)) or not np.all(ok(array)):
+        raise ValueError(f"Hparams.{name} must be finite and {rule}, got {array}")
+
+
+def example_transition(obs_size: int, action_size: int) -> Transition:
+    """The shapes and dtypes of one stored transition (for buffer sizing).
+
+    Args:
+        obs_size: Observation dimension.
+        action_size: Action dimension.
+
+    Returns:
+        A `Transition` of `jax.ShapeDtypeStruct`s.
+    """
+    f32 = jnp.float32
+    return Transition(
+        obs=jax.ShapeDtypeStruct((obs_size,), f32),
+        action=jax.ShapeDtypeStruct((action_size,), f32),
+        reward=jax.ShapeDtypeStruct((), f32),
+        next_obs=jax.ShapeDtypeStruct((obs_size,), f32),
+        discount=jax.ShapeDtypeStruct((), f32),
+    )
+
+
+def check_config(config: TrainConfig, hparams: Hparams, env: Env) -> None:
+    """Refuses, before any work starts, a configuration that cannot run.
+
+    Checks the static sizes, the network settings, the TD3 hyperparameters
+    (`td3.validate_hparams`), the noise schedule (`noise.validate_noise_schedule`), the PER and
+    per-env noise ranges, and that the replay buffer plus one batch fit `memory_budget_gb`
+    (`replay.check_buffer_fits`). A stacked population of hparams is checked whole; the memory
+    check is per member (a population multiplies it).
+
+    Args:
+        config: Static settings.
+        hparams: Hyperparameters (concrete values).
+        env: The unbatched brax env.
+
+    Raises:
+        ValueError: Naming the offending field; the memory error says how many bytes are needed.
+    """
+    for name in ("num_envs", "total_env_steps", "steps_per_epoch", "updates_per_step"):
+        _require_int(name, getattr(config, name), 1)
+    for name in ("batch_size", "buffer_capacity", "policy_delay", "eval_every", "eval_envs"):
+        _require_int(name, getattr(config, name), 1)
+    _require_int("prefill_env_steps", config.prefill_env_steps, 0)
+    if not hasattr(env, "max_steps"):
+        _require_int("eval_steps", config.eval_steps, 1)
+    if config.batch_size > config.buffer_capacity:
+        raise ValueError(
+            f"TrainConfig.batch_size ({config.batch_size}) must not exceed "
+            f"TrainConfig.buffer_capacity ({config.buffer_capacity})"
+        )
+    if config.num_envs > config.buffer_capacity:
+        raise ValueError(
+            f"TrainConfig.num_envs ({config.num_envs}) must not exceed "
+            f"TrainConfig.buffer_capacity ({config.buffer_capacity}): one step inserts num_envs rows"
+        )
+    if config.prefill_env_steps < config.batch_size:
+        raise ValueError(
+            f"TrainConfig.prefill_env_steps ({config.prefill_env_steps}) must be at least "
+            f"TrainConfig.batch_size ({config.batch_size})"
+        )
+    if config.total_env_steps <= config.prefill_env_steps:
+        raise ValueError(
+            f"TrainConfig.total_env_steps ({config.total_env_steps}) must exceed "
+            f"TrainConfig.prefill_env_steps ({config.prefill_env_steps})"
+        )
+    for name in ("actor_hidden", "critic_hidden"):
+        sizes = getattr(config, name)
+        if not isinstance(sizes, tuple) or not all(
+            isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in sizes
+        ):
+            raise ValueError(f"TrainConfig.{name} must be a tuple of positive ints, got {sizes!r}")
+    try:
+        get_activation(config.activation)
+    except ValueError as err:
+        raise ValueError(f"TrainConfig.activation: {err}") from err
+    try:
+        noise.validate_noise_schedule(
+            config.noise_schedule,
+            hparams.noise_start,
+            hparams.noise_floor,
+            hparams.noise_decay_steps,
+        )
+    except ValueError as err:
+        raise ValueError(
+            f"TrainConfig.noise_schedule / Hparams.noise_start, noise_floor, noise_decay_steps: "
+            f"{err}"
+        ) from err
+    td3.validate_hparams(hparams.td3)
+    if config.per_env_noise:
+        _require_all("noise_low", hparams.noise_low, lambda v: v >= 0, ">= 0")
+        _require_all(
+            "noise_high", hparams.noise_high - hparams.noise_low, lambda v: v >= 0, ">= noise_low"
+        )
+    if config.prioritized:
+        _require_all("per_alpha", hparams.per_alpha, lambda v: v >= 0, ">= 0")
+        _require_all("per_beta0", hparams.per_beta0, lambda v: (v >= 0) & (v <= 1), "in [0, 1]")
+        _require_all("per_eps", hparams.per_eps, lambda v: v > 0, "> 0")
+        _require_all(
+            "per_beta_anneal_steps", hparams.per_beta_anneal_steps, lambda v: v >= 1, ">= 1"
+        )
+    if not (isinstance(config.memory_budget_gb, int | float) and config.memory_budget_gb > 0):
+        raise ValueError(
+            f"TrainConfig.memory_budget_gb must be a number > 0, got {config.memory_budget_gb!r}"
+        )
+    item = example_transition(_obs_size(env), env.action_size)
+    try:
+        replay.check_buffer_fits(
+            config.buffer_capacity,
+            config.batch_size,
+            item,
+            max(1, int(config.memory_budget_gb * GIB)),
+        )
+    except ValueError as err:
+        raise ValueError(
+            f"TrainConfig.buffer_capacity / memory_budget_gb ({config.memory_budget_gb} GiB): {err}"
+        ) from err
+
+
+def _obs_size(env: Env) -> int:
+    size = env.observation_size
+    if not isinstance(size, int):
+        raise ValueError(f"env.observation_size must be an int (a flat vector), got {size!r}")
+    return size
+
+
+# --- state ---
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything a run carries from one epoch to the next (checkpoint this to resume)."""
+
+    agent: TD3State
+    """Networks, target networks, optimizer states and the TD3 update counter."""
+    buffer: replay.BufferState
+    """Replay buffer of raw (unnormalized) transitions, with PER priorities."""
+    env_state: State
+    """Batched brax state of the num_envs training envs (auto-reset wrapper, with final_obs)."""
+    normalizer: ObsNormalizer
+    """Running observation statistics (updated only when TrainConfig.normalize_obs)."""
+    noise_scales: jax.Array
+    """(num_envs,) float32 per-env exploration sigmas at step 0 (ones when per-env noise is
+    off; then the schedule alone sets sigma)."""
+    key: jax.Array
+    """Raw uint32 PRNG key data of shape (2,) (`jax.random.PRNGKey` style), split every step."""
+    iterations: jax.Array
+    """int32 count of vectorized env steps taken, prefill included; env steps are
+    iterations * num_envs (kept as iterations so that counts beyond 2**31 env steps fit)."""
+    epoch: jax.Array
+    """int32 count of epochs completed."""
+    episode_return: jax.Array
+    """(num_envs,) float32 undiscounted return of each env's current episode so far."""
+    episode_length: jax.Array
+    """(num_envs,) int32 steps of each env's current episode so far."""
+
+
+@flax.struct.dataclass
+class RunMetrics:
+    """What `train` returns besides the final state (device arrays; fetch once at the end)."""
+
+    train: dict[str, jax.Array]
+    """Per-epoch training metrics, each of shape (num_epochs,) (keys "train/...")."""
+    eval: dict[str, jax.Array]
+    """Per-evaluation metrics, each of shape (num_evals,) (keys "eval/..."); evaluation k runs
+    after epoch (k + 1) * eval_every."""
+
+
+@flax.struct.dataclass
+class _StepStats:
+    """Sums over the envs of one vectorized step (reduced into an epoch's metrics).
+
+    Attributes:
+        episodes: Episodes that ended at this step.
+        episode_return: Sum of their undiscounted returns.
+        episode_length: Sum of their lengths.
+        successes: How many of them ended in success.
+        collisions: How many of them ended in a collision.
+        nans: How many of them ended because the env flagged NaN.
+        sigma: Mean exploration sigma over the envs.
+        critic_loss: Mean critic loss over this step's TD3 updates.
+        actor_loss: Mean of the latest actor loss over this step's updates.
+        q_mean: Mean Q(s, a) over this step's updates.
+    """
+
+    episodes: jax.Array
+    episode_return: jax.Array
+    episode_length: jax.Array
+    successes: jax.Array
+    collisions: jax.Array
+    nans: jax.Array
+    sigma: jax.Array
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    q_mean: jax.Array
+
+
+@flax.struct.dataclass
+class _Collected:
+    """The outcome of one vectorized env step, after storage and bookkeeping.
+
+    Attributes:
+        state: The train state after the step (buffer, normalizer, episodes, counters).
+        finished: (num_envs,) bool, the episode ended at this step.
+        success: (num_envs,) float32 env "success" metric of this step (0 if not reported).
+        collision: (num_envs,) float32 env "collision" metric (0 if not reported).
+        nan: (num_envs,) float32 env "nan" metric (0 if not reported).
+        finished_return: (num_envs,) return of the episode that ended here, else 0.
+        finished_length: (num_envs,) length of the episode that ended here, else 0.
+    """
+
+    state: TrainState
+    finished: jax.Array
+    success: jax.Array
+    collision: jax.Array
+    nan: jax.Array
+    finished_return: jax.Array
+    finished_length: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class _Setup:
+    """Static pieces shared by the trainer's functions.
+
+    Attributes:
+        config: The static settings.
+        networks: Actor and critic modules.
+        venv: The batched env, AutoResetWrapper(VmapWrapper(env)).
+        eval_steps: Steps per evaluation episode.
+        dt: Seconds per env step (env.dt, else 1.0) for eval/execution_time_s.
+        prefill_iterations: Vectorized prefill steps.
+    """
+
+    config: TrainConfig
+    networks: Networks
+    venv: Env
+    eval_steps: int
+    dt: float
+    prefill_iterations: int
+
+
+# --- pieces of a step ---
+
+
+def _env_steps(state: TrainState, num_envs: int) -> jax.Array:
+    """Env steps so far as float32 (for schedules; exact up to 2**24)."""
+    return state.iterations.astype(jnp.float32) * num_envs
+
+
+def _policy_input(setup: _Setup, normalizer: ObsNormalizer, obs: jax.Array) -> jax.Array:
+    """Observations as the networks see them: normalized when TrainConfig.normalize_obs."""
+    return normalize(normalizer, obs) if setup.config.normalize_obs else obs
+
+
+def _metric(env_state: State, name: str) -> jax.Array:
+    """An env metric as float32, zeros when the env does not report it (a Python-level .get)."""
+    value = env_state.metrics.get(name, jnp.zeros_like(env_state.reward))
+    return value.astype(jnp.float32)
+
+
+def _collect(setup: _Setup, state: TrainState, action: jax.Array) -> _Collected:
+    """Steps the envs with `action`, stores valid transitions, updates statistics and episodes."""
+    prev = state.env_state
+    env_state = setup.venv.step(prev, action)
+    termination = env_state.info.get("termination", env_state.done).astype(jnp.float32)
+    nan = _metric(env_state, "nan")
+    transition = Transition(
+        obs=prev.obs,
+        action=action,
+        reward=env_state.reward.astype(jnp.float32),
+        next_obs=env_state.info["final_obs"],
+        discount=1.0 - termination,
+    )
+    valid = nan == 0
+    buffer = replay.insert(state.buffer, transition, valid)
+    normalizer = state.normalizer
+    if setup.config.normalize_obs:
+        finite = jnp.all(jnp.isfinite(prev.obs), axis=-1)
+        normalizer = update_normalizer(normalizer, prev.obs, mask=valid & finite)
+    finished = env_state.done.astype(bool)
+    episode_return = state.episode_return + jnp.where(valid, transition.reward, 0.0)
+    episode_length = state.episode_length + 1
+    new_state = state.replace(
+        buffer=buffer,
+        env_state=env_state,
+        normalizer=normalizer,
+        iterations=state.iterations + 1,
+        episode_return=jnp.where(finished, 0.0, episode_return),
+        episode_length=jnp.where(finished, 0, episode_length),
+    )
+    return _Collected(
+        state=new_state,
+        finished=finished,
+        success=_metric(env_state, "success"),
+        collision=_metric(env_state, "collision"),
+        nan=nan,
+        finished_return=jnp.where(finished, episode_return, 0.0),
+        finished_length=jnp.where(finished, episode_length, 0),
+    )
+
+
+def _prefill_step(setup: _Setup, state: TrainState, _: None) -> tuple[TrainState, None]:
+    """One vectorized step with uniform random actions in [-1, 1]; stores, never learns."""
+    key, k_action = jax.random.split(state.key)
+    shape = (setup.config.num_envs, setup.networks.action_size)
+    action = jax.random.uniform(k_action, shape, jnp.float32, minval=-1.0, maxval=1.0)
+    return _collect(setup, state.replace(key=key), action).state, None
+
+
+def _sgd_step(
+    setup: _Setup, hparams: Hparams, state: TrainState, key: jax.Array
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """Samples a batch (PER or uniform), normalizes it and runs one TD3 update."""
+    config = setup.config
+    k_sample, k_update = jax.random.split(key)
+    beta = replay.beta_schedule(
+        hparams.per_beta0, _env_steps(state, config.num_envs), hparams.per_beta_anneal_steps
+    )
+    sample = replay.sample(
+        state.buffer, k_sample, config.batch_size, config.prioritized, hparams.per_alpha, beta
+    )
+    batch = sample.items.replace(
+        obs=_policy_input(setup, state.normalizer, sample.items.obs),
+        next_obs=_policy_input(setup, state.normalizer, sample.items.next_obs),
+    )
+    agent, metrics, td_error = td3.update(
+        setup.networks,
+        hparams.td3,
+        state.agent,
+        batch,
+        sample.weights,
+        k_update,
+        config.policy_delay,
+    )
+    buffer = state.buffer
+    if config.prioritized:
+        buffer = replay.update_priorities(buffer, sample.indices, td_error, hparams.per_eps)
+    return state.replace(agent=agent, buffer=buffer), metrics
+
+
+def _sigma(setup: _Setup, state: TrainState, hparams: Hparams) -> jax.Array:
+    """Exploration sigma per env, shape (num_envs,), at the current env-step count."""
+    config = setup.config
+    sigma = noise.exploration_sigma(
+        config.noise_schedule,
+        hparams.noise_start,
+        hparams.noise_floor,
+        hparams.noise_decay_steps,
+        _env_steps(state, config.num_envs),
+        state.noise_scales if config.per_env_noise else None,
+    )
+    return jnp.broadcast_to(sigma, (config.num_envs,))
+
+
+def _train_step(
+    setup: _Setup, hparams: Hparams, state: TrainState, _: None
+) -> tuple[TrainState, _StepStats]:
+    """Act with noise, step the envs, store, then updates_per_step TD3 updates."""
+    key, k_act, k_update = jax.random.split(state.key, 3)
+    sigma = _sigma(setup, state, hparams)
+    obs = _policy_input(setup, state.normalizer, state.env_state.obs)
+    mean_action = setup.networks.policy(state.agent.actor_params, obs)
+    action = noise.exploration_action(k_act, mean_action, sigma)
+    out = _collect(setup, state.replace(key=key), action)
+    update_keys = jax.random.split(k_update, setup.config.updates_per_step)
+    state, losses = jax.lax.scan(
+        functools.partial(_sgd_step, setup, hparams), out.state, update_keys
+    )
+    finished = out.finished.astype(jnp.float32)
+    stats = _StepStats(
+        episodes=jnp.sum(finished),
+        episode_return=jnp.sum(out.finished_return),
+        episode_length=jnp.sum(out.finished_length).astype(jnp.float32),
+        successes=jnp.sum(out.success * finished),
+        collisions=jnp.sum(out.collision * finished),
+        nans=jnp.sum(out.nan * finished),
+        sigma=jnp.mean(sigma),
+        critic_loss=jnp.mean(losses["critic_loss"]),
+        actor_loss=jnp.mean(losses["actor_loss"]),
+        q_mean=jnp.mean(losses["q_mean"]),
+    )
+    return state, stats
+
+
+def _safe_div(total: jax.Array, count: jax.Array) -> jax.Array:
+    """The ratio total / count, and 0 (not NaN) where count is 0."""
+    return jnp.where(count > 0, total / jnp.maximum(count, 1.0), 0.0)
+
+
+# --- the trainer's functions ---
+
+
+def _init(setup: _Setup, key: jax.Array, hparams: Hparams) -> TrainState:
+    """`Trainer.init`: fresh networks, buffer, envs and per-env noise, then the prefill scan."""
+    config, networks = setup.config, setup.networks
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    k_net, k_reset, k_noise, k_run = jax.random.split(key, 4)
+    if config.per_env_noise:
+        scales = noise.per_env_noise_scales(
+            k_noise, config.num_envs, hparams.noise_low, hparams.noise_high
+        )
+    else:
+        scales = jnp.ones((config.num_envs,), jnp.float32)
+    state = TrainState(
+        agent=td3.init_td3_state(networks, k_net),
+        buffer=replay.init_buffer(
+            config.buffer_capacity, example_transition(networks.obs_size, networks.action_size)
+        ),
+        env_state=setup.venv.reset(jax.random.split(k_reset, config.num_envs)),
+        normalizer=init_normalizer(networks.obs_size),
+        noise_scales=scales,
+        key=k_run,
+        iterations=jnp.zeros((), jnp.int32),
+        epoch=jnp.zeros((), jnp.int32),
+        episode_return=jnp.zeros((config.num_envs,), jnp.float32),
+        episode_length=jnp.zeros((config.num_envs,), jnp.int32),
+    )
+    state, _ = jax.lax.scan(
+        functools.partial(_prefill_step, setup), state, None, length=setup.prefill_iterations
+    )
+    return state
+
+
+def _epoch(
+    setup: _Setup, state: TrainState, hparams: Hparams
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """`Trainer.epoch`: steps_per_epoch training steps, reduced into "train/..." metrics."""
+    state, stats = jax.lax.scan(
+        functools.partial(_train_step, setup, hparams),
+        state,
+        None,
+        length=setup.config.steps_per_epoch,
+    )
+    total = jax.tree.map(jnp.sum, stats)
+    beta = replay.beta_schedule(
+        hparams.per_beta0,
+        _env_steps(state, setup.config.num_envs),
+        hparams.per_beta_anneal_steps,
+    )
+    metrics = {
+        "train/episodes": total.episodes,
+        "train/episode_return": _safe_div(total.episode_return, total.episodes),
+        "train/episode_length": _safe_div(total.episode_length, total.episodes),
+        "train/success_rate": _safe_div(total.successes, total.episodes),
+        "train/collision_rate": _safe_div(total.collisions, total.episodes),
+        "train/nan_episodes": total.nans,
+        "train/critic_loss": jnp.mean(stats.critic_loss),
+        "train/actor_loss": jnp.mean(stats.actor_loss),
+        "train/q_mean": jnp.mean(stats.q_mean),
+        "train/noise_scale": jnp.mean(stats.sigma),
+        "train/per_beta": beta if setup.config.prioritized else jnp.zeros((), jnp.float32),
+        "train/buffer_size": state.buffer.size.astype(jnp.float32),
+    }
+    metrics = {k: v.astype(jnp.float32) for k, v in metrics.items()}
+    return state.replace(epoch=state.epoch + 1), metrics
+
+
+@flax.struct.dataclass
+class _EvalCarry:
+    """Per-env evaluation state, carried through the evaluation scan.
+
+    Attributes:
+        env_state: Batched env state of the eval envs.
+        alive: (eval_envs,) bool, the env's first episode has not ended yet.
+        episode_return: (eval_envs,) return of the first episode so far.
+        episode_length: (eval_envs,) length of the first episode so far.
+        success: (eval_envs,) 1 if the first episode ended in success.
+        collision: (eval_envs,) 1 if the first episode ended in a collision.
+    """
+
+    env_state: State
+    alive: jax.Array
+    episode_return: jax.Array
+    episode_length: jax.Array
+    success: jax.Array
+    collision: jax.Array
+
+
+def _eval_step(
+    setup: _Setup, state: TrainState, carry: _EvalCarry, _: None
+) -> tuple[_EvalCarry, None]:
+    """One deterministic step of every eval env; only first episodes still running count."""
+    obs = _policy_input(setup, state.normalizer, carry.env_state.obs)
+    action = setup.networks.policy(state.agent.actor_params, obs)
+    env_state = setup.venv.step(carry.env_state, action)
+    alive = carry.alive
+    done = env_state.done > 0
+    ended = alive & done
+    carry = _EvalCarry(
+        env_state=env_state,
+        alive=alive & ~done,
+        episode_return=carry.episode_return + jnp.where(alive, env_state.reward, 0.0),
+        episode_length=carry.episode_length + alive.astype(jnp.float32),
+        success=jnp.where(ended, _metric(env_state, "success"), carry.success),
+        collision=jnp.where(ended, _metric(env_state, "collision"), carry.collision),
+    )
+    return carry, None
+
+
+def _evaluate(setup: _Setup, state: TrainState, key: jax.Array) -> dict[str, jax.Array]:
+    """`Trainer.evaluate`: eval_envs fresh episodes of the deterministic policy."""
+    num = setup.config.eval_envs
+    zeros = jnp.zeros((num,), jnp.float32)
+    carry = _EvalCarry(
+        env_state=setup.venv.reset(jax.random.split(key, num)),
+        alive=jnp.ones((num,), bool),
+        episode_return=zeros,
+        episode_length=zeros,
+        success=zeros,
+        collision=zeros,
+    )
+    carry, _ = jax.lax.scan(
+        functools.partial(_eval_step, setup, state), carry, None, length=setup.eval_steps
+    )
+    successes = jnp.sum(carry.success)
+    metrics = {
+        "eval/success_rate": jnp.mean(carry.success),
+        "eval/collision_rate": jnp.mean(carry.collision),
+        "eval/episode_return": jnp.mean(carry.episode_return),
+        "eval/episode_length": jnp.mean(carry.episode_length),
+        "eval/execution_time_s": _safe_div(
+            jnp.sum(carry.success * carry.episode_length) * setup.dt, successes
+        ),
+    }
+    return {k: v.astype(jnp.float32) for k, v in metrics.items()}
+
+
+def _eval_round(
+    setup: _Setup, hparams: Hparams, state: TrainState, _: None
+) -> tuple[TrainState, tuple[dict[str, jax.Array], dict[str, jax.Array]]]:
+    """eval_every epochs, then an evaluation with a key split off the carried key."""
+    state, train_metrics = jax.lax.scan(
+        lambda s, _: _epoch(setup, s, hparams), state, None, length=setup.config.eval_every
+    )
+    key, k_eval = jax.random.split(state.key)
+    state = state.replace(key=key)
+    return state, (train_metrics, _evaluate(setup, state, k_eval))
+
+
+def _train(
+    setup: _Setup, num_evals: int, key: jax.Array, hparams: Hparams
+) -> tuple[TrainState, RunMetrics]:
+    """`Trainer.train`: init, then num_evals rounds of [eval_every epochs, evaluate]."""
+    state = _init(setup, key, hparams)
+    state, (train_metrics, eval_metrics) = jax.lax.scan(
+        functools.partial(_eval_round, setup, hparams), state, None, length=num_evals
+    )
+    train_metrics = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), train_metrics)
+    return state, RunMetrics(train=train_metrics, eval=eval_metrics)
+
+
+# --- the public builder ---
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """Pure functions of one (config, env) pair, plus the run's derived lengths.
+
+    Every function is jittable and vmappable: `jax.jit(trainer.train)`,
+    `jax.vmap(trainer.train)(keys, hparams)` over seeds or a population,
+    `jax.jit(trainer.epoch, donate_argnums=0)` for a loop that reports and checkpoints between
+    epochs, `jax.jit(trainer.evaluate)`.
+    """
+
+    config: TrainConfig
+    """The static settings the functions were built for."""
+    networks: Networks
+    """The actor and critic modules (apply the policy with `networks.policy`)."""
+    init: Callable[[jax.Array, Hparams], TrainState]
+    """`init(key, hparams) -> TrainState`: fresh state after the prefill."""
+    epoch: Callable[[TrainState, Hparams], tuple[TrainState, dict[str, jax.Array]]]
+    """`epoch(state, hparams) -> (state, metrics)`: steps_per_epoch steps with learning. Metrics,
+    float32 scalars: "train/episodes" (episodes that ended in the epoch) and, over those (0 when
+    none ended), "train/episode_return", "train/episode_length", "train/success_rate",
+    "train/collision_rate"; "train/nan_episodes" (episodes ended by an env NaN flag; their
+    last step is not stored); means over the epoch's updates of "train/critic_loss",
+    "train/actor_loss" (latest actor step), "train/q_mean"; "train/noise_scale" (mean sigma
+    over envs and steps); "train/per_beta" (beta at the epoch's end, 0 without PER);
+    "train/buffer_size". Jit it as `jax.jit(trainer.epoch, donate_argnums=0)`."""
+    evaluate: Callable[[TrainState, jax.Array], dict[str, jax.Array]]
+    """`evaluate(state, key) -> metrics`: the deterministic policy pi(s) on eval_envs fresh
+    episodes for eval_steps steps, each env's first episode only (masked after it ends).
+    Metrics, float32 scalars: "eval/success_rate", "eval/collision_rate",
+    "eval/episode_return", "eval/episode_length" (episodes still running at the end count
+    eval_steps) and "eval/execution_time_s" (mean length * env.dt over successful episodes, 0
+    if none; env.dt defaults to 1.0 when the env has none)."""
+    train: Callable[[jax.Array, Hparams], tuple[TrainState, RunMetrics]]
+    """`train(key, hparams) -> (state, RunMetrics)`: the whole run."""
+    prefill_iterations: int
+    """Vectorized prefill steps: ceil(prefill_env_steps / num_envs)."""
+    num_epochs: int
+    """Epochs in `train`: ceil((total_env_steps - prefill_iterations * num_envs) /
+    (num_envs * steps_per_epoch)), rounded up to a multiple of eval_every (so the run may collect
+    up to eval_every epochs' worth of steps more than total_env_steps)."""
+    num_evals: int
+    """Evaluations in `train`: num_epochs // eval_every."""
+    eval_steps: int
+    """Steps each evaluation runs: env.max_steps if the env has it, else config.eval_steps."""
+
+    def env_steps_after(self, epochs: int) -> int:
+        """Env steps (transitions) collected after a number of epochs, prefill included.
+
+        Args:
+            epochs: Completed epochs (e.g. `int(state.epoch)`).
+
+        Returns:
+            (prefill_iterations + epochs * steps_per_epoch) * num_envs, a Python int.
+        """
+        config = self.config
+        return (self.prefill_iterations + epochs * config.steps_per_epoch) * config.num_envs
+
+
+def make_train(config: TrainConfig, env: Env) -> Trainer:
+    """Builds the trainer's pure functions for one static config and one env.
+
+    Call `check_config(config, hparams, env)` first to get clear errors before any tracing.
+
+    Args:
+        config: Static settings.
+        env: An unbatched brax Env with flat observations; it is batched here with
+            `td3x.wrappers.AutoResetWrapper(brax VmapWrapper(env))`.
+
+    Returns:
+        The `Trainer`.
+    """
+    networks = make_networks(
+        _obs_size(env),
+        env.action_size,
+        config.actor_hidden,
+        config.critic_hidden,
+        config.activation,
+    )
+    prefill_iterations = math.ceil(config.prefill_env_steps / config.num_envs)
+    per_epoch = config.num_envs * config.steps_per_epoch
+    remaining = config.total_env_steps - prefill_iterations * config.num_envs
+    num_epochs = max(1, -(-remaining // per_epoch))
+    num_evals = -(-num_epochs // config.eval_every)
+    eval_steps = int(getattr(env, "max_steps", config.eval_steps))
+    setup = _Setup(
+        config=config,
+        networks=networks,
+        venv=AutoResetWrapper(brax_training.VmapWrapper(env)),
+        eval_steps=eval_steps,
+        dt=float(getattr(env, "dt", 1.0)),
+        prefill_iterations=prefill_iterations,
+    )
+    return Trainer(
+        config=config,
+        networks=networks,
+        init=functools.partial(_init, setup),
+        epoch=functools.partial(_epoch, setup),
+        evaluate=functools.partial(_evaluate, setup),
+        train=functools.partial(_train, setup, num_evals),
+        prefill_iterations=prefill_iterations,
+        num_epochs=num_evals * config.eval_every,
+        num_evals=num_evals,
+        eval_steps=eval_steps,
+    )

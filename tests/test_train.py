@@ -1,0 +1,500 @@
+"""Trainer tests: config checks, presets, transitions, determinism, vmap, compile-once, NaN
+containment, and learning on a point-mass probe and on td3x's arm (open scene, kinematic)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import re
+import time
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Env, State
+
+import td3x
+from td3x import reward
+from td3x import train as train_lib
+
+# --- probe environments ---
+
+
+@flax.struct.dataclass
+class PointState:
+    """The probe's physics: 1-D position, goal, step counter, and the NaN variant's draws.
+
+    Attributes:
+        pos: Position.
+        goal: Goal position.
+        t: Steps taken in the episode (float32).
+        cursed: The episode's physics blows up (NaN) at its 3rd step (`NanPointMass` only).
+        raw_nan: Whether that blow-up is reported raw (NaN) or sanitized.
+    """
+
+    pos: jax.Array
+    goal: jax.Array
+    t: jax.Array
+    cursed: jax.Array
+    raw_nan: jax.Array
+
+
+class PointMass(Env):
+    """1-D point mass reaching a goal: obs = [pos, goal, t / max_steps], pos += 0.1 * a.
+
+    reward = -|pos - goal|; termination with metrics["success"] = 1 when |pos - goal| < 0.05;
+    truncation (info["truncation"]) at `max_steps`. Starts and goals are uniform in [-0.5, 0.5].
+    """
+
+    max_steps = 20
+    dt = 0.1
+    nan_probability = 0.0
+
+    @property
+    def observation_size(self) -> int:
+        return 3
+
+    @property
+    def action_size(self) -> int:
+        return 1
+
+    @property
+    def backend(self) -> str:
+        return "probe"
+
+    def _obs(self, p: PointState) -> jax.Array:
+        return jnp.stack([p.pos, p.goal, p.t / self.max_steps])
+
+    def reset(self, rng: jax.Array) -> State:
+        k_pos, k_goal, k_curse, k_raw = jax.random.split(rng, 4)
+        p = PointState(
+            pos=jax.random.uniform(k_pos, (), minval=-0.5, maxval=0.5),
+            goal=jax.random.uniform(k_goal, (), minval=-0.5, maxval=0.5),
+            t=jnp.zeros((), jnp.float32),
+            cursed=jax.random.bernoulli(k_curse, self.nan_probability),
+            raw_nan=jax.random.bernoulli(k_raw, 0.5),
+        )
+        zero = jnp.zeros(())
+        return State(
+            pipeline_state=p,
+            obs=self._obs(p),
+            reward=zero,
+            done=zero,
+            metrics={"success": zero, "collision": zero, "nan": zero},
+            info={"termination": zero, "truncation": zero},
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        p = state.pipeline_state
+        pos = jnp.clip(p.pos + 0.1 * jnp.clip(action[0], -1.0, 1.0), -1.0, 1.0)
+        t = p.t + 1
+        blown_up = p.cursed & (t == 3)  # NaN physics, in cursed episodes only
+        pos = jnp.where(blown_up, jnp.nan, pos)
+        p = p.replace(pos=pos, t=t)
+        dist = jnp.abs(pos - p.goal)
+        success = (dist < 0.05) & ~blown_up
+        truncation = (t >= self.max_steps) & ~success & ~blown_up
+        termination = success | blown_up
+        obs, rew = self._obs(p), -dist
+        # Half of the NaN steps report raw NaNs, half are sanitized as td3x's env does (previous
+        # observation, reward 0): only the "nan" metric can keep those out of the buffer.
+        sanitize = blown_up & ~p.raw_nan
+        obs = jnp.where(sanitize, state.obs, obs)
+        rew = jnp.where(sanitize, 0.0, rew)
+        f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
+        return state.replace(
+            pipeline_state=p,
+            obs=obs,
+            reward=rew,
+            done=f32(termination | truncation),
+            metrics={"success": f32(success), "collision": jnp.zeros(()), "nan": f32(blown_up)},
+            info={**state.info, "termination": f32(termination), "truncation": f32(truncation)},
+        )
+
+
+class NanPointMass(PointMass):
+    """PointMass whose episodes blow up (NaN physics at step 3) with probability 0.3."""
+
+    nan_probability = 0.3
+
+
+class ThreeStepEnv(PointMass):
+    """Every episode succeeds at its 3rd step with reward 1 per step (for `evaluate`)."""
+
+    def step(self, state: State, action: jax.Array) -> State:
+        state = super().step(state, action)
+        t = state.pipeline_state.t
+        one = jnp.ones(())
+        success = (t == 3).astype(jnp.float32)
+        return state.replace(
+            reward=one,
+            done=success,
+            metrics={**state.metrics, "success": success},
+            info={**state.info, "termination": success, "truncation": 0.0 * one},
+        )
+
+
+SMALL_NETS = {"actor_hidden": (32, 32), "critic_hidden": (32, 32)}
+
+PROBE_CONFIG = train_lib.TrainConfig(
+    num_envs=16,
+    total_env_steps=20_000,
+    steps_per_epoch=25,
+    prefill_env_steps=512,
+    updates_per_step=2,
+    batch_size=128,
+    buffer_capacity=20_000,
+    eval_every=10,
+    eval_envs=64,
+    **SMALL_NETS,
+)
+"""The probe's learning budget: 20k env steps (~1 s of training after compilation)."""
+
+PROBE_HPARAMS = train_lib.default_hparams(actor_lr=1e-3, critic_lr=1e-3)
+
+
+@functools.cache
+def probe_setup(preset: str) -> tuple[train_lib.Trainer, train_lib.Hparams]:
+    config, hparams, _ = train_lib.apply_preset(preset, PROBE_CONFIG, PROBE_HPARAMS)
+    env = PointMass()
+    train_lib.check_config(config, hparams, env)
+    return train_lib.make_train(config, env), hparams
+
+
+@functools.cache
+def jitted_train(preset: str):
+    trainer, _ = probe_setup(preset)
+    return jax.jit(trainer.train)
+
+
+@functools.cache
+def probe_run(preset: str, seed: int):
+    _, hparams = probe_setup(preset)
+    return jax.block_until_ready(jitted_train(preset)(jax.random.PRNGKey(seed), hparams))
+
+
+def leaves_with_paths(tree) -> list[tuple[str, np.ndarray]]:
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return [(jax.tree_util.keystr(path), np.asarray(leaf)) for path, leaf in flat]
+
+
+# --- config, hparams and presets ---
+
+
+def check(config: train_lib.TrainConfig, hparams: train_lib.Hparams | None = None) -> None:
+    hparams = train_lib.default_hparams() if hparams is None else hparams
+    train_lib.check_config(config, hparams, PointMass())
+
+
+def test_default_config_and_probe_config_pass_checks():
+    check(train_lib.TrainConfig())
+    check(PROBE_CONFIG, PROBE_HPARAMS)
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"batch_size": 512, "buffer_capacity": 256, "prefill_env_steps": 512}, "batch_size"),
+        ({"policy_delay": 0}, "policy_delay"),
+        ({"updates_per_step": 0}, "updates_per_step"),
+        ({"num_envs": 0}, "num_envs"),
+        ({"prefill_env_steps": 10}, "prefill_env_steps"),
+        ({"noise_schedule": "sawtooth"}, "noise_schedule"),
+        ({"activation": "swish"}, "activation"),
+        ({"actor_hidden": (32, 0)}, "actor_hidden"),
+    ],
+)
+def test_check_config_names_the_bad_field(changes, field):
+    with pytest.raises(ValueError, match=field):
+        check(dataclasses.replace(PROBE_CONFIG, **changes))
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"actor_lr": -1e-3}, "actor_lr"),
+        ({"gamma": 1.5}, "gamma"),
+        ({"noise_start": 0.1, "noise_floor": 0.2}, "noise_floor"),
+    ],
+)
+def test_check_config_names_the_bad_hparam(overrides, field):
+    with pytest.raises(ValueError, match=field):
+        check(PROBE_CONFIG, train_lib.default_hparams(**overrides))
+
+
+def test_check_config_checks_per_ranges_only_when_prioritized():
+    bad = train_lib.default_hparams(per_beta0=1.5)
+    check(PROBE_CONFIG, bad)
+    with pytest.raises(ValueError, match="per_beta0"):
+        check(dataclasses.replace(PROBE_CONFIG, prioritized=True), bad)
+
+
+def test_memory_budget_refused_with_the_needed_size():
+    # One probe transition: obs 3 + action 1 + reward 1 + next_obs 3 + discount 1 floats = 36 B,
+    # plus a 4 B priority: 40 B a slot, so 1e8 slots need about 4e9 B = 3.7 GiB (plus scratch).
+    config = dataclasses.replace(PROBE_CONFIG, buffer_capacity=100_000_000, memory_budget_gb=1.0)
+    with pytest.raises(ValueError, match="memory_budget_gb") as err:
+        check(config)
+    needed = float(re.search(r"needs (\d+\.\d) GiB", str(err.value)).group(1))
+    assert 40e8 / 2**30 < needed < 50e8 / 2**30
+    check(dataclasses.replace(config, memory_budget_gb=8.0))
+
+
+def test_default_hparams_are_float32_and_take_td3_fields():
+    hparams = train_lib.default_hparams(actor_lr=1e-3, noise_start=0.3)
+    assert all(leaf.dtype == jnp.float32 and leaf.shape == () for leaf in jax.tree.leaves(hparams))
+    assert float(hparams.td3.actor_lr) == pytest.approx(1e-3)
+    assert float(hparams.td3.critic_lr) == pytest.approx(3e-4)
+    assert float(hparams.noise_start) == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="actor_learning_rate"):
+        train_lib.default_hparams(actor_learning_rate=1.0)
+
+
+def test_presets():
+    config = dataclasses.replace(PROBE_CONFIG, total_env_steps=100_000)
+    paper, paper_hp, paper_env = train_lib.apply_preset("paper", config, PROBE_HPARAMS)
+    assert paper.prioritized and paper.noise_schedule == "linear"
+    assert float(paper_hp.noise_start) == pytest.approx(0.3)
+    assert float(paper_hp.noise_floor) == pytest.approx(0.05)
+    assert float(paper_hp.noise_decay_steps) == pytest.approx(60_000)
+    assert float(paper_hp.per_alpha) == pytest.approx(0.6)
+    assert float(paper_hp.per_beta0) == pytest.approx(0.4)
+    assert float(paper_hp.per_beta_anneal_steps) == pytest.approx(100_000)
+    assert paper_env == {"filter_order": 2}
+    vanilla, vanilla_hp, vanilla_env = train_lib.apply_preset("vanilla", paper, paper_hp)
+    assert not vanilla.prioritized and vanilla.noise_schedule == "constant"
+    assert float(vanilla_hp.noise_start) == float(vanilla_hp.noise_floor) == pytest.approx(0.1)
+    assert vanilla_env == {"filter_order": 0}
+    assert float(vanilla_hp.td3.actor_lr) == pytest.approx(1e-3)  # untouched by presets
+    with pytest.raises(ValueError, match=r"paper.*vanilla"):
+        train_lib.apply_preset("fast", config, PROBE_HPARAMS)
+
+
+def test_run_lengths():
+    # 512 prefill env steps = 32 vectorized steps of 16; (20000 - 512) / 400 = 48.7 -> 49 epochs,
+    # rounded up to a multiple of eval_every = 10: 50 epochs, 5 evaluations.
+    trainer, _ = probe_setup("vanilla")
+    assert trainer.prefill_iterations == 32
+    assert (trainer.num_epochs, trainer.num_evals) == (50, 5)
+    assert trainer.env_steps_after(50) == 512 + 50 * 400
+    assert trainer.eval_steps == PointMass.max_steps
+
+
+# --- transitions and evaluation ---
+
+
+def test_prefill_transitions_bootstrap_truncation_not_termination():
+    trainer, hparams = probe_setup("vanilla")
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(3), hparams)
+    size = int(state.buffer.size)
+    assert size == trainer.prefill_iterations * PROBE_CONFIG.num_envs
+    assert int(state.iterations) == trainer.prefill_iterations
+    data = jax.tree.map(lambda x: np.asarray(x[:size]), state.buffer.data)
+    # next_obs is the pre-reset final observation: same goal as obs, one step later.
+    np.testing.assert_array_equal(data.next_obs[:, 1], data.obs[:, 1])
+    np.testing.assert_allclose(
+        data.next_obs[:, 2] - data.obs[:, 2], 1 / PointMass.max_steps, atol=1e-6
+    )
+    reached = np.abs(data.next_obs[:, 0] - data.next_obs[:, 1]) < 0.05
+    truncated = np.isclose(data.next_obs[:, 2], 1.0) & ~reached
+    np.testing.assert_array_equal(data.discount, np.where(reached, 0.0, 1.0))
+    assert reached.any() and truncated.any()
+    assert np.all(data.discount[truncated] == 1.0)
+    assert np.all(np.abs(data.action) <= 1.0)
+    # The normalizer saw every prefill observation.
+    assert float(state.normalizer.count) == size
+
+
+def test_evaluate_counts_each_env_first_episode_only():
+    env = ThreeStepEnv()
+    config = dataclasses.replace(PROBE_CONFIG, eval_envs=8)
+    trainer = train_lib.make_train(config, env)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
+    metrics = jax.jit(trainer.evaluate)(state, jax.random.PRNGKey(1))
+    assert float(metrics["eval/success_rate"]) == 1.0
+    assert float(metrics["eval/collision_rate"]) == 0.0
+    assert float(metrics["eval/episode_length"]) == 3.0
+    assert float(metrics["eval/episode_return"]) == 3.0
+    assert float(metrics["eval/execution_time_s"]) == pytest.approx(3 * env.dt)
+
+
+# --- determinism, vmap, compile once ---
+
+
+def test_same_seed_bit_identical_and_different_seed_differs():
+    first_state, first_metrics = probe_run("paper", 0)
+    again_state, again_metrics = jax.block_until_ready(
+        jitted_train("paper")(jax.random.PRNGKey(0), probe_setup("paper")[1])
+    )
+    for (path, a), (_, b) in zip(
+        leaves_with_paths((first_state, first_metrics)),
+        leaves_with_paths((again_state, again_metrics)),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b, err_msg=path)
+    # The run really used PER: priorities moved away from the initial max priority.
+    priorities = np.asarray(first_state.buffer.priorities)
+    assert len(np.unique(priorities)) > 100
+    other_state, _ = probe_run("paper", 1)
+    for field in ("agent", "buffer", "env_state", "key"):
+        a, b = getattr(first_state, field), getattr(other_state, field)
+        assert any(
+            not np.array_equal(x, y)
+            for (_, x), (_, y) in zip(leaves_with_paths(a), leaves_with_paths(b), strict=True)
+        ), field
+
+
+def test_vmapped_seeds_match_single_runs():
+    # Not bitwise on CPU: under vmap XLA runs the networks' matmuls as batched dot_generals,
+    # which round differently (relative differences ~1e-5 from the first update on), and over a
+    # long run such differences flip discrete events (an episode ending one step earlier) and
+    # trajectories diverge. So a short run (prefill, one epoch of 5 steps = 10 TD3 updates, one
+    # evaluation) is compared: integer leaves (counters, buffer pointers, keys, episode
+    # lengths) exactly, float leaves to rtol 1e-4 / atol 1e-5.
+    config = dataclasses.replace(PROBE_CONFIG, total_env_steps=592, steps_per_epoch=5, eval_every=1)
+    config, hparams, _ = train_lib.apply_preset("paper", config, PROBE_HPARAMS)
+    trainer = train_lib.make_train(config, PointMass())
+    assert trainer.num_epochs == 1
+    keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
+    batched = jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))(keys, hparams)
+    single_train = jax.jit(trainer.train)
+    for i in range(2):
+        single = single_train(keys[i], hparams)
+        member = jax.tree.map(lambda x, i=i: x[i], batched)
+        for (path, a), (_, b) in zip(
+            leaves_with_paths(member), leaves_with_paths(single), strict=True
+        ):
+            if np.issubdtype(a.dtype, np.floating):
+                np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5, err_msg=path)
+            else:
+                np.testing.assert_array_equal(a, b, err_msg=path)
+        assert int(member[0].agent.update_step) == 10
+
+
+def test_epoch_compiles_once_and_hparams_are_traced():
+    config = dataclasses.replace(PROBE_CONFIG, steps_per_epoch=5, prioritized=True)
+    trainer = train_lib.make_train(config, PointMass())
+    traces = []
+
+    def counted_epoch(state, hparams):
+        traces.append(1)
+        return trainer.epoch(state, hparams)
+
+    epoch = jax.jit(counted_epoch, donate_argnums=0)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
+    losses = []
+    for lr, sigma in ((1e-3, 0.1), (2e-3, 0.2), (5e-4, 0.3)):
+        hparams = train_lib.default_hparams(
+            actor_lr=lr, noise_start=sigma, noise_floor=0.05, per_beta0=sigma
+        )
+        state, metrics = epoch(state, hparams)
+        losses.append(float(metrics["train/critic_loss"]))
+        assert float(metrics["train/noise_scale"]) == pytest.approx(sigma)
+    assert len(traces) == 1
+    assert epoch._cache_size() == 1
+    assert int(state.epoch) == 3
+    expected_iterations = trainer.prefill_iterations + 3 * config.steps_per_epoch
+    assert int(state.iterations) == expected_iterations
+    assert int(state.agent.update_step) == 3 * config.steps_per_epoch * config.updates_per_step
+
+
+# --- NaN containment ---
+
+
+def test_nan_steps_never_reach_the_buffer():
+    env = NanPointMass()
+    config = dataclasses.replace(
+        PROBE_CONFIG, total_env_steps=4_000, buffer_capacity=8_000, eval_every=2, prioritized=True
+    )
+    train_lib.check_config(config, PROBE_HPARAMS, env)
+    trainer = train_lib.make_train(config, env)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
+    size_after_prefill = int(state.buffer.size)
+    assert size_after_prefill < trainer.prefill_iterations * config.num_envs  # NaNs dropped
+    epoch = jax.jit(trainer.epoch, donate_argnums=0)
+    nan_episodes = 0.0
+    num_epochs = 6
+    for _ in range(num_epochs):
+        state, metrics = epoch(state, PROBE_HPARAMS)
+        nan_episodes += float(metrics["train/nan_episodes"])
+    assert nan_episodes > 0
+    inserted = int(state.buffer.size) - size_after_prefill
+    offered = num_epochs * config.steps_per_epoch * config.num_envs
+    assert inserted == offered - nan_episodes  # exactly the NaN-flagged steps are missing
+    size = int(state.buffer.size)
+    data = jax.tree.map(lambda x: np.asarray(x[:size]), state.buffer.data)
+    for name, leaf in leaves_with_paths(data):
+        assert np.all(np.isfinite(leaf)), name
+    sanitized = (data.reward == 0.0) & np.all(data.next_obs == data.obs, axis=-1)
+    assert not sanitized.any()  # the finite-looking NaN steps are out too
+    assert np.all(np.isfinite(np.asarray(state.buffer.priorities)))
+    for name, leaf in leaves_with_paths(state.agent):
+        assert np.all(np.isfinite(leaf)), name
+
+
+# --- learning ---
+
+
+@pytest.mark.parametrize("preset", ["paper", "vanilla"])
+def test_learns_point_mass(preset):
+    """Both presets solve the probe (eval success >= 0.9) within 20k env steps."""
+    _, metrics = probe_run(preset, 0)
+    success = np.asarray(metrics.eval["eval/success_rate"])
+    assert success[-1] >= 0.9, success
+    assert np.asarray(metrics.train["train/success_rate"])[-1] >= 0.8
+    assert np.all(np.isfinite(np.asarray(metrics.train["train/critic_loss"])))
+
+
+# --- learning on td3x's arm ---
+
+ARM_ENV_STEPS = 100_000
+"""Env-step budget of the arm learning test (prefill included)."""
+ARM_SUCCESS = 0.8
+"""The issue's target: eval success rate on the open scene, kinematic mode."""
+
+
+def test_arm_open_scene_kinematic_reaches_80_percent_within_100k_steps(record_property):
+    """Vanilla TD3 reaches the issue's 80% eval success on the open scene within 100k steps.
+
+    Tolerances: position r_T = 0.05 m, orientation ignored (theta_T = pi); episodes of 100
+    steps (5 s); the robot's own velocity and acceleration limits; no action filter (vanilla).
+    32 envs, 8 updates per vectorized step, 128-128 networks. One evaluation at the end, 128
+    fresh episodes.
+    """
+    num_envs, steps_per_epoch, prefill = 32, 20, 2048
+    num_epochs = math.ceil((ARM_ENV_STEPS - prefill) / (num_envs * steps_per_epoch))
+    config = train_lib.TrainConfig(
+        num_envs=num_envs,
+        total_env_steps=ARM_ENV_STEPS,
+        steps_per_epoch=steps_per_epoch,
+        prefill_env_steps=prefill,
+        updates_per_step=8,
+        batch_size=256,
+        buffer_capacity=ARM_ENV_STEPS + num_envs * steps_per_epoch,
+        actor_hidden=(128, 128),
+        critic_hidden=(128, 128),
+        eval_every=num_epochs,
+        eval_envs=128,
+    )
+    hparams = train_lib.default_hparams(actor_lr=3e-4, critic_lr=1e-3)
+    config, hparams, env_overrides = train_lib.apply_preset("vanilla", config, hparams)
+    env = td3x.make_env(
+        "open",
+        mode="kinematic",
+        pool_size=256,
+        reward=reward.RewardConfig(r_T=0.05, theta_T=math.pi, max_steps_one_episode=100),
+        **env_overrides,
+    )
+    train_lib.check_config(config, hparams, env)
+    trainer = train_lib.make_train(config, env)
+    assert trainer.num_evals == 1 and trainer.env_steps_after(num_epochs) <= ARM_ENV_STEPS + 640
+    start = time.perf_counter()
+    _, metrics = jax.block_until_ready(jax.jit(trainer.train)(jax.random.PRNGKey(0), hparams))
+    seconds = time.perf_counter() - start
+    result = {k: float(v[-1]) for k, v in metrics.eval.items()}
+    for name, value in {**result, "train_wall_s": seconds}.items():
+        record_property(name, value)  # in the JUnit XML report
+    assert result["eval/success_rate"] >= ARM_SUCCESS, (result, f"{seconds:.0f} s")
