@@ -1,16 +1,270 @@
-"""The ``td3x`` command line."""
+"""The ``td3x`` command line: ``train``, ``eval`` and ``demo``.
+
+``td3x train`` takes every `td3x.train.TrainConfig` field, every hyperparameter, the env options and
+the reward constants as flags (``--num-envs 4096``, ``--actor-lr 1e-3``, ``--filter-cutoff-hz 2``,
+``--reward-r-T 0.05``); their help text is the field's docstring. Settings resolve as: defaults, then
+``--preset``, then ``--config FILE`` (YAML or JSON with sections ``train``, ``hparams``, ``env``,
+``reward`` and top-level ``scene``, ``mode``, ``preset``, ``out``, ``checkpoint_every``), then flags.
+"""
 
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
+import inspect
+import json
+import math
 import sys
+import textwrap
 import time
+from pathlib import Path
+from typing import Any, get_type_hints
 
 import jax
 import numpy as np
 
+from td3x import checkpoint, reward, rollout, runner, scenes, td3, train
 from td3x import env as env_lib
-from td3x import rollout, scenes
+
+_ENV_FLAGS = (
+    "control_dt",
+    "max_increment",
+    "filter_order",
+    "filter_cutoff_hz",
+    "self_collision_margin",
+    "min_target_distance",
+    "obstacle_jitter",
+    "pool_size",
+    "pool_seed",
+)
+_HPARAM_CLASSES = (td3.TD3Hparams, train.Hparams)
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstrings written under the fields of a dataclass, by field name."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError):
+            continue
+        body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+        for node, nxt in zip(body, body[1:], strict=False):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _add_dataclass_flags(
+    group, cls: type, dest_prefix: str, names=None, flag_prefix: str = ""
+) -> None:
+    """One flag per field; only flags the user gives land in the namespace."""
+    hints = get_type_hints(cls)
+    docs = field_docs(cls)
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    for name in names or [f.name for f in dataclasses.fields(cls)]:
+        if name == "td3" or name not in hints:
+            continue
+        hint, doc = hints[name], docs.get(name, "")
+        default = defaults.get(name, dataclasses.MISSING)
+        kwargs: dict[str, Any] = {"dest": f"{dest_prefix}{name}", "default": argparse.SUPPRESS}
+        shown = "" if default is dataclasses.MISSING else f" (default: {default})"
+        if hint is bool:
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif "tuple" in str(hint):
+            kwargs.update(nargs="+", type=float if "float" in str(hint) else int, metavar="N")
+        elif hint is int:
+            kwargs.update(type=int, metavar="N")
+        elif hint is str:
+            kwargs.update(type=str, metavar="NAME")
+        else:
+            kwargs.update(type=float, metavar="X")
+        group.add_argument(
+            _flag(flag_prefix + name), help=(doc + shown).replace("%", "%%"), **kwargs
+        )
+
+
+def _add_train_parser(sub) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train TD3 on a scene (or resume a run)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        help="continue the run in this directory from its latest checkpoint",
+    )
+    p.add_argument(
+        "--config", metavar="FILE", help="YAML or JSON settings (see experiments/configs/)"
+    )
+    p.add_argument(
+        "--preset",
+        default=argparse.SUPPRESS,
+        choices=sorted(train.PRESETS),
+        help="starting point: paper (all improvements) or vanilla (plain TD3); default paper",
+    )
+    p.add_argument(
+        "--scene",
+        default=argparse.SUPPRESS,
+        help=f"one of {scenes.list_scenes()} or an MJCF path; default open",
+    )
+    p.add_argument(
+        "--mode", default=argparse.SUPPRESS, choices=env_lib.MODES, help="default kinematic"
+    )
+    p.add_argument(
+        "--out",
+        default=argparse.SUPPRESS,
+        help="run directory; default runs/<scene>-<preset>-<seed>",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=argparse.SUPPRESS,
+        help="epochs between checkpoints; default 10",
+    )
+    p.add_argument(
+        "--total-steps",
+        dest="train.total_env_steps",
+        type=int,
+        default=argparse.SUPPRESS,
+        help="alias of --total-env-steps",
+    )
+    p.add_argument("--quiet", action="store_true", help="no console line per epoch")
+    p.add_argument(
+        "--time-limit-min",
+        type=float,
+        metavar="X",
+        help="stop (checkpointed, policy exported, resumable) after the first epoch past X minutes",
+    )
+    _add_dataclass_flags(p.add_argument_group("training (static)"), train.TrainConfig, "train.")
+    hp = p.add_argument_group("hyperparameters (vmappable)")
+    for cls in _HPARAM_CLASSES:
+        _add_dataclass_flags(hp, cls, "hparams.")
+    _add_dataclass_flags(p.add_argument_group("environment"), env_lib.EnvConfig, "env.", _ENV_FLAGS)
+    _add_dataclass_flags(
+        p.add_argument_group("reward (eqs. 9-17)"),
+        reward.RewardConfig,
+        "reward.",
+        flag_prefix="reward_",
+    )
+    p.set_defaults(func=_train)
+
+
+def _load_file(path: str) -> dict[str, Any]:
+    text = Path(path).read_text()
+    if path.endswith((".yaml", ".yml")):
+        import yaml
+
+        data = yaml.safe_load(text) or {}
+    else:
+        data = json.loads(text)
+    if not isinstance(data, dict):
+        raise ValueError(f"config file '{path}' must hold a mapping")
+    unknown = sorted(
+        set(data)
+        - {
+            "scene",
+            "mode",
+            "preset",
+            "out",
+            "checkpoint_every",
+            "train",
+            "hparams",
+            "env",
+            "reward",
+        }
+    )
+    if unknown:
+        raise ValueError(f"config file '{path}': unknown keys {unknown}")
+    return data
+
+
+def _settings(args: argparse.Namespace) -> tuple[runner.RunSpec, str]:
+    given = vars(args)
+    data = _load_file(args.config) if args.config else {}
+    sections = {
+        s: {k: tuple(v) if isinstance(v, list) else v for k, v in dict(data.get(s) or {}).items()}
+        for s in ("train", "hparams", "env", "reward")
+    }
+    top = {k: data[k] for k in ("scene", "mode", "preset", "out", "checkpoint_every") if k in data}
+    for key, value in given.items():
+        section, _, name = key.partition(".")
+        if name and section in sections:
+            sections[section][name] = tuple(value) if isinstance(value, list) else value
+        elif key in ("scene", "mode", "preset", "out", "checkpoint_every"):
+            top[key] = value
+    spec = runner.resolve(
+        top.get("preset", "paper"),
+        scene=top.get("scene", "open"),
+        mode=top.get("mode", "kinematic"),
+        train_overrides=sections["train"],
+        hparam_overrides=sections["hparams"],
+        env_overrides=sections["env"],
+        reward_overrides=sections["reward"],
+        checkpoint_every=top.get("checkpoint_every", 10),
+    )
+    out = top.get("out") or f"runs/{Path(str(spec.scene)).stem}-{spec.preset}-{spec.train.seed}"
+    return spec, out
+
+
+def _train(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    if args.resume:
+        extra = [
+            k
+            for k in vars(args)
+            if "." in k or k in ("scene", "mode", "preset", "out", "checkpoint_every")
+        ]
+        if extra or args.config:
+            raise ValueError(
+                "--resume takes no other settings: the run continues as recorded in its run.json"
+            )
+        run = runner.Run.resume(args.resume)
+        latest = checkpoint.latest_step(run.checkpoints) or 0
+        print(f"resuming '{args.resume}' after epoch {latest} of {run.trainer.num_epochs}")
+    else:
+        spec, out = _settings(args)
+        run = runner.Run.start(spec, out)
+        print(
+            f"training '{spec.scene}' ({spec.mode}, preset {spec.preset}) into {out}: "
+            f"{spec.train.num_envs} envs, {run.trainer.num_epochs} epochs, "
+            f"{run.trainer.env_steps_after(run.trainer.num_epochs):,} env steps"
+        )
+    limit = None if args.time_limit_min is None else 60.0 * args.time_limit_min
+    state = run.run(console=not args.quiet, time_limit_s=limit)
+    print(
+        f"done in {time.perf_counter() - t0:.0f} s: epoch {int(state.epoch)}; policy in {run.out / runner.POLICY_FILE}"
+    )
+    stats = runner.evaluate_policy(run.out, episodes=min(256, max(16, run.spec.train.eval_envs)))
+    _print_stats(stats)
+    return 0
+
+
+def _print_stats(stats: dict[str, float]) -> None:
+    for name, value in stats.items():
+        print(
+            f"  {name:18s} {value:10.4g}" if not math.isnan(value) else f"  {name:18s} {'-':>10s}"
+        )
+
+
+def _eval(args: argparse.Namespace) -> int:
+    stats = runner.evaluate_policy(args.policy, episodes=args.episodes, seed=args.seed)
+    print(f"{args.policy}: {args.episodes} episodes")
+    _print_stats(stats)
+    return 0
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -34,7 +288,7 @@ def _demo(args: argparse.Namespace) -> int:
         f"  joint limits (deg): {np.round(np.degrees(np.stack([lim.q_min, lim.q_max], 1)), 0).tolist()}"
     )
     print(
-        f"  max velocity (rad/s) {np.asarray(lim.qd_max).tolist()}, acceleration {np.asarray(lim.qdd_max).tolist()}"
+        f"  max velocity (rad/s) {np.round(lim.qd_max, 3).tolist()}, acceleration (rad/s^2) {np.round(lim.qdd_max, 3).tolist()}"
     )
     print(
         f"  observation {env.observation_size} floats (eq. 1), action {env.action_size} increments (eq. 2)"
@@ -48,8 +302,7 @@ def _demo(args: argparse.Namespace) -> int:
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     _, metrics = jax.block_until_ready(run(jax.random.fold_in(key, 1)))
-    run_s = time.perf_counter() - t0
-    sps = args.num_envs * args.steps / run_s
+    sps = args.num_envs * args.steps / (time.perf_counter() - t0)
     print(
         f"random policy, {args.num_envs} envs x {args.steps} steps: compile {compile_s:.1f} s, {sps:,.0f} env steps/s"
     )
@@ -60,8 +313,16 @@ def _demo(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``td3x`` subcommand."""
-    parser = argparse.ArgumentParser(prog="td3x", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="td3x", description="td3x: jitted TD3 for robot-arm trajectories on MJX"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_train_parser(sub)
+    ev = sub.add_parser("eval", help="score an exported policy on fresh episodes of its scene")
+    ev.add_argument("policy", help="a run directory or its policy.msgpack")
+    ev.add_argument("--episodes", type=int, default=64)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.set_defaults(func=_eval)
     demo = sub.add_parser("demo", help="roll out a random policy and print what the env does")
     demo.add_argument(
         "--scene", default="open", help=f"one of {scenes.list_scenes()} or an MJCF path"
@@ -80,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as err:
+    except (ValueError, FileNotFoundError) as err:
         print(f"td3x: error: {err}", file=sys.stderr)
         return 2
 
