@@ -231,8 +231,8 @@ class ProgressReporter:
         if self._tb is not None:
             step, wall = int(row["step"]), float(row["wall_time"])
             for key, value in row.items():
-                if key in _RESERVED_KEYS or (key == "time/sps" and math.isnan(value)):
-                    continue  # no SPS exists at a process's first report: a gap, not a NaN
+                if key in _RESERVED_KEYS or math.isnan(value):
+                    continue  # NaN (no SPS yet, no evaluation this epoch) is a gap in the plot
                 self._tb.add_scalar(key, value, global_step=step, walltime=wall)
             self._tb.flush()
 
@@ -254,7 +254,8 @@ class ProgressReporter:
             f"{sps_text} sps",
             f"eta {format_duration(eta)}",
         ]
-        metrics = " ".join(f"{key}={values[key]:.4g}" for key in sorted(values, key=_console_rank))
+        shown = [key for key in sorted(values, key=_console_rank) if not math.isnan(values[key])]
+        metrics = " ".join(f"{key}={values[key]:.4g}" for key in shown)
         print(" | ".join(parts + ([metrics] if metrics else [])), flush=True)
 
     def close(self) -> None:

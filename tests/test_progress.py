@@ -103,7 +103,7 @@ def test_files_hold_every_row_with_nan_and_tensorboard_scalars(tmp_path):
 
     scalars = _tb_scalars(tmp_path / "tb")
     assert scalars["train/loss"] == [(10, 0.5), (20, 0.25), (30, 0.125)]
-    assert math.isnan(scalars["eval/return"][0][1]) and scalars["eval/return"][1] == (20, 3.0)
+    assert scalars["eval/return"][0] == (20, 3.0)  # the NaN at step 10 is a gap, not a point
     assert scalars["time/sps"] == [(20, 5.0), (30, 5.0)]  # none at the first report
 
 
