@@ -23,6 +23,9 @@ hparams:
   gamma: 0.98
 env:
   pool_size: 65536
+  # The paper's Butterworth filter is off here: its state is not in the eq. 1 observation and on the
+  # arm it slowed learning sharply in CPU trials (see open_cpu.yaml).
+  filter_order: 0
 reward:
   # Tolerances of this recipe (the paper's are 0.01 m and 0.01 rad).
   r_T: 0.02
