@@ -207,6 +207,7 @@ class ArmReachEnv(Env):
         self._obstacle_capsules = jnp.asarray(scene.obstacle_capsules)
         self._plane_mask = jnp.asarray(scene.plane_mask)
         self._self_pairs = jnp.asarray(scene.self_pairs)
+        self._batch_distances = jax.jit(jax.vmap(self._distances, in_axes=(0, None)))
         self.pool = self._draw_pool()
 
     # -- brax Env API ------------------------------------------------------------------------
@@ -304,6 +305,78 @@ class ArmReachEnv(Env):
             start_quat=kin.tool_quat,
         )
         return self._start(problem, self._obstacles)
+
+    def reset_to_problem(
+        self, problem: Problem, obstacles: geometry.Obstacles | None = None
+    ) -> State:
+        """Starts an episode on a given problem, jittable and vmappable (no checks).
+
+        Args:
+          problem: the start and target, e.g. one row of `pool` or of a saved problem set.
+          obstacles: the episode's obstacle layout; None keeps the scene's own.
+
+        Returns:
+          The episode's first state.
+        """
+        return self._start(problem, self._obstacles if obstacles is None else obstacles)
+
+    @property
+    def obstacles(self) -> geometry.Obstacles:
+        """The scene's obstacles as arrays (without jitter)."""
+        return self._obstacles
+
+    def configuration_distances(
+        self, qs: np.ndarray, obstacles: geometry.Obstacles | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """d_o and the self-collision distance at many joint configurations, for planners.
+
+        Forward kinematics runs in native MuJoCo (fast on a CPU, no compile per batch size); the
+        distances are the same jitted functions the step uses, so a planner and the env agree on
+        what a collision is.
+
+        Args:
+          qs: joint configurations, shape (B, n) (rad).
+          obstacles: the layout to check against; None means the scene's own.
+
+        Returns:
+          (d_o, d_self), each of shape (B,) in metres.
+        """
+        qs = np.asarray(qs, np.float32).reshape(-1, self.action_size)
+        # Padded to a power of two so that planners' varying batch sizes compile a few times only.
+        size = max(16, 1 << max(0, len(qs) - 1).bit_length())
+        padded = np.concatenate([qs, np.repeat(qs[:1], size - len(qs), axis=0)])
+        kin = self._native_kinematics(padded)
+        d_o, d_self = self._batch_distances(
+            kin.capsules, self._obstacles if obstacles is None else obstacles
+        )
+        return np.asarray(d_o)[: len(qs)], np.asarray(d_self)[: len(qs)]
+
+    def configurations_free(
+        self, qs: np.ndarray, obstacles: geometry.Obstacles | None = None
+    ) -> np.ndarray:
+        """Whether each configuration is inside the joint limits and collision-free.
+
+        Collision-free uses the env's own test: d_o > r_D and self-distance > the margin.
+
+        Args:
+          qs: joint configurations, shape (B, n) (rad).
+          obstacles: the layout to check against; None means the scene's own.
+
+        Returns:
+          A bool array of shape (B,).
+        """
+        qs = np.asarray(qs, np.float32).reshape(-1, self.action_size)
+        d_o, d_self = self.configuration_distances(qs, obstacles)
+        low, high = np.asarray(self.limits.q_min), np.asarray(self.limits.q_max)
+        inside = np.all((qs >= low) & (qs <= high), axis=1)
+        return (
+            inside & (d_o > self.config.reward.r_D) & (d_self > self.config.self_collision_margin)
+        )
+
+    def tool_poses(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tool positions (B, 3) in m and quaternions (B, 4) (x, y, z, w) at configurations (B, n)."""
+        kin = self._native_kinematics(np.asarray(qs, np.float32).reshape(-1, self.action_size))
+        return kin.tool_pos, kin.tool_quat
 
     def step(self, state: State, action: jax.Array) -> State:
         """Advances one control period.
@@ -538,7 +611,7 @@ class ArmReachEnv(Env):
         cfg, scene = self.config, self.scene
         margin = cfg.reward.r_D + math.sqrt(3.0) * cfg.obstacle_jitter
         k_start, k_target = jax.random.split(jax.random.PRNGKey(cfg.pool_seed))
-        distances = jax.jit(jax.vmap(self._distances, in_axes=(0, None)))
+        distances = self._batch_distances
         start = self._sample_valid(
             distances, k_start, scene.start_low, scene.start_high, margin, "start"
         )

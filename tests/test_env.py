@@ -300,3 +300,39 @@ def test_target_outside_workspace_is_a_clear_error():
         env.reset_to(env.scene.home, [3.0, 0.0, 0.5])
     with pytest.raises(ValueError, match="outside their limits"):
         env.reset_to(np.full(6, 10.0), [0.4, 0.0, 0.4])
+
+
+def test_reset_to_problem_starts_exactly_that_problem():
+    env = small_env("shelf")
+    problem = jax.tree.map(lambda x: x[3], env.pool)
+    state = jax.jit(env.reset_to_problem)(problem)
+    arm = state.pipeline_state
+    np.testing.assert_array_equal(arm.q, problem.start_q)
+    np.testing.assert_array_equal(arm.problem.target_pos, problem.target_pos)
+    np.testing.assert_allclose(arm.d_t, np.linalg.norm(problem.start_pos - problem.target_pos))
+
+
+def test_configuration_checks_agree_with_the_step():
+    env = small_env("shelf")
+    pool_starts = np.asarray(env.pool.start_q[:5])
+    assert env.configurations_free(pool_starts).all()
+    # Outside the joint limits is never free, even when collision-free.
+    outside = pool_starts[:1].copy()
+    outside[0, 0] = float(env.limits.q_max[0]) + 0.1
+    assert not env.configurations_free(outside)[0]
+    # A collision found by stepping the env is a collision for the planner check too.
+    venv = brax_training.VmapWrapper(env)
+    state = jax.jit(venv.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    toward = jnp.broadcast_to(jnp.asarray([0.0, 1.0, 1.0, 0.0, 0.0, 0.0]), (40, 4, 6))
+    _, states = rollout(venv, state, toward)
+    q = np.asarray(states.pipeline_state.q).reshape(-1, 6)
+    collided = np.asarray(states.metrics["collision"]).reshape(-1) > 0
+    free = env.configurations_free(q)
+    np.testing.assert_array_equal(free[collided], False)
+    d_o, _ = env.configuration_distances(q)
+    np.testing.assert_allclose(d_o, np.asarray(states.metrics["d_o"]).reshape(-1), atol=1e-4)
+    pos, quat = env.tool_poses(q[:3])
+    np.testing.assert_allclose(
+        pos, np.asarray(states.pipeline_state.tool_pos).reshape(-1, 3)[:3], atol=1e-5
+    )
+    assert quat.shape == (3, 4)
