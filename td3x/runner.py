@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3x import checkpoint, progress, reward, rollout, train
+from td3x import checkpoint, progress, reward, rollout, sharding, train
 from td3x import env as env_lib
 
 RUN_FILE = "run.json"
@@ -161,12 +161,15 @@ def build_env(spec: RunSpec) -> env_lib.ArmReachEnv:
 class Run:
     """One training run bound to its output directory."""
 
-    def __init__(self, spec: RunSpec, out: str | os.PathLike):
+    def __init__(self, spec: RunSpec, out: str | os.PathLike, num_devices: int | None = 1):
         """Builds the env and the trainer and checks every size before any work.
 
         Args:
           spec: the run's settings.
           out: the run directory.
+          num_devices: devices to split the env batch and the buffer over (`td3x.sharding`);
+            None means all. The results do not depend on it (up to float summation order), so a
+            run may be resumed on another device count.
         """
         self.spec = spec
         self.out = Path(out)
@@ -174,30 +177,32 @@ class Run:
         self.hparams = train.default_hparams(**spec.hparams)
         train.check_config(spec.train, self.hparams, self.env)
         self.trainer = train.make_train(spec.train, self.env)
-        self._init = jax.jit(self.trainer.init)
-        self._epoch = jax.jit(self.trainer.epoch, donate_argnums=0)
-        self._evaluate = jax.jit(self.trainer.evaluate)
+        mesh = sharding.make_mesh(num_devices)
+        self._sharded = sharding.shard_trainer(self.trainer, spec.train, self.hparams, mesh)
+        self._init = self._sharded.init
+        self._epoch = self._sharded.epoch
+        self._evaluate = self._sharded.evaluate
 
     @classmethod
-    def start(cls, spec: RunSpec, out: str | os.PathLike) -> Run:
+    def start(cls, spec: RunSpec, out: str | os.PathLike, num_devices: int | None = 1) -> Run:
         """A new run; refuses an output directory that already holds one (nothing is overwritten)."""
         out = Path(out)
         if (out / RUN_FILE).exists():
             raise ValueError(
                 f"'{out}' already holds a run; resume it with --resume {out} or pick another --out"
             )
-        run = cls(spec, out)
+        run = cls(spec, out, num_devices)
         out.mkdir(parents=True, exist_ok=True)
         (out / RUN_FILE).write_text(json.dumps(spec.to_json(), indent=2))
         return run
 
     @classmethod
-    def resume(cls, out: str | os.PathLike) -> Run:
-        """Reopens a run from its ``run.json``."""
+    def resume(cls, out: str | os.PathLike, num_devices: int | None = 1) -> Run:
+        """Reopens a run from its ``run.json`` (on any device count)."""
         path = Path(out) / RUN_FILE
         if not path.exists():
             raise ValueError(f"'{out}' holds no run (no {RUN_FILE})")
-        return cls(RunSpec.from_json(json.loads(path.read_text())), out)
+        return cls(RunSpec.from_json(json.loads(path.read_text())), out, num_devices)
 
     @property
     def checkpoints(self) -> Path:
@@ -210,7 +215,7 @@ class Run:
         step = checkpoint.latest_step(self.checkpoints)
         if step is None:
             return self._init(key, self.hparams)
-        target = jax.eval_shape(self._init, key, self.hparams)
+        target = sharding.abstract_state(self._sharded, self.trainer, self.hparams)
         state, _ = checkpoint.restore(self.checkpoints, step, target)
         return state
 
