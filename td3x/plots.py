@@ -1,0 +1,637 @@
+"""Pictures of td3x runs and trajectories, for people who would rather look than read.
+
+Four figures, each written to a file (PNG, or whatever format the suffix names) whose path is
+returned, parent folders created:
+
+- `learning_curves`: metrics.jsonl of one or several runs against env steps, one panel per
+  metric, one line per run, a mean +- std band over the runs of one label (seeds).
+- `joint_plot`: a joint trajectory q (T+1, n) sampled every dt seconds, with its finite-difference
+  velocities and accelerations and, optionally, the joint limits.
+- `tool_path_3d`: the tool-centre paths of one or several planners in 3D among the scene's
+  obstacles, start and target marked, equal axis scale.
+- `comparison_bars`: a planners x metrics table of (mean, std) as bars with error bars.
+
+Every figure is built by a private ``_..._figure`` function on a `matplotlib.figure.Figure` of its
+own (Agg canvas, no pyplot state), so tests can read back what was drawn. matplotlib is imported
+inside the functions: ``import td3x.plots`` costs nothing until a picture is made.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from td3x.env import ArmReachEnv
+    from td3x.geometry import Obstacles
+
+PathLike = str | os.PathLike
+
+DEFAULT_CURVE_KEYS = (
+    "eval/success_rate",
+    "eval/collision_rate",
+    "eval/episode_return",
+    "train/episode_return",
+    "train/success_rate",
+    "train/collision_rate",
+    "train/critic_loss",
+    "train/actor_loss",
+)
+"""Metrics `learning_curves` draws by default (those any run has a finite value of), in order."""
+
+METRICS_FILE = "metrics.jsonl"
+_DPI = 120
+_SPHERE_RES = 16
+_TUBE_RES = 20
+
+
+# ---------------------------------------------------------------------------------------------
+# Files
+# ---------------------------------------------------------------------------------------------
+
+
+def _new_figure(width: float, height: float) -> Figure:
+    """A figure on its own Agg canvas (no pyplot, nothing shared between calls)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, out_path: PathLike) -> Path:
+    """Writes ``fig`` to ``out_path`` (format from the suffix), creating parent folders."""
+    path = Path(out_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# Learning curves
+# ---------------------------------------------------------------------------------------------
+
+
+def read_metrics(run_dir: PathLike) -> list[dict[str, Any]]:
+    """Reads a run's metrics.jsonl: one dict per step, sorted by step, the last row of each step.
+
+    A resumed run repeats the steps between its checkpoint and the kill (see `td3x.progress`);
+    the later row wins. A last line cut short (a run still writing, or killed) is dropped.
+
+    Args:
+        run_dir: the run's output folder (holding ``metrics.jsonl``) or the file itself.
+
+    Returns:
+        The rows, each with ``"step"`` and the run's metric keys (NaN where not measured).
+
+    Raises:
+        FileNotFoundError: no metrics.jsonl there.
+        ValueError: a line other than the last is not JSON, or a row has no ``"step"``.
+    """
+    path = Path(run_dir)
+    if path.is_dir() or path.suffix != ".jsonl":
+        path = path / METRICS_FILE
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no {METRICS_FILE} at '{path}': pass a td3x run folder (the training --out "
+            f"directory, which holds {METRICS_FILE}) or the file itself"
+        )
+    lines = path.read_text().splitlines()
+    rows: dict[int, dict[str, Any]] = {}
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as err:
+            if number == len(lines):
+                break
+            raise ValueError(f"'{path}' line {number} is not JSON: {err}") from err
+        if "step" not in row:
+            raise ValueError(f"'{path}' line {number} has no 'step' key")
+        rows[int(row["step"])] = row
+    return [rows[step] for step in sorted(rows)]
+
+
+def _series(rows: list[dict[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, values) of ``key`` over the rows where it is a finite number."""
+    steps, values = [], []
+    for row in rows:
+        value = row.get(key)
+        if isinstance(value, int | float) and math.isfinite(value):
+            steps.append(row["step"])
+            values.append(float(value))
+    return np.asarray(steps, np.float64), np.asarray(values, np.float64)
+
+
+def _group_runs(
+    run_dirs: PathLike | Sequence[PathLike] | Mapping[str, Sequence[PathLike]],
+) -> dict[str, list[list[dict[str, Any]]]]:
+    """Label -> the runs' rows. A path or a list labels each run by its folder name."""
+    if isinstance(run_dirs, Mapping):
+        groups = {str(label): list(dirs) for label, dirs in run_dirs.items()}
+    else:
+        dirs = [run_dirs] if isinstance(run_dirs, str | os.PathLike) else list(run_dirs)
+        groups = {}
+        for run_dir in dirs:
+            path = Path(run_dir)
+            label = path.parent.name if path.suffix == ".jsonl" else path.name
+            groups.setdefault(label, []).append(run_dir)
+    if not groups or any(not dirs for dirs in groups.values()):
+        raise ValueError("learning_curves needs at least one run folder (and none empty)")
+    return {label: [read_metrics(d) for d in dirs] for label, dirs in groups.items()}
+
+
+def _mean_std(
+    series: list[tuple[np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and sample std (ddof=1) of several runs' curves on the union of their steps.
+
+    Each curve is linearly interpolated onto the steps all curves span (the overlap of their
+    ranges), so seeds that report at the same steps are averaged exactly.
+    """
+    low = max(s[0] for s, _ in series)
+    high = min(s[-1] for s, _ in series)
+    grid = np.unique(np.concatenate([s for s, _ in series]))
+    grid = grid[(grid >= low) & (grid <= high)]
+    stacked = np.stack([np.interp(grid, s, v) for s, v in series])
+    return grid, stacked.mean(axis=0), stacked.std(axis=0, ddof=1)
+
+
+def _default_keys(groups: dict[str, list[list[dict[str, Any]]]]) -> list[str]:
+    """The DEFAULT_CURVE_KEYS any run measured, else every 'group/name' metric any run measured."""
+    rows = [row for runs in groups.values() for run in runs for row in run]
+
+    def measured(key: str) -> bool:
+        return any(
+            isinstance(row.get(key), int | float) and math.isfinite(row[key]) for row in rows
+        )
+
+    keys = [k for k in DEFAULT_CURVE_KEYS if measured(k)]
+    if keys:
+        return keys
+    every = sorted({k for row in rows for k in row if "/" in k and not k.startswith("time/")})
+    return [k for k in every if measured(k)]
+
+
+def _curve_panel(ax: Axes, key: str, groups: dict, colors: list) -> None:
+    """Draws one metric's curves, one line (or mean line + std band) per label."""
+    positive = True
+    for color, (label, runs) in zip(colors, groups.items(), strict=False):
+        series = [s for s in (_series(run, key) for run in runs) if len(s[0])]
+        if not series:
+            continue
+        if len(series) == 1:
+            steps, mean = series[0]
+            ax.plot(steps, mean, color=color, label=label, marker="." if len(steps) < 3 else "")
+        else:
+            steps, mean, std = _mean_std(series)
+            ax.plot(steps, mean, color=color, label=f"{label} (n={len(series)})")
+            ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.25, linewidth=0)
+        positive = positive and bool(np.all(np.concatenate([v for _, v in series]) > 0))
+    ax.set_title(key)
+    ax.set_xlabel("env steps")
+    ax.grid(alpha=0.3)
+    if key.endswith("_rate"):
+        ax.set_ylim(-0.05, 1.05)
+    elif "loss" in key and positive and ax.lines:
+        ax.set_yscale("log")
+
+
+def _learning_curves_figure(
+    groups: dict[str, list[list[dict[str, Any]]]], keys: Sequence[str]
+) -> Figure:
+    """The learning-curve figure: one panel per key, in ``keys`` order."""
+    ncols = min(2, len(keys))
+    nrows = math.ceil(len(keys) / ncols)
+    fig = _new_figure(5.2 * ncols, 3.2 * nrows + 0.4)
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    colors = [f"C{i % 10}" for i in range(len(groups))]
+    for ax, key in zip(axes, keys, strict=False):
+        _curve_panel(ax, key, groups, colors)
+    for ax in axes[len(keys) :]:
+        ax.set_visible(False)
+    handles, labels = axes[0].get_legend_handles_labels()
+    for ax in axes[1 : len(keys)]:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    fig.legend(handles, labels, loc="outside upper center", ncols=min(4, len(labels)))
+    return fig
+
+
+def learning_curves(
+    run_dirs: PathLike | Sequence[PathLike] | Mapping[str, Sequence[PathLike]],
+    out_path: PathLike,
+    keys: Sequence[str] | None = None,
+) -> Path:
+    """Plots runs' metrics against env steps: one panel per metric, one line per run.
+
+    Rows where a metric is NaN (not measured that epoch, e.g. ``eval/...`` between evaluations)
+    are skipped per metric, so sparse metrics still draw as lines. Rates get a [0, 1] axis, and
+    losses a log axis when all positive.
+
+    Args:
+        run_dirs: a run folder (holding metrics.jsonl), a list of them (each its own line,
+            labelled by its folder name; runs whose folders share a name are averaged), or a
+            mapping label -> run folders (e.g. {"td3": [seed0, seed1, seed2]}): several runs of
+            one label draw as their mean with a +-1 std band (sample std over the runs, on the
+            steps they all span).
+        out_path: the picture file to write (format from the suffix, e.g. ``.png``).
+        keys: the metrics to draw, e.g. ``["eval/success_rate", "train/critic_loss"]``; None
+            draws those of `DEFAULT_CURVE_KEYS` that any run measured.
+
+    Returns:
+        ``out_path`` as a Path.
+
+    Raises:
+        FileNotFoundError: a run folder has no metrics.jsonl.
+        ValueError: no runs, or a requested key that no run has a finite value of.
+    """
+    groups = _group_runs(run_dirs)
+    runs = [run for group in groups.values() for run in group]
+    if keys is None:
+        keys = _default_keys(groups)
+        if not keys:
+            raise ValueError("the runs' metrics.jsonl hold no finite 'group/name' metric to plot")
+    missing = [k for k in keys if not any(len(_series(run, k)[0]) for run in runs)]
+    if missing or not keys:
+        known = sorted({k for run in runs for row in run for k in row} - {"step", "wall_time"})
+        raise ValueError(
+            f"no run has a finite value of {missing or keys}; keys in the runs: {known}"
+        )
+    return _save(_learning_curves_figure(groups, list(keys)), out_path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Joint trajectories
+# ---------------------------------------------------------------------------------------------
+
+
+def _limit_lines(ax: Axes, low: np.ndarray, high: np.ndarray, n: int) -> None:
+    """Dashed limit lines: one grey pair when all joints share them, else one pair per joint."""
+    if np.allclose(low, low[0]) and np.allclose(high, high[0]):
+        for value in (low[0], high[0]):
+            ax.axhline(value, color="0.4", linestyle="--", linewidth=1.0, gid="limit")
+        return
+    for j in range(n):
+        for value in (low[j], high[j]):
+            ax.axhline(value, color=f"C{j}", linestyle="--", linewidth=0.8, alpha=0.7, gid="limit")
+
+
+def _joint_figure(q: np.ndarray, dt: float, limits: Any | None, title: str | None) -> Figure:
+    """Angles at t dt, velocities at (t + 1/2) dt, accelerations at (t + 1) dt."""
+    n = q.shape[1]
+    qd = np.diff(q, axis=0) / dt
+    qdd = np.diff(qd, axis=0) / dt
+    times = (
+        np.arange(len(q)) * dt,
+        (np.arange(len(qd)) + 0.5) * dt,
+        (np.arange(len(qdd)) + 1.0) * dt,
+    )
+    fig = _new_figure(8.0, 7.5)
+    axes = fig.subplots(3, 1, sharex=True)
+    panels = (
+        (q, "joint angle q (rad)"),
+        (qd, "velocity q' (rad/s)"),
+        (qdd, "acceleration q'' (rad/s$^2$)"),
+    )
+    for ax, t, (values, ylabel) in zip(axes, times, panels, strict=True):
+        for j in range(n):
+            ax.plot(t, values[:, j], color=f"C{j}", label=f"joint {j + 1}")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    if limits is not None:
+        qd_max = np.broadcast_to(np.asarray(limits.qd_max, np.float64), (n,))
+        qdd_max = np.broadcast_to(np.asarray(limits.qdd_max, np.float64), (n,))
+        _limit_lines(axes[0], np.asarray(limits.q_min), np.asarray(limits.q_max), n)
+        _limit_lines(axes[1], -qd_max, qd_max, n)
+        _limit_lines(axes[2], -qdd_max, qdd_max, n)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].legend(loc="upper right", ncols=min(n, 3), fontsize="small")
+    fig.suptitle(title or f"joint trajectory: {len(q) - 1} steps of {dt:g} s")
+    return fig
+
+
+def joint_plot(
+    q: np.ndarray,
+    dt: float,
+    out_path: PathLike,
+    limits: Any | None = None,
+    title: str | None = None,
+) -> Path:
+    """Plots joint angles, velocities and accelerations of a trajectory against time.
+
+    Velocities are forward differences (q[t+1] - q[t]) / dt, drawn at the middle of their step,
+    accelerations the differences of those, drawn at t + 1 (the project's trajectory
+    convention).
+
+    Args:
+        q: joint trajectory (T+1, n) in rad, q[0] the start, sampled every ``dt``; T >= 1.
+        dt: control period in seconds (``env.dt``).
+        out_path: the picture file to write.
+        limits: a `td3x.limits.JointLimits`-like object (``q_min``, ``q_max``, ``qd_max``,
+            ``qdd_max``); its bounds draw as dashed lines. None draws none.
+        title: figure title; None says the number of steps and dt.
+
+    Returns:
+        ``out_path`` as a Path.
+
+    Raises:
+        ValueError: ``q`` is not (T+1, n) with T >= 1, or ``dt`` is not positive.
+    """
+    q = np.asarray(q, np.float64)
+    if q.ndim != 2 or len(q) < 2:
+        raise ValueError(f"q must have shape (T+1, n) with T >= 1, got {q.shape}")
+    if not dt > 0:
+        raise ValueError(f"dt must be positive, got {dt}")
+    return _save(_joint_figure(q, float(dt), limits, title), out_path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Tool paths in 3D
+# ---------------------------------------------------------------------------------------------
+
+
+def _sphere_mesh(centre: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
+    u = np.linspace(0.0, 2.0 * np.pi, _SPHERE_RES)
+    v = np.linspace(0.0, np.pi, _SPHERE_RES // 2 + 1)
+    return (
+        centre[0] + radius * np.outer(np.cos(u), np.sin(v)),
+        centre[1] + radius * np.outer(np.sin(u), np.sin(v)),
+        centre[2] + radius * np.outer(np.ones_like(u), np.cos(v)),
+    )
+
+
+def _orthonormal(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors perpendicular to ``axis`` and to each other."""
+    axis = axis / np.linalg.norm(axis)
+    helper = np.eye(3)[np.argmin(np.abs(axis))]
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(axis, e1)
+
+
+def _tube_mesh(a: np.ndarray, b: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
+    """The side of the cylinder of ``radius`` around segment a-b."""
+    axis = b - a
+    if np.linalg.norm(axis) < 1e-9:
+        axis = np.array([0.0, 0.0, 1e-9])
+    e1, e2 = _orthonormal(axis)
+    u = np.linspace(0.0, 2.0 * np.pi, _TUBE_RES)
+    ring = radius * (np.outer(np.cos(u), e1) + np.outer(np.sin(u), e2))
+    side = np.stack([a + ring, b + ring], axis=1)
+    return side[..., 0], side[..., 1], side[..., 2]
+
+
+def _box_faces(pos: np.ndarray, rot: np.ndarray, half: np.ndarray) -> list[np.ndarray]:
+    """The 6 faces (4 corners each, world frame) of an oriented box."""
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float64)
+    corners = pos + (signs * half) @ rot.T
+    quads = ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5))
+    return [corners[list(quad)] for quad in quads]
+
+
+def _obstacle_points(obs: dict[str, np.ndarray]) -> np.ndarray:
+    """Points bounding the finite obstacles (box corners, sphere/capsule extremes)."""
+    points = [np.zeros((0, 3))]
+    for centre, radius in zip(obs["sphere_pos"], obs["sphere_radius"], strict=True):
+        points.append(centre + radius * np.vstack([np.eye(3), -np.eye(3)]))
+    for a, b, radius in zip(obs["capsule_a"], obs["capsule_b"], obs["capsule_radius"], strict=True):
+        points.append(np.vstack([p + radius * s * np.eye(3) for p in (a, b) for s in (1, -1)]))
+    for pos, rot, half in zip(obs["box_pos"], obs["box_rot"], obs["box_half"], strict=True):
+        points.append(np.vstack(_box_faces(pos, rot, half)))
+    return np.vstack(points)
+
+
+def _draw_obstacles(ax: Any, obs: dict[str, np.ndarray], centre: np.ndarray, half: float) -> None:
+    """Spheres and capsules as surfaces, boxes as faces, planes as a grid over the view."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    style = {"color": "0.55", "alpha": 0.3, "linewidth": 0, "shade": True}
+    for c, radius in zip(obs["sphere_pos"], obs["sphere_radius"], strict=True):
+        ax.plot_surface(*_sphere_mesh(c, float(radius)), gid="obstacle_sphere", **style)
+    for a, b, radius in zip(obs["capsule_a"], obs["capsule_b"], obs["capsule_radius"], strict=True):
+        ax.plot_surface(*_tube_mesh(a, b, float(radius)), gid="obstacle_capsule", **style)
+        for end in (a, b):
+            ax.plot_surface(*_sphere_mesh(end, float(radius)), gid="obstacle_capsule_cap", **style)
+    for pos, rot, box_half in zip(obs["box_pos"], obs["box_rot"], obs["box_half"], strict=True):
+        faces = Poly3DCollection(
+            _box_faces(pos, rot, box_half),
+            facecolor=(0.55, 0.45, 0.35, 0.18),
+            edgecolor=(0.3, 0.25, 0.2, 0.7),
+            linewidth=0.6,
+        )
+        faces.set_gid("obstacle_box")
+        ax.add_collection3d(faces)
+    for point, normal in zip(obs["plane_point"], obs["plane_normal"], strict=True):
+        normal = normal / np.linalg.norm(normal)
+        origin = centre - np.dot(centre - point, normal) * normal
+        e1, e2 = _orthonormal(normal)
+        ticks = np.linspace(-half, half, 9)
+        for t in ticks:
+            for u, v in ((e1, e2), (e2, e1)):
+                seg = np.stack([origin + t * u - half * v, origin + t * u + half * v])
+                ax.plot(*seg.T, color="0.75", linewidth=0.5, gid="obstacle_plane")
+
+
+def _tool_path_figure(
+    paths: dict[str, np.ndarray],
+    obs: dict[str, np.ndarray],
+    target_pos: np.ndarray | None,
+    title: str | None,
+) -> Figure:
+    """The 3D figure: ``paths`` are tool positions (T+1, 3) per planner."""
+    points = [*paths.values(), _obstacle_points(obs), np.zeros((1, 3))]
+    if target_pos is not None:
+        points.append(target_pos[None])
+    cloud = np.vstack(points)
+    centre = 0.5 * (cloud.min(axis=0) + cloud.max(axis=0))
+    half = 0.5 * float(np.max(cloud.max(axis=0) - cloud.min(axis=0))) * 1.05 + 1e-3
+
+    fig = _new_figure(7.5, 7.0)
+    ax = fig.add_subplot(projection="3d")
+    _draw_obstacles(ax, obs, centre, half)
+    ax.scatter([0.0], [0.0], [0.0], color="k", marker="^", s=40, label="robot base")
+    for j, (name, pos) in enumerate(paths.items()):
+        ax.plot(*pos.T, color=f"C{j}", linewidth=2.0, label=name, gid="path")
+        ax.scatter(*pos[0], color=f"C{j}", marker="o", s=40, edgecolor="k", depthshade=False)
+        ax.scatter(*pos[-1], color=f"C{j}", marker="s", s=30, edgecolor="k", depthshade=False)
+    if target_pos is not None:
+        ax.scatter(
+            *target_pos,
+            color="gold",
+            marker="*",
+            s=220,
+            edgecolor="k",
+            label="target",
+            depthshade=False,
+        )
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(loc="upper left", fontsize="small", title="o start, \u25a0 end")
+    ax.set_title(title or "tool-centre paths")
+    return fig
+
+
+def _obstacle_arrays(obstacles: Obstacles) -> dict[str, np.ndarray]:
+    names = (
+        "sphere_pos",
+        "sphere_radius",
+        "capsule_a",
+        "capsule_b",
+        "capsule_radius",
+        "box_pos",
+        "box_rot",
+        "box_half",
+        "plane_point",
+        "plane_normal",
+    )
+    return {name: np.asarray(getattr(obstacles, name), np.float64) for name in names}
+
+
+def tool_path_3d(
+    env: ArmReachEnv,
+    trajectories: Mapping[str, np.ndarray] | np.ndarray,
+    out_path: PathLike,
+    obstacles: Obstacles | None = None,
+    target_pos: np.ndarray | None = None,
+    title: str | None = None,
+) -> Path:
+    """Plots the tool-centre paths of joint trajectories in 3D among the obstacles.
+
+    Positions are ``env.tool_poses(q)`` (native MuJoCo forward kinematics). Spheres and capsules
+    draw as translucent surfaces, boxes as faces with edges, planes as a grid over the view; the
+    robot base (world origin) is a black triangle, each path's start a circle and its end a
+    square in the path's colour, the target a gold star. Axes share one scale.
+
+    Args:
+        env: the env whose robot and scene the trajectories belong to.
+        trajectories: planner name -> joint trajectory q (T+1, n), or one q (named "trajectory").
+        out_path: the picture file to write.
+        obstacles: the obstacle layout to draw; None draws ``env.obstacles``.
+        target_pos: the target position p_g (3,) in m, or None for no target marker.
+        title: axes title; None writes "tool-centre paths".
+
+    Returns:
+        ``out_path`` as a Path.
+
+    Raises:
+        ValueError: no trajectory, or one not of shape (T+1, env.action_size).
+    """
+    if not isinstance(trajectories, Mapping):
+        trajectories = {"trajectory": trajectories}
+    if not trajectories:
+        raise ValueError("tool_path_3d needs at least one trajectory")
+    paths = {}
+    for name, q in trajectories.items():
+        q = np.asarray(q, np.float64)
+        if q.ndim != 2 or q.shape[1] != env.action_size:
+            raise ValueError(
+                f"trajectory {name!r} must have shape (T+1, {env.action_size}), got {q.shape}"
+            )
+        paths[str(name)] = np.asarray(env.tool_poses(q)[0], np.float64)
+    obs = _obstacle_arrays(env.obstacles if obstacles is None else obstacles)
+    target = None if target_pos is None else np.asarray(target_pos, np.float64).reshape(3)
+    return _save(_tool_path_figure(paths, obs, target, title), out_path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Comparison bars
+# ---------------------------------------------------------------------------------------------
+
+
+def _mean_and_std(cell: Any) -> tuple[float, float]:
+    """(mean, std) from a (mean, std) pair or a bare number (std NaN: no error bar)."""
+    if isinstance(cell, int | float | np.number):
+        return float(cell), math.nan
+    mean, std = cell
+    return float(mean), float(std)
+
+
+def _bars_figure(
+    table: Mapping[str, Mapping[str, Any]], metrics: Sequence[str], title: str | None
+) -> Figure:
+    """One panel per metric, one bar per planner with a +-std error bar."""
+    planners = list(table)
+    ncols = min(3, len(metrics))
+    nrows = math.ceil(len(metrics) / ncols)
+    fig = _new_figure(max(3.2, 0.7 * len(planners) + 1.6) * ncols, 3.4 * nrows + 0.3)
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    x = np.arange(len(planners))
+    colors = [f"C{i % 10}" for i in range(len(planners))]
+    for ax, metric in zip(axes, metrics, strict=False):
+        cells = [table[p].get(metric) for p in planners]
+        stats = [(math.nan, math.nan) if c is None else _mean_and_std(c) for c in cells]
+        means = np.array([m for m, _ in stats])
+        stds = np.array([s for _, s in stats])
+        bars = ax.bar(x, np.nan_to_num(means), color=colors, gid="bars")
+        labels = [f"{m:.3g}" if np.isfinite(m) else "n/a" for m in means]
+        ax.bar_label(bars, labels, padding=2, fontsize="small")
+        has_std = np.isfinite(means) & np.isfinite(stds)
+        ax.errorbar(
+            x[has_std], means[has_std], yerr=stds[has_std], fmt="none", ecolor="k", capsize=4
+        )
+        ax.set_xticks(
+            x,
+            planners,
+            rotation=30 if len(planners) > 3 else 0,
+            ha="right" if len(planners) > 3 else "center",
+        )
+        ax.set_title(metric)
+        ax.grid(axis="y", alpha=0.3)
+        ax.axhline(0.0, color="k", linewidth=0.6)
+    for ax in axes[len(metrics) :]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def comparison_bars(
+    table: Mapping[str, Mapping[str, Any]],
+    out_path: PathLike,
+    metrics: Sequence[str] | None = None,
+    title: str | None = None,
+) -> Path:
+    """Bar chart of a planner comparison: one panel per metric, planners side by side.
+
+    Args:
+        table: planner -> metric -> (mean, std), e.g. ``{"td3": {"success_rate": (0.9, 0.05)}}``;
+            a bare number is a mean without an error bar. A planner lacking a metric gets no bar
+            and an "n/a" label in that panel.
+        out_path: the picture file to write.
+        metrics: the metrics to draw, in order; None draws every metric of the table, in the
+            order first seen.
+        title: figure title, or None.
+
+    Returns:
+        ``out_path`` as a Path.
+
+    Raises:
+        ValueError: an empty table, no metrics, or a requested metric no planner has.
+    """
+    if not table:
+        raise ValueError("comparison_bars needs at least one planner")
+    seen = list(dict.fromkeys(m for row in table.values() for m in row))
+    chosen = seen if metrics is None else list(metrics)
+    missing = [m for m in chosen if m not in seen]
+    if missing or not chosen:
+        raise ValueError(f"metrics {missing or chosen} not in the table; it has {seen}")
+    return _save(_bars_figure(table, chosen, title), out_path)
