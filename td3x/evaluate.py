@@ -1,0 +1,445 @@
+"""One scorer for every planner: joint trajectories on a fixed `ProblemSet`, judged by the env's checks.
+
+`score_trajectory` replays a joint trajectory q (T+1, n), sampled at the set's dt, on one problem:
+forward kinematics and distances come from the env itself (``env.tool_poses`` and
+``env.configuration_distances`` against that problem's obstacle layout), and the success, reach and
+collision comparisons are `td3x.reward`'s, so a planner's path and the learned policy's are judged
+by the very tests the MDP uses. It returns every metric of DOMAIN.md's "Trajectory quality".
+`rollout_policy` records the learned policy's deterministic episodes on the whole set at once
+(vmap over ``env.reset_to_problem``, ``lax.scan`` over ``env.step``), and `evaluate_policy` scores
+them and cross-checks the scores against the env's own step metrics.
+
+Replay accuracy: the env's step runs forward kinematics in MJX (float32), the replay in native
+MuJoCo (float64, rounded to float32); they agree to float32 rounding (measured on pillars: d_o and
+d_t within 3e-7 m, the velocities of `trajectory` within 3e-6 rad/s of the env's qd), so only a sample
+that close to r_T, theta_T or r_D could be judged differently.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from td3x import geometry, problems, reward, trajectory
+from td3x.env import ArmReachEnv, Problem
+from td3x.problems import ProblemSet
+from td3x.wrappers import State
+
+DeterministicPolicy = Callable[[jax.Array], jax.Array]
+"""``policy(obs (obs_size,)) -> action (n,)`` in [-1, 1], jittable (e.g. `runner.load_policy`'s)."""
+
+START_TOL = 1e-5
+"""A trajectory must start within this (rad, per joint) of the problem's start_q."""
+SUCCESS_ONLY = ("execution_time_s", "jerk_mean", "jerk_max", "jerk_integrated_sq")
+"""Metrics `summarize` averages over successful problems only."""
+_NOT_SUMMARIZED = ("problem",)
+_MEASURED = (
+    "execution_time_s", "joint_path_length_rad", "cartesian_path_length_m", "jerk_mean",
+    "jerk_max", "jerk_integrated_sq", "min_clearance_m", "min_self_distance_m",
+    "first_collision_time_s", "final_position_error_m", "final_orientation_error_rad",
+    "final_joint_speed", "velocity_max_ratio", "acceleration_max_ratio",
+)  # fmt: skip
+
+
+@struct.dataclass
+class SampleChecks:
+    """The env's per-sample tests along a replayed trajectory, each of shape (T+1,).
+
+    Attributes:
+      d_t: tool-to-target distance d_t, m (eq. 4).
+      angle: orientation error theta, rad (eqs. 5-7).
+      position_reached: d_t <= r_T.
+      pose_reached: theta <= theta_T.
+      collision: d_o <= r_D, or the self-distance <= the env's self-collision margin.
+    """
+
+    d_t: np.ndarray
+    angle: np.ndarray
+    position_reached: np.ndarray
+    pose_reached: np.ndarray
+    collision: np.ndarray
+
+
+@jax.jit
+def _judge(
+    cfg: reward.RewardConfig,
+    margin: jax.Array,
+    target_pos: jax.Array,
+    target_quat: jax.Array,
+    tool_pos: jax.Array,
+    tool_quat: jax.Array,
+    d_o: jax.Array,
+    d_self: jax.Array,
+) -> SampleChecks:
+    """The step's comparisons (td3x.reward, td3x.geometry) on a batch of samples."""
+    d_t = jnp.linalg.norm(tool_pos - target_pos, axis=-1)
+    angle = geometry.orientation_error(tool_quat, target_quat)
+    pos_ok, pose_ok = reward.reached_flags(cfg, d_t, angle)
+    collision = reward.in_collision(cfg, jnp.where(d_self <= margin, 0.0, d_o))
+    return SampleChecks(
+        d_t=d_t, angle=angle, position_reached=pos_ok, pose_reached=pose_ok, collision=collision
+    )
+
+
+def _sample_checks(
+    cfg: reward.RewardConfig,
+    margin: float,
+    task: Problem,
+    tool_pos: np.ndarray,
+    tool_quat: np.ndarray,
+    d_o: np.ndarray,
+    d_self: np.ndarray,
+) -> SampleChecks:
+    """`_judge` on samples padded to a power of two (few compiles for any trajectory length)."""
+    count = len(d_o)
+    size = max(16, 1 << max(0, count - 1).bit_length())
+
+    def pad(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([x, np.repeat(x[:1], size - count, axis=0)]).astype(np.float32)
+
+    out = _judge(
+        cfg,
+        np.float32(margin),
+        task.target_pos,
+        task.target_quat,
+        pad(tool_pos),
+        pad(tool_quat),
+        pad(d_o),
+        pad(d_self),
+    )
+    return jax.tree.map(lambda x: np.asarray(x)[:count], out)
+
+
+def score_trajectory(
+    env: ArmReachEnv,
+    problem_set: ProblemSet,
+    i: int,
+    q: np.ndarray,
+    *,
+    planning_time_s: float | None = None,
+    limit_tol: float = 1e-3,
+) -> dict[str, bool | int | float]:
+    """Scores one joint trajectory on problem i with the env's own checks.
+
+    Success: the final sample has d_t <= r_T and theta <= theta_T, no sample is in collision
+    (d_o <= r_D, or self-distance <= the env's margin), no joint breaks a position, velocity or
+    acceleration limit (`trajectory.limit_violations` with ``limit_tol``), q[0] is the problem's
+    start and every value is finite.
+
+    Args:
+      env: the env the set was made for (`problems.check_compatible` is enforced).
+      problem_set: the problems.
+      i: the problem's index.
+      q: joint angles (T+1, n) sampled every ``problem_set.dt`` s, q[0] the start.
+      planning_time_s: time the planner (or policy) took to produce q, recorded as given.
+      limit_tol: relative slack on the velocity and acceleration limits.
+
+    Returns:
+      Flags ``success``, ``collision`` (any sample), ``reached`` (final sample, both tolerances),
+      ``position_reached``, ``pose_reached``, ``limit_violation``, ``starts_at_start``,
+      ``finite``; counts ``steps`` (T) and ``position/velocity/acceleration_violations``; and
+      ``execution_time_s`` (with success: the time of the first sample from which both tolerances
+      hold to the end; else T dt), ``duration_s`` (T dt), ``joint_path_length_rad``,
+      ``cartesian_path_length_m``, ``jerk_mean``, ``jerk_max`` (rad/s^3), ``jerk_integrated_sq``
+      (rad^2/s^5), ``min_clearance_m`` (min d_o), ``min_self_distance_m``,
+      ``first_collision_time_s`` (NaN if none), ``final_position_error_m`` (d_t),
+      ``final_orientation_error_rad`` (theta), ``final_joint_speed`` (max |qd| at the end, rad/s),
+      ``velocity_max_ratio``, ``acceleration_max_ratio`` (max |qd| / qd_max, |qdd| / qdd_max) and
+      ``planning_time_s`` (NaN if not given).
+
+    Raises:
+      ValueError: q is not (T+1, n), or the set does not match the env.
+    """
+    problems.check_compatible(env, problem_set)
+    task = problems.problem(problem_set, i)
+    layout = problems.problem_obstacles(problem_set, i)
+    q = np.asarray(q, np.float64)
+    n = env.action_size
+    if q.ndim != 2 or q.shape[0] < 1 or q.shape[1] != n:
+        raise ValueError(f"q must have shape (T+1, {n}), got {q.shape}")
+    dt, steps = problem_set.dt, q.shape[0] - 1
+    duration = trajectory.execution_time(steps, dt)
+    planning = float("nan") if planning_time_s is None else float(planning_time_s)
+    traj = trajectory.Trajectory.from_positions(q, dt)
+    violations = trajectory.limit_violations(traj, env.limits, limit_tol)
+    counts = {"steps": steps, **{k: v for k, v in violations.items() if k.endswith("violations")}}
+    starts = bool(np.abs(q[0] - np.asarray(task.start_q)).max() <= START_TOL)
+    limit_violation = any(counts[k] > 0 for k in counts if k.endswith("violations"))
+    if not np.isfinite(q).all():
+        flags = dict.fromkeys(("success", "collision", "reached", "position_reached"), False)
+        flags.update(pose_reached=False, limit_violation=limit_violation)
+        flags.update(starts_at_start=starts, finite=False)
+        values = dict.fromkeys(_MEASURED, float("nan"))
+        values.update(duration_s=duration, planning_time_s=planning)
+        return {**flags, **counts, **values}
+
+    d_o, d_self = env.configuration_distances(q, layout)
+    tool_pos, tool_quat = env.tool_poses(q)
+    checks = _sample_checks(
+        env.config.reward, env.config.self_collision_margin, task, tool_pos, tool_quat, d_o, d_self
+    )
+    reached = checks.position_reached & checks.pose_reached
+    collision = bool(checks.collision.any())
+    success = bool(reached[-1]) and not collision and not limit_violation and starts
+    # First sample from which the tool stays inside both tolerances to the end.
+    misses = np.flatnonzero(~reached)
+    settled = int(misses[-1]) + 1 if misses.size else 0
+    jerk = trajectory.jerk_stats(q, dt)
+    flags = {
+        "success": success,
+        "collision": collision,
+        "reached": bool(reached[-1]),
+        "position_reached": bool(checks.position_reached[-1]),
+        "pose_reached": bool(checks.pose_reached[-1]),
+        "limit_violation": limit_violation,
+        "starts_at_start": starts,
+        "finite": True,
+    }
+    values = {
+        "execution_time_s": trajectory.execution_time(settled, dt) if success else duration,
+        "duration_s": duration,
+        "joint_path_length_rad": trajectory.joint_path_length(q),
+        "cartesian_path_length_m": trajectory.cartesian_path_length(tool_pos),
+        "jerk_mean": jerk.mean,
+        "jerk_max": jerk.max,
+        "jerk_integrated_sq": jerk.integrated_sq,
+        "min_clearance_m": float(d_o.min()),
+        "min_self_distance_m": float(d_self.min()),
+        "first_collision_time_s": float(np.argmax(checks.collision) * dt)
+        if collision
+        else float("nan"),
+        "final_position_error_m": float(checks.d_t[-1]),
+        "final_orientation_error_rad": float(checks.angle[-1]),
+        "final_joint_speed": float(np.abs(traj.qd[-1]).max()),
+        "velocity_max_ratio": violations["velocity_max_ratio"],
+        "acceleration_max_ratio": violations["acceleration_max_ratio"],
+        "planning_time_s": planning,
+    }
+    return {**flags, **counts, **values}
+
+
+# -- policy rollouts -------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class EpisodeRecord:
+    """The first episode of each problem, as recorded by `rollout_policy`.
+
+    Attributes:
+      q: joint angles (P, T+1, n), rad; after an episode's end, its last value repeated.
+      lengths: steps until and including each episode's first ``done`` (T if none), (P,).
+      env_success: the env's ``success`` metric at that step, (P,) bool.
+      env_collision: the env's ``collision`` metric at that step, (P,) bool.
+    """
+
+    q: jax.Array
+    lengths: jax.Array
+    env_success: jax.Array
+    env_collision: jax.Array
+
+
+@struct.dataclass
+class _Carry:
+    """Scan carry of `_record_episodes`: the batched env state and what is recorded so far."""
+
+    state: State
+    alive: jax.Array
+    length: jax.Array
+    q: jax.Array
+    success: jax.Array
+    collision: jax.Array
+
+
+@functools.partial(jax.jit, static_argnames=("env", "policy", "num_steps"))
+def _record_episodes(
+    env: ArmReachEnv,
+    policy: DeterministicPolicy,
+    num_steps: int,
+    tasks: Problem,
+    layouts: geometry.Obstacles,
+) -> EpisodeRecord:
+    """Steps every problem's episode ``num_steps`` times, recording it until its first done."""
+    state = jax.vmap(env.reset_to_problem)(tasks, layouts)
+    count = tasks.start_q.shape[0]
+    off = jnp.zeros(count, bool)
+    start = _Carry(
+        state=state,
+        alive=jnp.ones(count, bool),
+        length=jnp.zeros(count, jnp.int32),
+        q=state.pipeline_state.q,
+        success=off,
+        collision=off,
+    )
+
+    def body(carry: _Carry, _) -> tuple[_Carry, jax.Array]:
+        state = jax.vmap(env.step)(carry.state, jax.vmap(policy)(carry.state.obs))
+        ends = carry.alive & (state.done > 0)
+        q = jnp.where(carry.alive[:, None], state.pipeline_state.q, carry.q)
+        nxt = _Carry(
+            state=state,
+            alive=carry.alive & ~ends,
+            length=carry.length + carry.alive.astype(jnp.int32),
+            q=q,
+            success=jnp.where(ends, state.metrics["success"] > 0, carry.success),
+            collision=jnp.where(ends, state.metrics["collision"] > 0, carry.collision),
+        )
+        return nxt, q
+
+    final, qs = jax.lax.scan(body, start, None, length=num_steps)
+    path = jnp.concatenate([start.q[None], qs]).swapaxes(0, 1)
+    return EpisodeRecord(
+        q=path, lengths=final.length, env_success=final.success, env_collision=final.collision
+    )
+
+
+def record_episodes(
+    env: ArmReachEnv,
+    problem_set: ProblemSet,
+    policy: DeterministicPolicy,
+    max_steps: int | None = None,
+) -> tuple[EpisodeRecord, float]:
+    """Records the policy's deterministic episodes on every problem, timed.
+
+    The jitted rollout is cached per (env, policy, steps, set size): pass the same policy object
+    to avoid a recompile. It runs twice, once to compile and once timed.
+
+    Args:
+      env: the env the set was made for.
+      problem_set: the problems (each with its own obstacle layout).
+      policy: ``policy(obs) -> action`` for one observation, jittable.
+      max_steps: steps to run (the env's ``max_steps`` if None).
+
+    Returns:
+      The record (numpy arrays) and the wall-clock seconds of the compiled batched rollout.
+
+    Raises:
+      ValueError: the set does not match the env, or max_steps < 1.
+    """
+    problems.check_compatible(env, problem_set)
+    num_steps = env.max_steps if max_steps is None else int(max_steps)
+    if num_steps < 1:
+        raise ValueError(f"max_steps must be at least 1, got {num_steps}")
+    args = (problem_set.problems, problem_set.obstacles)
+    jax.block_until_ready(_record_episodes(env, policy, num_steps, *args))
+    began = time.perf_counter()
+    record = jax.block_until_ready(_record_episodes(env, policy, num_steps, *args))
+    seconds = time.perf_counter() - began
+    return jax.tree.map(np.asarray, record), seconds
+
+
+def rollout_policy(
+    env: ArmReachEnv,
+    problem_set: ProblemSet,
+    policy: DeterministicPolicy,
+    max_steps: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Vectorized deterministic rollouts of a policy over the whole set.
+
+    Args:
+      env: the env the set was made for.
+      problem_set: the problems.
+      policy: ``policy(obs) -> action`` for one observation, jittable.
+      max_steps: steps to run (the env's ``max_steps`` if None).
+
+    Returns:
+      ``(q_trajs, lengths, inference_time_s)``: joint trajectories (P, T+1, n), each stopped at its
+      first done and padded with its last value after; steps per episode (P,), so problem i's
+      trajectory is ``q_trajs[i, : lengths[i] + 1]``; wall-clock seconds of the whole batch.
+    """
+    record, seconds = record_episodes(env, problem_set, policy, max_steps)
+    return record.q, record.lengths, seconds
+
+
+def evaluate_policy(
+    env: ArmReachEnv,
+    problem_set: ProblemSet,
+    policy: DeterministicPolicy,
+    max_steps: int | None = None,
+    limit_tol: float = 1e-3,
+) -> tuple[list[dict], dict[str, float]]:
+    """Rolls a policy out on every problem and scores each episode with `score_trajectory`.
+
+    Each problem's ``planning_time_s`` is the batch's wall-clock time divided by P (amortised over
+    the batch, which favours the policy against planners timed one problem at a time).
+
+    Args:
+      env: the env the set was made for.
+      problem_set: the problems.
+      policy: ``policy(obs) -> action`` for one observation, jittable.
+      max_steps: steps to run (the env's ``max_steps`` if None).
+      limit_tol: relative slack on the velocity and acceleration limits.
+
+    Returns:
+      ``(per_problem, summary)``: one score dict per problem, plus ``problem`` (its index),
+      ``env_success`` and ``env_collision`` (the env's step metrics at the episode's end); and
+      `summarize` of those, plus ``env_agreement_rate`` (fraction of problems where the score's
+      success and collision equal the env's) and ``inference_time_s`` (the whole batch).
+    """
+    record, seconds = record_episodes(env, problem_set, policy, max_steps)
+    per_time = seconds / problem_set.num_problems
+    per_problem = []
+    for i in range(problem_set.num_problems):
+        q = record.q[i, : int(record.lengths[i]) + 1]
+        score = score_trajectory(
+            env, problem_set, i, q, planning_time_s=per_time, limit_tol=limit_tol
+        )
+        score.update(
+            problem=i,
+            env_success=bool(record.env_success[i]),
+            env_collision=bool(record.env_collision[i]),
+        )
+        per_problem.append(score)
+    summary = summarize(per_problem)
+    agree = [
+        s["success"] == s["env_success"] and s["collision"] == s["env_collision"]
+        for s in per_problem
+    ]
+    summary.update(env_agreement_rate=float(np.mean(agree)), inference_time_s=seconds)
+    return per_problem, summary
+
+
+def _mean_std(values: np.ndarray) -> tuple[float, float]:
+    """Mean and std over the finite values (NaN, NaN if none)."""
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return float("nan"), float("nan")
+    return float(finite.mean()), float(finite.std())
+
+
+def summarize(per_problem: Sequence[dict]) -> dict[str, float]:
+    """Mean and std of every metric over a set's scores.
+
+    Flags become rates (``success_rate``, ``collision_rate``...); every other metric gets
+    ``{name}_mean`` and ``{name}_std`` over the problems where it is finite, except those in
+    `SUCCESS_ONLY` (execution time and jerk), taken over successful problems only.
+
+    Args:
+      per_problem: score dicts of `score_trajectory` (all with the same keys).
+
+    Returns:
+      ``num_problems``, ``num_success`` (the count the success-only metrics rest on), the rates,
+      and the means and stds.
+    """
+    if not per_problem:
+        raise ValueError("nothing to summarize: no scores")
+    success = np.asarray([s["success"] for s in per_problem], bool)
+    out: dict[str, float] = {
+        "num_problems": len(per_problem),
+        "num_success": int(success.sum()),
+    }
+    for name, first in per_problem[0].items():
+        if name in _NOT_SUMMARIZED:
+            continue
+        values = np.asarray([s[name] for s in per_problem], np.float64)
+        if isinstance(first, bool):
+            out[f"{name}_rate"] = float(values.mean())
+            continue
+        mean, std = _mean_std(values[success] if name in SUCCESS_ONLY else values)
+        out[f"{name}_mean"], out[f"{name}_std"] = mean, std
+    return out

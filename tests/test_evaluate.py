@@ -1,0 +1,195 @@
+"""The scorer against the env: policy rollouts agree with the env's step metrics, collisions are seen."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import td3x
+from td3x import evaluate, problems, reward
+
+NUM = 8
+STEPS = 20
+# Pseudo-random deterministic policy: actions depend on the joint angles and the tool pose only
+# (observation entries 0-12), never on the target or the flags, so moving the target leaves the
+# path unchanged up to the episode's end. Arms whose first joint is above -2.1 rad hold still
+# (and run to the step limit), the others wander into obstacles.
+_W = np.asarray(jax.random.normal(jax.random.PRNGKey(3), (20, 6))) * 3.0
+_W[13:] = 0.0
+_W = jnp.asarray(_W)
+
+
+def mixing_policy(obs: jax.Array) -> jax.Array:
+    return jnp.where(obs[0] < -2.1, 0.25, 0.0) * jnp.tanh(obs @ _W)
+
+
+@functools.cache
+def pillars_env() -> td3x.ArmReachEnv:
+    cfg = reward.RewardConfig(max_steps_one_episode=STEPS)
+    return td3x.make_env("pillars", pool_size=64, reward=cfg)
+
+
+@functools.cache
+def pool_set() -> problems.ProblemSet:
+    env = pillars_env()
+    return problems.problem_set_from(env, jax.tree.map(lambda x: x[:NUM], env.pool), seed=0)
+
+
+@functools.cache
+def random_run():
+    return evaluate.evaluate_policy(pillars_env(), pool_set(), mixing_policy)
+
+
+def with_target(ps: problems.ProblemSet, i: int, q_goal: np.ndarray) -> problems.ProblemSet:
+    """The set with problem i's target moved to the tool pose at q_goal."""
+    pos, quat = pillars_env().tool_poses(q_goal[None])
+    tasks = ps.problems
+    tasks = tasks.replace(
+        target_q=tasks.target_q.copy(),
+        target_pos=tasks.target_pos.copy(),
+        target_quat=tasks.target_quat.copy(),
+    )
+    tasks.target_q[i], tasks.target_pos[i], tasks.target_quat[i] = q_goal, pos[0], quat[0]
+    return ps.replace(problems=tasks)
+
+
+def test_rollout_records_each_episode_to_its_first_done():
+    env, ps = pillars_env(), pool_set()
+    q, lengths, seconds = evaluate.rollout_policy(env, ps, mixing_policy)
+    assert q.shape == (NUM, STEPS + 1, 6) and lengths.shape == (NUM,) and seconds > 0
+    np.testing.assert_array_equal(q[:, 0], ps.problems.start_q)
+    assert ((lengths >= 1) & (lengths <= STEPS)).all()
+    for i in range(NUM):
+        np.testing.assert_array_equal(
+            q[i, lengths[i] :], np.broadcast_to(q[i, lengths[i]], q[i, lengths[i] :].shape)
+        )
+    assert np.abs(np.diff(q, axis=1)).max() > 0.01  # the arm moved
+
+
+def test_random_policy_scores_agree_with_the_env_step_metrics():
+    per_problem, summary = random_run()
+    assert len(per_problem) == NUM
+    for s in per_problem:
+        assert s["success"] == s["env_success"], s
+        assert s["collision"] == s["env_collision"], s
+        assert s["starts_at_start"] and not s["limit_violation"], s
+        if s["collision"]:
+            assert s["min_clearance_m"] <= 0.05 or s["min_self_distance_m"] <= 0.0
+            assert s["first_collision_time_s"] == pytest.approx(s["duration_s"])
+    assert summary["env_agreement_rate"] == 1.0
+    # Not vacuous: some episodes end in collision, others run to the step limit collision-free.
+    assert any(s["collision"] for s in per_problem)
+    assert any(not s["collision"] and s["steps"] == STEPS for s in per_problem)
+    assert summary["num_problems"] == NUM
+    assert summary["collision_rate"] == pytest.approx(
+        np.mean([s["collision"] for s in per_problem])
+    )
+    assert summary["planning_time_s_mean"] == pytest.approx(summary["inference_time_s"] / NUM)
+
+
+def test_policy_that_reaches_its_target_is_a_success_for_both():
+    env, ps = pillars_env(), pool_set()
+    per_problem, _ = random_run()
+    q, _, _ = evaluate.rollout_policy(env, ps, mixing_policy)
+    # A problem whose episode ran past step k (so nothing ended it there); its target moves to
+    # the tool pose of step k.
+    k = 4
+    i = next(s["problem"] for s in per_problem if s["steps"] > k)
+    moved = with_target(ps, i, q[i, k])
+    results, summary = evaluate.evaluate_policy(env, moved, mixing_policy)
+    s = results[i]
+    assert s["env_success"] and s["success"], s
+    assert s["steps"] <= k
+    assert s["execution_time_s"] <= k * env.dt + 1e-9
+    assert s["final_position_error_m"] <= env.config.reward.r_T
+    assert summary["env_agreement_rate"] == 1.0
+    assert summary["num_success"] >= 1 and summary["execution_time_s_mean"] <= k * env.dt + 1e-9
+
+
+def test_trajectory_into_an_obstacle_is_a_collision():
+    env, ps = pillars_env(), pool_set()
+    start = ps.problems.start_q[0]
+    # A configuration inside a pillar: sample the joint limits for one with d_o < 0 (not the floor).
+    rng = np.random.default_rng(0)
+    low, high = np.asarray(env.limits.q_min), np.asarray(env.limits.q_max)
+    cand = rng.uniform(low, high, (256, 6)).astype(np.float32)
+    no_floor = env.obstacles.replace(
+        plane_point=env.obstacles.plane_point - jnp.array([0.0, 0.0, 10.0])
+    )
+    d_boxes, _ = env.configuration_distances(cand, no_floor)
+    bad = cand[np.argmin(d_boxes)]
+    assert d_boxes.min() < 0.0
+    q = start + np.linspace(0.0, 1.0, 41)[:, None] * (bad - start)
+    s = evaluate.score_trajectory(env, ps, 0, q)
+    assert s["collision"] and not s["success"]
+    assert s["min_clearance_m"] < env.config.reward.r_D
+    assert 0 < s["first_collision_time_s"] <= 40 * env.dt
+    assert s["execution_time_s"] == pytest.approx(40 * env.dt)
+    assert np.isnan(s["planning_time_s"])
+
+
+def minimum_jerk_move(start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """A 2 s minimum-jerk move from start to goal (41 samples), then a 0.5 s hold (10 samples)."""
+    tau = np.arange(41) / 40
+    ramp = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    return np.concatenate([start + ramp[:, None] * (goal - start), np.repeat(goal[None], 10, 0)])
+
+
+def test_limits_start_and_settling_decide_success():
+    env, ps = pillars_env(), pool_set()
+    delta = np.array([0.15, 0.0, 0.0, 0.0, 0.0, 0.1], np.float32)
+    # The first problem (and direction) whose small move is collision-free.
+    i, goal, q = next(
+        (i, start + sign * delta, minimum_jerk_move(start, start + sign * delta))
+        for i, start in enumerate(ps.problems.start_q)
+        for sign in (1.0, -1.0)
+        if env.configurations_free(minimum_jerk_move(start, start + sign * delta)).all()
+    )
+    moved = with_target(ps, i, goal)
+    s = evaluate.score_trajectory(env, moved, i, q, planning_time_s=0.25)
+    assert s["success"] and not s["collision"] and not s["limit_violation"], s
+    assert s["planning_time_s"] == 0.25
+    assert s["duration_s"] == pytest.approx(50 * env.dt)
+    # Both tolerances first hold, to the end, somewhere in the last steps of the ramp.
+    assert 30 * env.dt <= s["execution_time_s"] <= 40 * env.dt + 1e-9
+    assert s["final_position_error_m"] < 1e-4 and s["final_orientation_error_rad"] < 1e-3
+    assert s["joint_path_length_rad"] == pytest.approx(np.linalg.norm(goal - q[0]), rel=1e-5)
+    # The largest jerk of a minimum-jerk move is 60 |dq| / T^3 (at both ends); finite differences
+    # average it with positive weights, so they cannot exceed it.
+    assert 0.5 < s["jerk_max"] <= 60 * 0.15 / 2.0**3 + 1e-6
+    assert s["final_joint_speed"] == 0.0
+
+    jump = q.copy()
+    jump[20:] = goal  # half-way, jump to the goal in one step: 1.6 rad/s out of 0.3 rad/s
+    s = evaluate.score_trajectory(env, moved, i, jump)
+    assert s["reached"] and s["limit_violation"] and not s["success"]
+    assert s["velocity_violations"] == 0 and s["acceleration_violations"] >= 1
+    assert s["acceleration_max_ratio"] > 2.0  # about 26 rad/s^2 against 10
+
+    shifted = q + 0.01  # does not start at the problem's start
+    assert not evaluate.score_trajectory(env, moved, i, shifted)["starts_at_start"]
+    with pytest.raises(ValueError, match=r"shape \(T\+1, 6\)"):
+        evaluate.score_trajectory(env, moved, i, q[:, :3])
+
+
+def test_summarize_takes_time_and_jerk_over_successes_only():
+    base = {"success": True, "collision": False, "execution_time_s": 2.0, "jerk_max": 1.0}
+    scores = [
+        {**base, "joint_path_length_rad": 1.0},
+        {**base, "execution_time_s": 4.0, "jerk_max": 3.0, "joint_path_length_rad": 2.0},
+        {**base, "success": False, "collision": True, "execution_time_s": 10.0,
+         "jerk_max": 50.0, "joint_path_length_rad": 6.0},
+    ]  # fmt: skip
+    out = evaluate.summarize(scores)
+    assert out["num_problems"] == 3 and out["num_success"] == 2
+    assert out["success_rate"] == pytest.approx(2 / 3) and out["collision_rate"] == pytest.approx(
+        1 / 3
+    )
+    assert out["execution_time_s_mean"] == pytest.approx(3.0)
+    assert out["execution_time_s_std"] == pytest.approx(1.0)
+    assert out["jerk_max_mean"] == pytest.approx(2.0)
+    assert out["joint_path_length_rad_mean"] == pytest.approx(3.0)
+    none = evaluate.summarize([scores[2]])
+    assert np.isnan(none["execution_time_s_mean"]) and none["num_success"] == 0
