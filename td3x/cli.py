@@ -1,4 +1,4 @@
-"""The ``td3x`` command line: ``train``, ``eval`` and ``demo``.
+"""The ``td3x`` command line: ``train``, ``eval``, ``demo`` and ``sweep``.
 
 ``td3x train`` takes every `td3x.train.TrainConfig` field, every hyperparameter, the env options and
 the reward constants as flags (``--num-envs 4096``, ``--actor-lr 1e-3``, ``--filter-cutoff-hz 2``,
@@ -24,7 +24,7 @@ from typing import Any, get_type_hints
 import jax
 import numpy as np
 
-from td3x import checkpoint, reward, rollout, runner, scenes, td3, train
+from td3x import checkpoint, reward, rollout, runner, scenes, sweep, td3, train
 from td3x import env as env_lib
 
 _ENV_FLAGS = (
@@ -311,6 +311,81 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_sweep_parser(sub) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="hyperparameter search (grid, random, genetic algorithm) over vmapped TD3 runs",
+        description=sweep.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--space", metavar="FILE", help="search space YAML (experiments/spaces/)")
+    p.add_argument("--resume", metavar="SWEEP_DIR", help="continue the sweep in this directory")
+    p.add_argument("--method", choices=sweep.METHODS, default="ga", help="default ga")
+    p.add_argument("--population", type=int, default=32, metavar="N", help="members per generation")
+    p.add_argument("--generations", type=int, default=10, metavar="N", help="default 10")
+    p.add_argument("--scene", help="replaces the space file's scene")
+    p.add_argument("--mode", choices=env_lib.MODES, help="replaces the space file's mode")
+    p.add_argument("--seed", type=int, default=0, help="seed of sampling and breeding")
+    p.add_argument(
+        "--seeds-per-member",
+        type=int,
+        default=1,
+        metavar="N",
+        help="training seeds per configuration (fitness averaged)",
+    )
+    p.add_argument(
+        "--memory-budget-gb",
+        type=float,
+        metavar="X",
+        help="device memory for the population; default the device's limit",
+    )
+    p.add_argument("--out", help="sweep directory; default sweeps/<space>-<method>-<seed>")
+    p.add_argument("--quiet", action="store_true", help="no console line per generation")
+    p.set_defaults(func=_sweep)
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    if args.resume:
+        if args.space or args.scene or args.mode or args.out:
+            raise ValueError(
+                "--resume takes no --space, --scene, --mode or --out: the sweep continues as "
+                "recorded in its sweep.json"
+            )
+        search = sweep.Sweep.resume(args.resume)
+    else:
+        if not args.space:
+            raise ValueError("td3x sweep needs --space FILE (or --resume SWEEP_DIR)")
+        space = sweep.load_space(args.space)
+        base = dict(space.base)
+        if args.scene:
+            base["scene"] = args.scene
+        if args.mode:
+            base["mode"] = args.mode
+        space = dataclasses.replace(space, base=base)
+        settings = sweep.SweepSettings(
+            method=args.method,
+            population=args.population,
+            generations=args.generations,
+            seed=args.seed,
+            seeds_per_member=args.seeds_per_member,
+            memory_budget_gb=args.memory_budget_gb,
+        )
+        out = args.out or f"sweeps/{Path(args.space).stem}-{args.method}-{args.seed}"
+        search = sweep.Sweep.start(space, settings, out)
+    result = search.run(console=not args.quiet)
+    best = result.best
+    print(
+        f"done in {time.perf_counter() - t0:.0f} s: best held-out success "
+        f"{best['success_rate']:.4f}, execution time {best['execution_time_s']:.4g} s"
+    )
+    for name, value in best["values"].items():
+        print(f"  {name:28s} {value}")
+    print(f"  results {search.out / sweep.RESULTS_FILE}, plot {search.out / sweep.PLOT_FILE}")
+    print(f"  train it: td3x train --config {search.out / sweep.BEST_FILE}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``td3x`` subcommand."""
     parser = argparse.ArgumentParser(
@@ -333,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--pool-size", type=int, default=1024, help="(start, target) problems drawn")
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_demo)
+    _add_sweep_parser(sub)
     return parser
 
 

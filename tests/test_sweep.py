@@ -1,0 +1,487 @@
+"""Sweep tests: space parsing, the GA operators (hand-computed values and a toy optimum), memory
+planning, the best-config file, a vmapped population member against the same run alone, and a
+sweep killed after its first generation that resumes to the uninterrupted result.
+
+The compile-heavy tests run child processes that share a persistent compilation cache and compile
+at XLA's lowest optimization level (this CPU is shared; the property tested does not depend on
+it). The env is a 1-D reach probe (the arm's compile alone exceeds this file's time budget).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Env, State
+
+from td3x import cli, runner, sweep, train
+
+# --- the probe env ---
+
+
+@flax.struct.dataclass
+class ReachState:
+    """Position, goal and step counter of the 1-D probe.
+
+    Attributes:
+        pos: Position.
+        goal: Goal position.
+        t: Steps taken (float32).
+    """
+
+    pos: jax.Array
+    goal: jax.Array
+    t: jax.Array
+
+
+class Reach1D(Env):
+    """1-D reach: obs [pos, goal, t / max_steps], pos += gain * a, success when |pos - goal| < 0.1."""
+
+    max_steps = 10
+    dt = 0.1
+
+    def __init__(self, gain: float = 0.1):
+        self.gain = gain
+
+    @property
+    def observation_size(self) -> int:
+        return 3
+
+    @property
+    def action_size(self) -> int:
+        return 1
+
+    @property
+    def backend(self) -> str:
+        return "probe"
+
+    def _obs(self, p: ReachState) -> jax.Array:
+        return jnp.stack([p.pos, p.goal, p.t / self.max_steps])
+
+    def reset(self, rng: jax.Array) -> State:
+        k_pos, k_goal = jax.random.split(rng)
+        p = ReachState(
+            pos=jax.random.uniform(k_pos, (), minval=-0.4, maxval=0.4),
+            goal=jax.random.uniform(k_goal, (), minval=-0.4, maxval=0.4),
+            t=jnp.zeros(()),
+        )
+        zero = jnp.zeros(())
+        return State(
+            pipeline_state=p,
+            obs=self._obs(p),
+            reward=zero,
+            done=zero,
+            metrics={"success": zero, "collision": zero},
+            info={"termination": zero, "truncation": zero},
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        p = state.pipeline_state
+        pos = jnp.clip(p.pos + self.gain * jnp.clip(action[0], -1.0, 1.0), -1.0, 1.0)
+        p = p.replace(pos=pos, t=p.t + 1)
+        dist = jnp.abs(pos - p.goal)
+        success = (dist < 0.1).astype(jnp.float32)
+        truncation = (p.t >= self.max_steps).astype(jnp.float32) * (1.0 - success)
+        return state.replace(
+            pipeline_state=p,
+            obs=self._obs(p),
+            reward=-dist,
+            done=jnp.maximum(success, truncation),
+            metrics={"success": success, "collision": jnp.zeros(())},
+            info={**state.info, "termination": success, "truncation": truncation},
+        )
+
+
+def probe_env(spec: runner.RunSpec) -> Reach1D:
+    """The sweep's env builder for tests: the gain is the spec's env.max_increment (0.1)."""
+    return Reach1D(gain=spec.env.get("max_increment") or 0.1)
+
+
+PROBE_TRAIN = {
+    "num_envs": 8,
+    "total_env_steps": 1128,
+    "steps_per_epoch": 5,
+    "prefill_env_steps": 128,
+    "updates_per_step": 1,
+    "batch_size": 64,
+    "buffer_capacity": 2048,
+    "actor_hidden": [16, 16],
+    "critic_hidden": [16, 16],
+    "eval_every": 25,
+    "eval_envs": 16,
+}
+"""One evaluation after 25 epochs of 5 steps x 8 envs (1000 env steps after a 128-step prefill)."""
+
+
+def probe_space(ga: dict | None = None, **extra) -> sweep.SearchSpace:
+    return sweep.space_from_mapping(
+        {
+            "scene": "open",
+            "preset": "vanilla",
+            "train": PROBE_TRAIN,
+            "env": {"pool_seed": 0},
+            "space": {
+                "hparams": {
+                    "actor_lr": {"low": 1e-4, "high": 1e-2, "log": True},
+                    "critic_lr": {"low": 1e-4, "high": 1e-2, "log": True},
+                }
+            },
+            "heldout": {"episodes": 32, "pool_seed": 1},
+            "ga": ga or {},
+            **extra,
+        }
+    )
+
+
+RESUME_GA = {"elites": 0, "crossover_rate": 1.0, "mutation_rate": 1.0}
+"""Every child is new (so every generation trains 2 runs: one compiled width)."""
+
+
+# --- child processes (compile-heavy work) ---
+
+
+def child_main(argv: list[str]) -> None:
+    """Entry of the child processes: ``equality`` prints JSON; ``sweep OUT [stall]``, ``resume OUT``."""
+    if argv[0] == "equality":
+        space = probe_space()
+        values = [
+            {"hparams.actor_lr": 1e-3, "hparams.critic_lr": 1e-3},
+            {"hparams.actor_lr": 1e-2, "hparams.critic_lr": 2e-4},
+        ]
+        specs = [sweep.member_spec(space, v) for v in values]
+        records = sweep.evaluate_population(specs, space.heldout, 1, probe_env, max_width=2)
+        group = sweep.build_group(sweep.static_key(specs[0]), space.heldout, probe_env)
+        alone = []
+        for spec in specs:
+            result = jax.device_get(
+                jax.jit(group.member)(
+                    sweep.member_keys(spec, 1)[0], train.default_hparams(**spec.hparams)
+                )
+            )
+            batched = jax.tree.map(lambda x: np.asarray(x)[None], result)
+            alone.append(sweep._scalar_metrics(batched, 0))
+        print(json.dumps({"population": [r["metrics"] for r in records], "alone": alone}))
+        return
+    out = Path(argv[1])
+    if argv[0] == "resume":
+        sweep.Sweep.resume(out, probe_env).run()
+        return
+    if "stall" in argv:  # the second generation's training never ends: killed there
+        measure = sweep.evaluate_population
+        calls = []
+
+        def stalling(*args, **kwargs):
+            calls.append(1)
+            if len(calls) == 2:
+                time.sleep(600)
+            return measure(*args, **kwargs)
+
+        sweep.evaluate_population = stalling
+    settings = sweep.SweepSettings(method="ga", population=2, generations=3, seed=3)
+    sweep.Sweep.start(probe_space(RESUME_GA), settings, out, probe_env).run()
+
+
+def child(args: list[str], cache: Path, wait: bool = True):
+    code = (
+        f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); "
+        f"import test_sweep; test_sweep.child_main(sys.argv[1:])"
+    )
+    env = {
+        **os.environ,
+        "JAX_PLATFORMS": "cpu",
+        "XLA_FLAGS": "--xla_backend_optimization_level=0",
+        "JAX_COMPILATION_CACHE_DIR": str(cache),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    if not wait:
+        return proc
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-3000:]
+    return stdout
+
+
+@pytest.fixture(scope="module")
+def compile_cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("xla_cache")
+
+
+# --- the space ---
+
+
+def test_space_parsing_and_refusals():
+    space = sweep.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
+    names = {p.name for p in space.params}
+    assert {"hparams.actor_lr", "env.filter_cutoff_hz", "reward.w_a"} <= names
+    assert [p.static for p in space.params if p.name == "reward.w_a"] == [True]
+    assert space.base["scene"] == "shelf" and space.heldout.pool_seed != 0
+    lr = next(p for p in space.params if p.name == "hparams.actor_lr")
+    assert lr.log and (lr.low, lr.high) == (1e-5, 1e-3)
+    bad = [
+        ({"space": {"hparams": {"learning_rate": {"low": 0.1, "high": 1.0}}}}, "not a field"),
+        ({"space": {"hparams": {"actor_lr": {"low": 0.0, "high": 1.0, "log": True}}}}, "low > 0"),
+        ({"space": {"hparams": {"gamma": {"low": 0.9, "high": 0.9}}}}, "low < high"),
+        ({"space": {"optim": {"x": {"choices": [1]}}}}, "unknown section"),
+        ({"space": {"reward": {"w_a": {"choices": [1, 1]}}}}, "distinct"),
+        ({"space": {"hparams": {"tau": {"low": 0.001, "high": 0.1}}}, "heldout": {"pool_seed": 0}},
+         "held-out"),
+        ({"space": {"hparams": {"tau": {"low": 0.001, "high": 0.1}}}, "ga": {"elites": -1}},
+         "ga.elites"),
+    ]  # fmt: skip
+    for data, message in bad:
+        with pytest.raises(ValueError, match=message):
+            sweep.space_from_mapping(data)
+
+
+def test_unit_encoding_rounding_and_grid():
+    log = sweep.Param("hparams.actor_lr", low=1e-5, high=1e-1, log=True, points=3)
+    lin = sweep.Param("hparams.gamma", low=0.0, high=2.0)
+    assert sweep.from_unit(log, 0.5) == pytest.approx(1e-3, rel=1e-12)
+    assert sweep.to_unit(log, 1e-4) == pytest.approx(0.25)
+    assert sweep.from_unit(lin, 0.25) == 0.5
+    assert sweep.from_unit(lin, 1.7) == 2.0  # clipped
+    assert sweep.round_significant(0.00123456) == 0.001235
+    assert sweep.round_significant(98765.4) == 98770.0
+    space = sweep.SearchSpace(
+        params=(log, sweep.Param("train.batch_size", choices=(64, 128))),
+        base={"env": {"pool_seed": 0}},
+    )
+    grid = sweep.grid_members(space)
+    assert [g["hparams.actor_lr"] for g in grid] == [1e-5, 1e-5, 0.001, 0.001, 0.1, 0.1]
+    assert [g["train.batch_size"] for g in grid] == [64, 128] * 3
+
+
+# --- the GA operators ---
+
+
+def test_fitness_order_is_lexicographic_success_then_time():
+    fitness = np.array([[0.5, -1.0], [0.5, -0.5], [0.8, -3.0], [0.8, -np.inf], [0.0, -np.inf]])
+    np.testing.assert_array_equal(sweep.fitness_order(fitness), [2, 3, 1, 0, 4])
+    np.testing.assert_array_equal(sweep.fitness_ranks(fitness), [3, 2, 0, 1, 4])
+
+
+def test_selection_operators():
+    np.testing.assert_allclose(sweep.rank_probabilities(5, 1.5), [0.3, 0.25, 0.2, 0.15, 0.1])
+    np.testing.assert_allclose(sweep.rank_probabilities(4, 1.0), [0.25] * 4)
+    fitness = np.array([[0.1, 0.0], [0.9, 0.0], [0.5, 0.0], [0.3, 0.0], [0.2, 0.0]])
+    rng = np.random.default_rng(0)
+    assert set(sweep.tournament_select(fitness, rng, 200, 64).tolist()) == {1}
+    uniform = sweep.tournament_select(fitness, rng, 5000, 1)
+    assert np.all(np.abs(np.bincount(uniform, minlength=5) / 5000 - 0.2) < 0.03)
+    picks = sweep.rank_select(fitness, rng, 20000, 1.5)
+    # ranks: member 1 -> 0, 2 -> 1, 3 -> 2, 4 -> 3, 0 -> 4
+    expected = np.array([0.1, 0.3, 0.25, 0.2, 0.15])
+    assert np.all(np.abs(np.bincount(picks, minlength=5) / 20000 - expected) < 0.015)
+
+
+def toy_space(**ga) -> sweep.SearchSpace:
+    return sweep.SearchSpace(
+        params=(
+            sweep.Param("hparams.actor_lr", low=1e-5, high=1e-1, log=True),
+            sweep.Param("hparams.gamma", low=0.0, high=1.0),
+            sweep.Param("reward.w_a", choices=("a", "b", "c")),
+        ),
+        base={"env": {"pool_seed": 0}},
+        ga=sweep.GASettings(**ga),
+    )
+
+
+def test_mutation_moves_in_log_space_within_bounds():
+    space = toy_space(mutation_rate=1.0, mutation_scale=0.1)
+    rng = np.random.default_rng(1)
+    member = {"hparams.actor_lr": 1e-3, "hparams.gamma": 0.5, "reward.w_a": "a"}
+    children = [sweep.mutate(member, space, rng) for _ in range(2000)]
+    logs = np.log10([c["hparams.actor_lr"] for c in children])
+    assert logs.min() >= -5 and logs.max() <= -1
+    assert np.median(logs) == pytest.approx(-3.0, abs=0.05)
+    assert np.std(logs) == pytest.approx(0.4, rel=0.1)  # 0.1 of the 4-decade span
+    assert np.std([c["hparams.gamma"] for c in children]) == pytest.approx(0.1, rel=0.1)
+    assert all(c["reward.w_a"] in ("b", "c") for c in children)
+    assert member == {"hparams.actor_lr": 1e-3, "hparams.gamma": 0.5, "reward.w_a": "a"}
+
+
+def test_crossover_blends_ranges_and_inherits_choices():
+    space = toy_space(crossover_rate=1.0, blend_alpha=0.5)
+    rng = np.random.default_rng(2)
+    a = {"hparams.actor_lr": 1e-4, "hparams.gamma": 0.2, "reward.w_a": "a"}
+    b = {"hparams.actor_lr": 1e-2, "hparams.gamma": 0.4, "reward.w_a": "c"}
+    children = [sweep.crossover(a, b, space, rng) for _ in range(2000)]
+    logs = np.log10([c["hparams.actor_lr"] for c in children])
+    assert logs.min() >= -5 and logs.max() <= -1  # [-4, -2] widened by 0.5 * 2 each side
+    assert np.mean(logs) == pytest.approx(-3.0, abs=0.1)
+    gammas = np.array([c["hparams.gamma"] for c in children])
+    assert gammas.min() >= 0.1 and gammas.max() <= 0.5
+    assert {c["reward.w_a"] for c in children} == {"a", "c"}
+    copies = [sweep.crossover(a, b, toy_space(crossover_rate=0.0), rng) for _ in range(10)]
+    assert all(c == a for c in copies)
+
+
+def test_next_generation_keeps_the_elites_first():
+    space = toy_space(elites=2)
+    rng = np.random.default_rng(3)
+    population = [sweep.sample_member(space, rng) for _ in range(6)]
+    fitness = np.array([[0.1, -1], [0.7, -2], [0.7, -1], [0.2, -1], [0.0, -1], [0.5, -1]])
+    nxt = sweep.next_generation(population, fitness, space, rng)
+    assert len(nxt) == 6 and nxt[0] == population[2] and nxt[1] == population[1]
+
+
+@pytest.mark.parametrize("selection", ["tournament", "rank"])
+def test_ga_finds_the_optimum_of_a_toy_fitness(selection):
+    """Optimum: actor_lr 1e-3, gamma 0.7, w_a "b" (success column); time breaks no ties here."""
+    space = toy_space(selection=selection, elites=2)
+
+    def fitness_of(m):
+        score = (
+            -((math.log10(m["hparams.actor_lr"]) + 3) ** 2)
+            - 4 * (m["hparams.gamma"] - 0.7) ** 2
+            - (m["reward.w_a"] != "b")
+        )
+        return [score, 0.0]
+
+    rng = np.random.default_rng(4)
+    population = [sweep.sample_member(space, rng) for _ in range(24)]
+    bests = []
+    for _ in range(40):
+        fitness = np.array([fitness_of(m) for m in population])
+        bests.append(fitness[:, 0].max())
+        population = sweep.next_generation(population, fitness, space, rng)
+    fitness = np.array([fitness_of(m) for m in population])
+    best = population[int(sweep.fitness_order(fitness)[0])]
+    assert abs(math.log10(best["hparams.actor_lr"]) + 3) < 0.1, best
+    assert abs(best["hparams.gamma"] - 0.7) < 0.05, best
+    assert best["reward.w_a"] == "b"
+    assert np.all(np.diff(bests) >= 0)  # elitism: the best never gets worse
+
+
+# --- members, groups, memory, the config file ---
+
+
+def test_member_spec_groups_and_batch_width():
+    space = probe_space()
+    spec = sweep.member_spec(
+        space, {"hparams.actor_lr": 2e-3, "hparams.noise_start": 0.1, "hparams.noise_floor": 0.3}
+    )
+    assert spec.hparams["actor_lr"] == 2e-3 and spec.train.num_envs == 8
+    assert spec.hparams["noise_floor"] == 0.1  # repaired to <= noise_start
+    specs = [
+        sweep.member_spec(space, {"hparams.actor_lr": 1e-3}),
+        sweep.member_spec(space, {"hparams.actor_lr": 1e-3, "env.max_increment": 0.2}),
+        sweep.member_spec(space, {"hparams.actor_lr": 5e-3}),
+        sweep.member_spec(space, {"train.batch_size": 32}),
+    ]
+    assert list(sweep.group_members(specs).values()) == [[0, 2], [1], [3]]
+    assert [sweep.batch_width(n, 32) for n in (1, 2, 3, 5, 17, 32)] == [1, 2, 4, 8, 32, 32]
+    assert sweep.batch_width(20, 24) == 24
+
+
+def test_memory_plan_refuses_with_the_numbers():
+    space = probe_space()
+    plan = sweep.plan_memory(space, 4, 1, budget_gb=1.0, build_env=probe_env)
+    buffer = PROBE_TRAIN["buffer_capacity"] * ((3 + 1 + 1 + 3 + 1) * 4 + 4)
+    assert plan.member_bytes > buffer  # buffer, networks, Adam, envs, batch...
+    assert plan.max_population == train.GIB // plan.member_bytes
+    budget_gb = 3.5 * plan.member_bytes / train.GIB
+    with pytest.raises(ValueError, match="largest population that fits is 3"):
+        sweep.plan_memory(space, 4, 1, budget_gb=budget_gb, build_env=probe_env)
+    with pytest.raises(ValueError, match="largest population that fits is 1"):
+        sweep.plan_memory(space, 2, 2, budget_gb=budget_gb, build_env=probe_env)
+
+
+def test_best_config_file_is_what_td3x_train_reads(tmp_path):
+    space = sweep.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
+    values = sweep.sample_member(space, np.random.default_rng(5))
+    spec = sweep.member_spec(space, values)
+    path = tmp_path / "best.yaml"
+    path.write_text(sweep.config_yaml(spec, ["a comment"]))
+    args = cli.build_parser().parse_args(["train", "--config", str(path)])
+    read, _ = cli._settings(args)
+    assert read == spec
+    assert read.train.critic_hidden == values["train.critic_hidden"]
+    assert read.reward["w_a"] == values["reward.w_a"]
+
+
+def test_cli_sweep_arguments_and_refusals(tmp_path, capsys):
+    args = cli.build_parser().parse_args(
+        ["sweep", "--space", "s.yaml", "--population", "32", "--generations", "10",
+         "--scene", "shelf", "--out", "sweeps/x"]
+    )  # fmt: skip
+    assert (args.population, args.generations, args.scene, args.method) == (32, 10, "shelf", "ga")
+    assert cli.main(["sweep", "--resume", str(tmp_path), "--space", "s.yaml"]) == 2
+    assert cli.main(["sweep", "--resume", str(tmp_path)]) == 2
+    assert "holds no sweep" in capsys.readouterr().err
+
+
+# --- training: vmapped population, kill and resume ---
+
+
+def test_vmapped_population_member_equals_the_same_run_alone(compile_cache):
+    """Two members with different learning rates, trained as one vmapped program, against each
+    run alone (same seed): equal to float tolerance (vmap batches the matmuls; see test_train)."""
+    result = json.loads(child(["equality"], compile_cache).strip().splitlines()[-1])
+    population, alone = result["population"], result["alone"]
+    for member, single in zip(population, alone, strict=True):
+        assert member.keys() == single.keys()
+        for key in member:
+            assert member[key] == pytest.approx(single[key], rel=1e-4, abs=1e-5), key
+    norms = [m["final/actor_norm"] for m in population]
+    assert norms[0] != pytest.approx(norms[1], rel=1e-3)  # the two members really differ
+    assert norms[0] == pytest.approx(alone[0]["final/actor_norm"], rel=1e-4)
+
+
+def test_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path, compile_cache):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    child(["sweep", str(whole)], compile_cache)
+    proc = child(["sweep", str(killed), "stall"], compile_cache, wait=False)
+    first = killed / sweep.GENERATIONS_DIR / "gen_0000.json"
+    deadline = time.monotonic() + 240
+    while not first.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert first.exists(), proc.communicate()[1][-3000:] if proc.poll() is not None else "timeout"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    generations = sorted(p.name for p in (killed / sweep.GENERATIONS_DIR).glob("gen_*.json"))
+    assert generations == ["gen_0000.json"]  # killed inside the second generation
+    child(["resume", str(killed)], compile_cache)
+
+    assert (killed / sweep.RESULTS_FILE).read_text() == (whole / sweep.RESULTS_FILE).read_text()
+    for g in range(3):
+        name = f"gen_{g:04d}.json"
+        a, b = (json.loads((d / sweep.GENERATIONS_DIR / name).read_text()) for d in (whole, killed))
+        a.pop("wall_s"), b.pop("wall_s")
+        assert a == b, name
+
+    def body(path):
+        return [ln for ln in path.read_text().splitlines() if not ln.startswith("#")]
+
+    assert body(killed / sweep.BEST_FILE) == body(whole / sweep.BEST_FILE)
+    rows = (whole / sweep.RESULTS_FILE).read_text().splitlines()
+    assert len(rows) == 1 + 2 * 3
+    assert (whole / sweep.PLOT_FILE).read_bytes()[:4] == b"\x89PNG"
+    # The best member is the fittest row, and best.yaml trains exactly its run.
+    search = sweep.Sweep.resume(whole, probe_env)
+    records = search.completed()
+    members = [m for r in records for m in r["members"]]
+    fitness = np.array([m["fitness"] for m in members])
+    best = members[int(sweep.fitness_order(fitness)[0])]
+    read, _ = cli._settings(
+        cli.build_parser().parse_args(["train", "--config", str(whole / sweep.BEST_FILE)])
+    )
+    assert read == sweep.member_spec(search.space, best["values"])
+    assert all(0.0 <= m["success_rate"] <= 1.0 for m in members)
