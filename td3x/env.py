@@ -609,14 +609,23 @@ class ArmReachEnv(Env):
         step uses.
         """
         cfg, scene = self.config, self.scene
-        margin = cfg.reward.r_D + math.sqrt(3.0) * cfg.obstacle_jitter
+        # Every jittered obstacle grown by the largest shift (sqrt(3) * jitter), so each problem
+        # stays valid under any jitter; planes never move and are not grown.
+        grow = math.sqrt(3.0) * cfg.obstacle_jitter
+        obs = self._obstacles
+        inflated = obs.replace(
+            sphere_radius=obs.sphere_radius + grow,
+            capsule_radius=obs.capsule_radius + grow,
+            box_half=obs.box_half + grow,
+        )
+        margin = cfg.reward.r_D
         k_start, k_target = jax.random.split(jax.random.PRNGKey(cfg.pool_seed))
         distances = self._batch_distances
         start = self._sample_valid(
-            distances, k_start, scene.start_low, scene.start_high, margin, "start"
+            distances, k_start, scene.start_low, scene.start_high, inflated, margin, "start"
         )
         target = self._sample_valid(
-            distances, k_target, scene.target_low, scene.target_high, margin, "target"
+            distances, k_target, scene.target_low, scene.target_high, inflated, margin, "target"
         )
         # Pair start i with target i + k for the first k that puts the target far enough away.
         n = cfg.pool_size
@@ -641,7 +650,7 @@ class ArmReachEnv(Env):
         )
 
     def _sample_valid(
-        self, distances, key, low, high, margin: float, what: str
+        self, distances, key, low, high, obstacles: geometry.Obstacles, margin: float, what: str
     ) -> list[np.ndarray]:
         """``pool_size`` collision-free configurations from a joint box: (q, tool_pos, tool_quat)."""
         found: list[list[np.ndarray]] = []
@@ -654,7 +663,7 @@ class ArmReachEnv(Env):
                 jax.random.uniform(k_batch, (_POOL_BATCH, len(low)), minval=low, maxval=high)
             )
             kin = self._native_kinematics(q)
-            d_o, d_self = (np.asarray(d) for d in distances(kin.capsules, self._obstacles))
+            d_o, d_self = (np.asarray(d) for d in distances(kin.capsules, obstacles))
             valid = (d_o > margin) & (d_self > self.config.self_collision_margin)
             found.append([q[valid], kin.tool_pos[valid], kin.tool_quat[valid]])
             count += int(valid.sum())

@@ -336,3 +336,15 @@ def test_configuration_checks_agree_with_the_step():
         pos, np.asarray(states.pipeline_state.tool_pos).reshape(-1, 3)[:3], atol=1e-5
     )
     assert quat.shape == (3, 4)
+
+
+def test_jittered_pool_stays_valid_and_floor_is_not_inflated():
+    # 0.03 m of jitter grows the pillars by 5.2 cm but not the floor plane (which never moves):
+    # growing the floor too left no valid start in this scene.
+    env = small_env("pillars", obstacle_jitter=0.03)
+    reset = jax.jit(jax.vmap(env.reset))
+    states = reset(jax.random.split(jax.random.PRNGKey(1), 16))
+    for i in range(16):
+        layout = jax.tree.map(lambda x, i=i: x[i], states.pipeline_state.obstacles)
+        q = np.asarray(states.pipeline_state.q[i])[None]
+        assert env.configurations_free(q, layout)[0]
