@@ -450,23 +450,20 @@ def test_learns_point_mass(preset):
 
 # --- learning on td3x's arm ---
 
-ARM_ENV_STEPS = 100_000
-"""Env-step budget of the arm learning test (prefill included): ~2 min on 2 CPU cores."""
-ARM_SUCCESS = 0.7
-"""Eval success the arm test requires: below the issue's 80%, which this budget does not reach
-for every seed (measured, 128 eval episodes: seeds 0-3 give 0.836, 0.789, 0.836, 0.867)."""
+ARM_ENV_STEPS = 150_000
+"""Env-step budget of the arm learning test (prefill included): ~3 min on 2 CPU cores."""
+ARM_SUCCESS = 0.8
+"""Eval success the arm test requires (the issue's 80%). Measured at this budget, 128 eval
+episodes, seeds 0-3: 0.914, 0.859, 0.898, 0.938 (at 100k steps: 0.836, 0.789, 0.836, 0.867)."""
 
 
-def test_arm_open_scene_kinematic_reaches_70_percent_within_100k_steps():
-    """Vanilla TD3 reaches 70% eval success on the open scene within 100k env steps.
-
-    BELOW THE ISSUE'S TARGET (80%): at this CI-sized budget 3 of 4 seeds reach 80% (see
-    `ARM_SUCCESS`); a random policy succeeds in about 5-10% of episodes.
+def test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps():
+    """Vanilla TD3 reaches 80% eval success on the open scene within 150k env steps.
 
     Tolerances: position r_T = 0.05 m, orientation ignored (theta_T = pi); episodes of 100
     steps (5 s); the robot's own velocity and acceleration limits; no action filter (vanilla).
     32 envs, 8 updates per vectorized step, 128-128 networks. One evaluation at the end, 128
-    fresh episodes.
+    fresh episodes. A random policy succeeds in about 5-10% of episodes.
     """
     num_envs, steps_per_epoch, prefill = 32, 20, 2048
     num_epochs = math.ceil((ARM_ENV_STEPS - prefill) / (num_envs * steps_per_epoch))
