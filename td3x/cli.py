@@ -24,7 +24,7 @@ from typing import Any, get_type_hints
 import jax
 import numpy as np
 
-from td3x import checkpoint, reward, rollout, runner, scenes, sweep, td3, train
+from td3x import checkpoint, report, reward, rollout, runner, scenes, sharding, sweep, td3, train
 from td3x import env as env_lib
 
 _ENV_FLAGS = (
@@ -144,6 +144,19 @@ def _add_train_parser(sub) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no console line per epoch")
     p.add_argument(
+        "--devices",
+        default="1",
+        metavar="N|all",
+        help="devices to split the envs and the replay buffer over (td3x.sharding); num_envs and "
+        "buffer_capacity must divide by it; default 1",
+    )
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="multi-host: join the cluster with jax.distributed.initialize() first (one process "
+        "per host; the cluster is read from the environment, see README)",
+    )
+    p.add_argument(
         "--time-limit-min",
         type=float,
         metavar="X",
@@ -220,8 +233,19 @@ def _settings(args: argparse.Namespace) -> tuple[runner.RunSpec, str]:
     return spec, out
 
 
+def _num_devices(text: str) -> int | None:
+    if text == "all":
+        return None
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"--devices takes a positive number or 'all', got '{text}'")
+    return int(text)
+
+
 def _train(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
+    if args.distributed:
+        sharding.initialize_distributed()
+    devices = _num_devices(args.devices)
     if args.resume:
         extra = [
             k
@@ -232,12 +256,12 @@ def _train(args: argparse.Namespace) -> int:
             raise ValueError(
                 "--resume takes no other settings: the run continues as recorded in its run.json"
             )
-        run = runner.Run.resume(args.resume)
+        run = runner.Run.resume(args.resume, devices)
         latest = checkpoint.latest_step(run.checkpoints) or 0
         print(f"resuming '{args.resume}' after epoch {latest} of {run.trainer.num_epochs}")
     else:
         spec, out = _settings(args)
-        run = runner.Run.start(spec, out)
+        run = runner.Run.start(spec, out, devices)
         print(
             f"training '{spec.scene}' ({spec.mode}, preset {spec.preset}) into {out}: "
             f"{spec.train.num_envs} envs, {run.trainer.num_epochs} epochs, "
@@ -261,10 +285,20 @@ def _print_stats(stats: dict[str, float]) -> None:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    stats = runner.evaluate_policy(args.policy, episodes=args.episodes, seed=args.seed)
-    print(f"{args.policy}: {args.episodes} episodes")
-    _print_stats(stats)
-    return 0
+    if args.out is None and args.problems is None:
+        stats = runner.evaluate_policy(args.policy, episodes=args.episodes, seed=args.seed)
+        print(f"{args.policy}: {args.episodes} episodes")
+        _print_stats(stats)
+        return 0
+    return report.evaluate_run(
+        args.policy,
+        out=args.out,
+        problems=args.problems,
+        num_problems=args.episodes,
+        seed=args.seed,
+        export=args.export,
+        video=args.video,
+    )
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -393,10 +427,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train_parser(sub)
-    ev = sub.add_parser("eval", help="score an exported policy on fresh episodes of its scene")
+    ev = sub.add_parser(
+        "eval",
+        help="score an exported policy: quick stats, or with --out every trajectory metric on a "
+        "saved problem set, trajectory files and pictures",
+    )
     ev.add_argument("policy", help="a run directory or its policy.msgpack")
-    ev.add_argument("--episodes", type=int, default=64)
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument(
+        "--episodes", type=int, default=64, help="episodes (or problems drawn for --out)"
+    )
+    ev.add_argument("--seed", type=int, default=0, help="seed of the episode / problem draw")
+    ev.add_argument(
+        "--out",
+        help="write metrics.json, per_problem.csv, trajectories and plots here (default "
+        "RUN_DIR/eval when --problems is given)",
+    )
+    ev.add_argument(
+        "--problems",
+        metavar="FILE",
+        help="a problem set (.npz from td3x.problems); made and saved to --out when absent",
+    )
+    ev.add_argument(
+        "--export", type=int, default=4, metavar="K", help="trajectories exported and plotted"
+    )
+    ev.add_argument(
+        "--video", action="store_true", help="also render problem 0 (needs EGL or OSMesa)"
+    )
     ev.set_defaults(func=_eval)
     demo = sub.add_parser("demo", help="roll out a random policy and print what the env does")
     demo.add_argument(

@@ -382,6 +382,28 @@ def evaluate_policy(
       success and collision equal the env's) and ``inference_time_s`` (the whole batch).
     """
     record, seconds = record_episodes(env, problem_set, policy, max_steps)
+    return score_record(env, problem_set, record, seconds, limit_tol)
+
+
+def score_record(
+    env: ArmReachEnv,
+    problem_set: ProblemSet,
+    record: EpisodeRecord,
+    seconds: float,
+    limit_tol: float = 1e-3,
+) -> tuple[list[dict], dict[str, float]]:
+    """Scores recorded episodes (`record_episodes`) as `evaluate_policy` does.
+
+    Args:
+      env: the env the set was made for.
+      problem_set: the problems.
+      record: the recorded episodes.
+      seconds: the batch's wall-clock inference time.
+      limit_tol: relative slack on the velocity and acceleration limits.
+
+    Returns:
+      ``(per_problem, summary)`` as `evaluate_policy`.
+    """
     per_time = seconds / problem_set.num_problems
     per_problem = []
     for i in range(problem_set.num_problems):

@@ -338,8 +338,19 @@ def evaluate_policy(path: str | os.PathLike, episodes: int = 64, seed: int = 0) 
       mean final position (m) and orientation (rad) errors.
     """
     policy, meta = load_policy(path)
-    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["env"].items()}
-    if meta["reward"]:
-        overrides["reward"] = reward.RewardConfig(**meta["reward"])
-    env = env_lib.make_env(meta["scene"], mode=meta["mode"], **overrides)
+    env = env_for_policy(meta)
     return rollout.first_episode_stats(env, lambda obs, _key: policy(obs), episodes, seed)
+
+
+def env_for_policy(meta: Mapping[str, Any], **overrides) -> env_lib.ArmReachEnv:
+    """The env an exported policy was trained on, from its metadata (`load_policy`).
+
+    Args:
+      meta: the policy's metadata.
+      **overrides: env options to replace (e.g. ``pool_size``).
+    """
+    options = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["env"].items()}
+    if meta["reward"]:
+        options["reward"] = reward.RewardConfig(**meta["reward"])
+    options.update(overrides)
+    return env_lib.make_env(meta["scene"], mode=meta["mode"], **options)

@@ -1,0 +1,144 @@
+"""The evaluation report of a trained policy (``td3x eval RUN --out DIR``): files a person reads.
+
+Scores the exported policy on a saved problem set with `td3x.evaluate` (every trajectory metric,
+the env's own checks), then writes into the output directory:
+
+- ``problems.npz``: the problem set (when it was made here), so other planners score the same ones;
+- ``summary.json`` and ``per_problem.csv``: the summary and one row per problem;
+- ``trajectories/problem_NNN.csv`` and ``.json``: timestamped joint positions, velocities and
+  accelerations of the first K problems, each checked by `trajectory.validate` against the robot's
+  limits (the verdict is printed and stored in ``validation.txt``);
+- ``joints_NNN.png`` and ``tool_path_NNN.png`` for those problems, ``learning_curves.png`` when the
+  policy's run directory holds a ``metrics.jsonl``, and ``problem_000.mp4``/``.gif`` with ``video``
+  (skipped with the reason where no OpenGL context can be made).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from td3x import evaluate, plots, problems, render, runner, trajectory
+
+PROBLEM_FILE = "problems.npz"
+"""The problem set written next to the report when none was given."""
+_SHOWN = (
+    "num_problems", "success_rate", "collision_rate", "limit_violation_rate",
+    "execution_time_s_mean", "joint_path_length_rad_mean", "cartesian_path_length_m_mean",
+    "jerk_mean_mean", "min_clearance_m_mean", "final_position_error_m_mean",
+    "final_orientation_error_rad_mean", "inference_time_s", "env_agreement_rate",
+)  # fmt: skip
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def evaluate_run(
+    policy_path: str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    problems: str | os.PathLike | None = None,
+    num_problems: int = 64,
+    seed: int = 0,
+    export: int = 4,
+    video: bool = False,
+) -> int:
+    """Scores a policy on a problem set and writes the report (see the module docstring).
+
+    Args:
+      policy_path: a run directory or its ``policy.msgpack``.
+      out: the report directory; None means ``<run dir>/eval``.
+      problems: a saved problem set; None draws ``num_problems`` with ``seed`` and saves them.
+      num_problems: problems to draw when ``problems`` is None.
+      seed: seed of that draw.
+      export: how many problems' trajectories are exported and plotted.
+      video: also render problem 0.
+
+    Returns:
+      0 (a CLI exit status).
+
+    Raises:
+      ValueError: the problem set is for another scene or other env settings.
+    """
+    policy_path = Path(policy_path)
+    run_dir = policy_path if policy_path.is_dir() else policy_path.parent
+    out = Path(out) if out is not None else run_dir / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+    policy, meta = runner.load_policy(policy_path)
+    env = runner.env_for_policy(meta)
+    problem_set = _problem_set(env, problems, num_problems, seed, out)
+    record, seconds = evaluate.record_episodes(env, problem_set, policy)
+    per_problem, summary = evaluate.score_record(env, problem_set, record, seconds)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    _write_csv(out / "per_problem.csv", per_problem)
+    print(f"{policy_path}: {problem_set.num_problems} problems of scene '{problem_set.scene}'")
+    for key in _SHOWN:
+        value = summary.get(key, float("nan"))
+        text = "-" if isinstance(value, float) and math.isnan(value) else f"{value:.4g}"
+        print(f"  {key:34s} {text:>10s}")
+    _export(env, problem_set, record, per_problem, out, min(export, problem_set.num_problems))
+    if (run_dir / "metrics.jsonl").exists():
+        plots.learning_curves([run_dir], out / "learning_curves.png")
+    if video:
+        _video(env, problem_set, record, out)
+    print(f"report in {out}")
+    return 0
+
+
+def _problem_set(env, path, num_problems: int, seed: int, out: Path) -> problems.ProblemSet:
+    if path is not None:
+        problem_set = problems.load_problem_set(path, scene=env.scene.name)
+        problems.check_compatible(env, problem_set)
+        return problem_set
+    problem_set = problems.make_problem_set(env, num_problems, seed)
+    problems.save_problem_set(out / PROBLEM_FILE, problem_set)
+    return problem_set
+
+
+def _export(env, problem_set, record, per_problem, out: Path, count: int) -> None:
+    folder = out / "trajectories"
+    folder.mkdir(exist_ok=True)
+    verdicts = []
+    for i in range(count):
+        q = np.asarray(record.q[i, : int(record.lengths[i]) + 1], np.float64)
+        traj = trajectory.Trajectory.from_positions(q, env.dt)
+        trajectory.save_csv(folder / f"problem_{i:03d}.csv", traj)
+        trajectory.save_json(folder / f"problem_{i:03d}.json", traj, meta={"problem": i})
+        check = trajectory.validate(traj, env.limits)
+        verdicts.append(f"problem {i}: {check}")
+        outcome = "success" if per_problem[i]["success"] else "failure"
+        plots.joint_plot(
+            q, env.dt, out / f"joints_{i:03d}.png", env.limits, f"problem {i} ({outcome})"
+        )
+        plots.tool_path_3d(
+            env,
+            {"policy": q},
+            out / f"tool_path_{i:03d}.png",
+            obstacles=problems.problem_obstacles(problem_set, i),
+            target_pos=np.asarray(problem_set.problems.target_pos[i]),
+        )
+    (out / "validation.txt").write_text("\n".join(verdicts) + "\n")
+    print("\n".join(f"  {v}" for v in verdicts))
+
+
+def _video(env, problem_set, record, out: Path) -> None:
+    q = np.asarray(record.q[0, : int(record.lengths[0]) + 1])
+    try:
+        path = render.render_trajectory(
+            env,
+            q,
+            out / "problem_000.mp4",
+            target_pos=np.asarray(problem_set.problems.target_pos[0]),
+        )
+    except render.RenderUnavailable as err:
+        print(f"  video skipped: {err}")
+        return
+    print(f"  video: {path}")

@@ -1,0 +1,71 @@
+"""`td3x eval RUN --out DIR`: the report's files, reproducible on the saved problem set, refusals."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from td3x import cli, problems, trajectory
+
+TINY = [
+    "--scene", "open", "--num-envs", "4", "--total-env-steps", "300", "--steps-per-epoch", "4",
+    "--prefill-env-steps", "64", "--batch-size", "32", "--buffer-capacity", "512",
+    "--updates-per-step", "1", "--actor-hidden", "16", "16", "--critic-hidden", "16", "16",
+    "--eval-every", "3", "--eval-envs", "4", "--pool-size", "32", "--filter-order", "0",
+    "--reward-max-steps-one-episode", "12", "--quiet",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """One tiny trained run shared by the tests (training and its compile dominate their time)."""
+    out = tmp_path_factory.mktemp("report") / "run"
+    assert cli.main(["train", *TINY, "--out", str(out)]) == 0
+    return out
+
+
+def test_eval_report_files_and_reproducible_problem_set(run, tmp_path, capsys):
+    report = tmp_path / "report"
+    args = ["eval", str(run), "--out", str(report), "--episodes", "5", "--export", "2"]
+    assert cli.main(args) == 0
+    printed = capsys.readouterr().out
+    assert "success_rate" in printed and "problem 0:" in printed
+    summary = json.loads((report / "summary.json").read_text())
+    assert summary["num_problems"] == 5 and summary["env_agreement_rate"] == 1.0
+    with open(report / "per_problem.csv", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["problem"]) for r in rows] == [0, 1, 2, 3, 4]
+    saved = problems.load_problem_set(report / "problems.npz", scene="open")
+    exported = trajectory.load_trajectory(report / "trajectories" / "problem_001.csv")
+    np.testing.assert_allclose(exported.q[0], saved.problems.start_q[1], atol=1e-6)
+    assert len(exported.q) - 1 == int(float(rows[1]["steps"]))
+    assert (report / "validation.txt").read_text().count("problem ") == 2
+    for name in ("joints_000.png", "tool_path_001.png", "learning_curves.png"):
+        assert (report / name).stat().st_size > 1000, name
+    assert not (report / "trajectories" / "problem_002.csv").exists()
+
+    # The saved set reproduces the same scores.
+    again = tmp_path / "again"
+    problem_file = str(report / "problems.npz")
+    assert cli.main(["eval", str(run), "--problems", problem_file, "--out", str(again)]) == 0
+    assert (
+        json.loads((again / "summary.json").read_text())["success_rate"] == summary["success_rate"]
+    )
+    assert not (again / "problems.npz").exists()
+
+
+def test_eval_refuses_a_problem_set_of_another_scene(run, tmp_path, capsys):
+    import td3x
+
+    env = td3x.make_env("shelf", pool_size=16)
+    other = problems.save_problem_set(tmp_path / "shelf.npz", problems.make_problem_set(env, 4, 0))
+    code = cli.main(["eval", str(run), "--problems", str(other), "--out", str(tmp_path / "r")])
+    assert code == 2
+    assert "shelf" in capsys.readouterr().err
+
+
+def test_devices_flag_is_checked(tmp_path, capsys):
+    assert cli.main(["train", *TINY, "--out", str(tmp_path / "x"), "--devices", "zero"]) == 2
+    assert "--devices takes a positive number or 'all'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
