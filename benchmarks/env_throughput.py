@@ -1,22 +1,31 @@
-"""Env steps per second against the number of envs, kinematic and dynamic modes.
+"""Env steps per second against the number of envs, kinematic and dynamic modes, and natively.
 
-Each measurement is one jitted rollout (random actions, auto-reset, reward and distances included),
-timed after a warm-up call that compiles it; the figure is the median over ``--repeats`` calls.
+Each td3x measurement is one jitted rollout (random actions, auto-reset, reward and distances
+included), timed after a warm-up call that compiles it; the figure is the median over ``--repeats``
+calls. ``--native mujoco pybullet`` also times, in the same run and on the same machine, what users
+would pick instead: one native MuJoCo or PyBullet simulation per process doing the same job as a
+kinematic td3x step on the same scene and problems (`native_baselines.py`), with one process and
+with ``--native-workers`` processes at once. Rows carry ``impl`` ("td3x", "native-mujoco",
+"native-pybullet").
 
     python benchmarks/env_throughput.py --scene shelf --num-envs 1 8 64 256 1024
+    python benchmarks/env_throughput.py --modes kinematic --native mujoco pybullet --native-workers 1 2
     python benchmarks/env_throughput.py --num-envs 1024 8192 65536 --steps 100 --json out.json  # GPU
+    python benchmarks/env_throughput.py --smoke --json /tmp/env.json  # CPU, seconds
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
 
 import jax
 import mujoco
+import native_baselines
 
 from td3x import env as env_lib
 from td3x import rollout
@@ -37,6 +46,7 @@ def measure(scene: str, mode: str, num_envs: int, steps: int, repeats: int) -> d
         times.append(time.perf_counter() - t0)
     seconds = statistics.median(times)
     return {
+        "impl": "td3x",
         "scene": scene,
         "mode": mode,
         "num_envs": num_envs,
@@ -47,35 +57,87 @@ def measure(scene: str, mode: str, num_envs: int, steps: int, repeats: int) -> d
     }
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> list[dict]:
+    """CLI: prints the table, optionally writes the rows as JSON; returns the rows."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default="shelf")
     parser.add_argument("--modes", nargs="+", default=list(env_lib.MODES), choices=env_lib.MODES)
     parser.add_argument("--num-envs", nargs="+", type=int, default=[1, 8, 64, 256])
     parser.add_argument("--steps", type=int, default=50, help="control steps per timed rollout")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--native",
+        nargs="*",
+        default=[],
+        choices=native_baselines.BACKENDS,
+        help="also time these native simulators doing the same job (kinematic)",
+    )
+    parser.add_argument(
+        "--native-workers",
+        nargs="+",
+        type=int,
+        default=[1, os.cpu_count() or 1],
+        help="processes for the native baselines (one simulation each)",
+    )
+    parser.add_argument("--native-steps", type=int, default=20_000, help="env steps per worker")
+    parser.add_argument(
+        "--smoke",
+        action="store_true",
+        help="tiny CPU run: open scene, kinematic, 4 envs x 5 steps, natives 200 steps x 1 worker",
+    )
     parser.add_argument("--json", help="also write the rows to this file")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.scene, args.modes, args.num_envs, args.steps, args.repeats = (
+            "open",
+            ["kinematic"],
+            [4],
+            5,
+            1,
+        )
+        args.native_steps, args.native_workers = 200, [1]
     device = jax.devices()[0]
+    native = native_baselines.versions()
     header = (
-        f"jax {jax.__version__}, mujoco {mujoco.__version__}, python {platform.python_version()}, "
-        f"device {device.platform}:{device.device_kind} x{jax.device_count()}"
+        f"jax {jax.__version__}, mujoco {mujoco.__version__}, pybullet {native['pybullet']}, "
+        f"python {platform.python_version()}, device {device.platform}:{device.device_kind} "
+        f"x{jax.device_count()}, cpus {os.cpu_count()}"
     )
     print(header)
-    print(f"{'mode':10s} {'envs':>7s} {'compile s':>10s} {'median s':>10s} {'env steps/s':>14s}")
+    print(
+        f"{'impl':16s} {'mode':10s} {'envs':>7s} {'compile s':>10s} {'median s':>10s} {'env steps/s':>14s}"
+    )
     rows = []
     for mode in args.modes:
         for n in args.num_envs:
             row = measure(args.scene, mode, n, args.steps, args.repeats)
             rows.append(row)
             print(
-                f"{mode:10s} {n:7d} {row['compile_s']:10.2f} {row['median_s']:10.4f} "
+                f"{'td3x':16s} {mode:10s} {n:7d} {row['compile_s']:10.2f} {row['median_s']:10.4f} "
                 f"{row['env_steps_per_s']:14,.0f}",
                 flush=True,
             )
+    if args.native:
+        pool = 64 if args.smoke else 1024
+        task = native_baselines.task_from_env(
+            env_lib.make_env(args.scene, pool_size=pool), args.scene
+        )
+        for backend in args.native:
+            if not native_baselines.available(backend):
+                print(f"{backend} is not installed: skipped")
+                continue
+            for workers in args.native_workers:
+                row = native_baselines.measure(task, backend, args.native_steps, workers)
+                rows.append(row)
+                print(
+                    f"{row['impl']:16s} {'kinematic':10s} {workers:7d} {'-':>10s} "
+                    f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",
+                    flush=True,
+                )
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"environment": header, "rows": rows}, f, indent=2)
+    return rows
 
 
 if __name__ == "__main__":

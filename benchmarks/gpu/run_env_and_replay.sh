@@ -9,3 +9,7 @@ python3 -c "import jax, mujoco, flax, optax, orbax.checkpoint as oc; from mujoco
 timeout 330 python3 benchmarks/env_throughput.py --scene shelf --modes kinematic --num-envs 1024 4096 16384 65536 --steps 100 --repeats 3 --json "$OUT/env_kinematic.json" 2>&1 | tee "$OUT/env_kinematic.log"
 timeout 150 python3 benchmarks/env_throughput.py --scene shelf --modes dynamic --num-envs 1024 8192 --steps 20 --repeats 3 --json "$OUT/env_dynamic.json" 2>&1 | tee "$OUT/env_dynamic.log"
 timeout 90 python3 benchmarks/replay_sampling.py --capacities 100000 1000000 --batch-sizes 4096 32768 --insert-size 4096 --repeats 10 2>&1 | tee "$OUT/replay.log"
+# Native baselines in the same run, on the same host's CPU cores (one simulation per process).
+timeout 120 python3 benchmarks/env_throughput.py --scene shelf --modes kinematic --num-envs 1 \
+  --steps 20 --repeats 1 --native mujoco pybullet --native-workers 1 "$(nproc)" --native-steps 5000 \
+  --json "$OUT/env_native.json" 2>&1 | tee "$OUT/env_native.log"

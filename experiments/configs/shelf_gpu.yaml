@@ -21,12 +21,21 @@ hparams:
   actor_lr: 0.0003
   critic_lr: 0.001
   gamma: 0.98
+  # Exploration noise and PER beta anneal over half the run (the 1e6-step defaults would end
+  # within the first 5 epochs of 2048 envs).
+  noise_decay_steps: 20000000
+  per_beta_anneal_steps: 20000000
 env:
   pool_size: 65536
   # The paper's Butterworth filter is off here: its state is not in the eq. 1 observation and on the
   # arm it slowed learning sharply in CPU trials (see open_cpu.yaml).
   filter_order: 0
 reward:
-  # Tolerances of this recipe (the paper's are 0.01 m and 0.01 rad).
-  r_T: 0.02
-  theta_T: 0.1
+  # Tolerances of this recipe: position within 5 cm, orientation not required (the paper's are
+  # 0.01 m and 0.01 rad). With r_T 0.02 m, theta_T 0.1 rad and the paper's collision penalty of
+  # 100, a 41M-step run on an H100 learned to dive at the target and hit the shelf (success 0.4%,
+  # collisions 99.6%, return ~600 > 0: the approach reward outweighed the crash).
+  r_T: 0.05
+  theta_T: 3.1416
+  # Larger than the approach reward of a whole episode (w_a * reach, ~600), so a crash never pays.
+  collision_penalty: 1000

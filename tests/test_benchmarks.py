@@ -1,0 +1,130 @@
+"""Smoke runs of the benchmark scripts, and proof that the native baselines do td3x's job.
+
+Each script runs its ``--smoke`` mode through ``main(argv)`` and must write JSON rows with the
+expected keys (no speed thresholds: speed is measured, never asserted). The native MuJoCo and
+PyBullet distance computations must agree with the env's own d_o and d_self.
+"""
+
+import functools
+import importlib
+import json
+import math
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import td3x
+from td3x import reward, scenes
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCHMARKS))
+native_baselines = importlib.import_module("native_baselines")
+
+
+@functools.cache
+def shelf_env():
+    return td3x.make_env("shelf", pool_size=64)
+
+
+@functools.cache
+def shelf_configurations() -> np.ndarray:
+    env = shelf_env()
+    return np.concatenate([np.asarray(env.pool.start_q[:4]), np.asarray(env.pool.target_q[:4])])
+
+
+@pytest.mark.parametrize("backend", native_baselines.BACKENDS)
+def test_native_distances_agree_with_env(backend):
+    env, qs = shelf_env(), shelf_configurations()
+    d_o, d_self = env.configuration_distances(qs)
+    pos, quat = env.tool_poses(qs)
+    sim = native_baselines.make_backend(backend, scenes.load_scene("shelf"))
+    out = [sim.evaluate(q) for q in qs]
+    np.testing.assert_allclose([o[2] for o in out], d_o, atol=1e-4)
+    np.testing.assert_allclose([o[3] for o in out], d_self, atol=1e-4)
+    np.testing.assert_allclose([o[0] for o in out], pos, atol=1e-5)
+    np.testing.assert_allclose([o[1] for o in out], quat, atol=1e-5)
+    # The configurations span real gaps, so agreement is not a constant matching a constant.
+    assert np.ptp(d_o) > 0.02 and np.ptp(d_self) > 0.001
+
+
+def test_urdf_has_one_link_per_capsule_and_the_joints():
+    scene = scenes.load_scene("shelf")
+    text = native_baselines.urdf_text(scene)
+    assert text.count('type="revolute"') == scene.num_joints
+    assert text.count("<capsule ") == len(scene.capsule_geoms)
+    assert '<link name="tcp">' in text and 'name="tcp_mount" type="fixed"' in text
+
+
+@pytest.mark.parametrize(
+    ("d_prev", "d_t", "d_o"),
+    [(0.30, 0.25, 1.0), (0.15, 0.10, 0.08), (0.05, 0.005, 0.02)],  # far, warning zone, collision
+)
+def test_reward_scalar_matches_composite_reward(d_prev, d_t, d_o):
+    cfg = reward.RewardConfig(theta_T=0.5)
+    q, qd = np.linspace(-1.0, 1.0, 6), np.linspace(0.5, -0.5, 6)
+    kwargs = dict(d_prev=d_prev, d_t=d_t, angle_prev=0.4, angle_t=0.3, step=7, path_length=0.6)
+    expected, _ = reward.composite_reward(
+        cfg, q=jnp.asarray(q), qdot=jnp.asarray(qd), d_o=d_o, **kwargs
+    )
+    got = native_baselines.reward_scalar(cfg, d_prev, d_t, 0.4, 0.3, q, qd, 7, 0.6, d_o)
+    assert math.isclose(got, float(expected), rel_tol=1e-5, abs_tol=1e-3)
+
+
+def test_orientation_error_of_a_quarter_turn():
+    half = math.sqrt(0.5)
+    angle = native_baselines.orientation_error(
+        np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, 0.0, half, half])
+    )
+    assert math.isclose(angle, math.pi / 2, rel_tol=1e-9)
+
+
+def _rows(path: Path) -> list[dict]:
+    data = json.loads(path.read_text())
+    assert data["environment"].startswith("jax ")
+    return data["rows"]
+
+
+def test_env_throughput_smoke_writes_td3x_and_native_rows(tmp_path):
+    out = tmp_path / "env.json"
+    importlib.import_module("env_throughput").main(
+        ["--smoke", "--native", "mujoco", "pybullet", "--json", str(out)]
+    )
+    rows = _rows(out)
+    assert [r["impl"] for r in rows] == ["td3x", "native-mujoco", "native-pybullet"]
+    for row in rows:
+        assert {"scene", "mode", "num_envs", "steps", "median_s", "env_steps_per_s"} <= set(row)
+        assert row["scene"] == "open" and row["env_steps_per_s"] > 0
+
+
+def test_train_throughput_smoke_writes_a_td3x_row(tmp_path):
+    out = tmp_path / "train.json"
+    importlib.import_module("train_throughput").main(["--smoke", "--json", str(out)])
+    (row,) = _rows(out)
+    expected = {
+        "impl", "num_envs", "batch_size", "updates_per_step", "compile_s", "env_steps_per_s",
+        "updates_per_s", "peak_bytes_in_use", "buffer_bytes_per_transition",
+        "env_state_bytes_per_env", "epoch_temp_bytes",
+    }  # fmt: skip
+    assert expected <= set(row)
+    assert row["impl"] == "td3x" and row["env_steps_per_s"] > 0
+    # 4 envs x 1 update per step: updates/s is env steps/s / 4.
+    assert math.isclose(row["updates_per_s"], row["env_steps_per_s"] / 4, rel_tol=1e-3)
+    # One transition is obs + next_obs (20 floats each), 6 actions, reward, discount: 48 floats.
+    assert row["buffer_bytes_per_transition"] >= 48 * 4
+
+
+def test_time_to_solve_smoke_writes_a_td3x_row(tmp_path):
+    out = tmp_path / "tts.json"
+    importlib.import_module("time_to_solve").main(
+        ["--smoke", "--methods", "td3x", "--json", str(out)]
+    )
+    (row,) = _rows(out)
+    assert row["method"] == "td3x" and row["scene"] == "open" and row["seed"] == 0
+    assert {"solved", "time_to_target_s", "env_steps_to_target", "wall_s", "evals"} <= set(row)
+    steps = [e[0] for e in row["evals"]]
+    assert steps == sorted(steps) and len(steps) >= 1
+    assert all(0.0 <= e[2] <= 1.0 for e in row["evals"])
+    assert row["solved"] == (row["time_to_target_s"] is not None)
