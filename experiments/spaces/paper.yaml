@@ -37,8 +37,11 @@ env:
   pool_seed: 0
   filter_order: 2
 reward:
-  r_T: 0.02
-  theta_T: 0.1
+  # The shelf GPU recipe's task (experiments/configs/shelf_gpu.yaml): position within 5 cm, a crash
+  # penalty above the approach reward (with the paper's 100, policies learned to hit the shelf).
+  r_T: 0.05
+  theta_T: 3.1416
+  collision_penalty: 1000
 
 # Fitness: success rate, then mean execution time of the successes, of the deterministic policy
 # on problems of another pool (seed 1), the same 512 episodes for every member.
