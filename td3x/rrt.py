@@ -188,6 +188,17 @@ class CollisionChecker:
             np.all(self.free(rest[i : i + _FINE_BATCH])) for i in range(0, len(rest), _FINE_BATCH)
         )
 
+    def endpoint_error(self, start: np.ndarray, goal: np.ndarray) -> str | None:
+        """Why a plan from ``start`` to ``goal`` cannot exist (an endpoint invalid), else None."""
+        free = self.free(np.stack([start, goal]))
+        for name, q, ok in (("start", start, free[0]), ("goal", goal, free[1])):
+            if not ok:
+                return (
+                    f"invalid {name}: {name} configuration {q.tolist()} is in collision or "
+                    "outside the joint limits"
+                )
+        return None
+
     def warm_up(self) -> None:
         """Compiles the env's distances for the padded batch sizes 16, 32, 64 outside any clock."""
         if self.env in _WARM_ENVS:
@@ -290,13 +301,9 @@ def plan_rrt_connect(
             status=status,
         )
 
-    endpoints_free = checker.free(np.stack([start, goal]))
-    for name, q, free in (("start", start, endpoints_free[0]), ("goal", goal, endpoints_free[1])):
-        if not free:
-            return failure(
-                f"invalid {name}: {name} configuration {q.tolist()} is in collision or outside "
-                "the joint limits"
-            )
+    error = checker.endpoint_error(start, goal)
+    if error is not None:
+        return failure(error)
 
     _seed_ompl(seed)
     level = ou.getLogLevel()

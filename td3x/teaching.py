@@ -251,14 +251,9 @@ def plan_teaching(
             status=status,
         )
 
-    endpoints_free = checker.free(np.stack([start, goal]))
-    for name, q, free in (("start", start, endpoints_free[0]), ("goal", goal, endpoints_free[1])):
-        if not free:
-            return result(
-                f"invalid {name}: {name} configuration {q.tolist()} is in collision or outside "
-                "the joint limits",
-                None,
-            )
+    error = checker.endpoint_error(start, goal)
+    if error is not None:
+        return result(error, None)
     home = np.asarray(env.scene.home, np.float64)
     approach = tool_retreat(env, goal, _APPROACH_DISTANCES_M)
     near = approach[1]
