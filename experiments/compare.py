@@ -1,0 +1,81 @@
+"""The paper's comparison on one problem set: td3x, TD3, SAC, PPO, RRT-Connect, manual teaching.
+
+A thin wrapper over `td3x.compare`: reads a config, runs every planner, writes report.md (the
+tables), results.json, problems.npz, trajectory CSVs and plots into --out.
+
+    python experiments/compare.py --config experiments/configs/compare_cpu.yaml --out /tmp/cmp
+    python experiments/compare.py --config experiments/configs/compare_gpu.yaml --scene pillars \
+        --minutes 4 --out out/pillars
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from td3x import compare
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--config", required=True, help="YAML or JSON comparison settings")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--problems", metavar="FILE", help="a saved problem set (.npz) to score on")
+    p.add_argument("--td3x-runs", nargs="+", metavar="DIR", help="load td3x from these runs")
+    p.add_argument("--vanilla-runs", nargs="+", metavar="DIR", help="load TD3 from these runs")
+    p.add_argument("--scene", help="override the config's scene")
+    p.add_argument("--seeds", type=int, help="override the number of seeds S")
+    p.add_argument("--brax-seeds", type=int, help="override the number of SAC and PPO seeds")
+    p.add_argument("--num-problems", type=int, help="override the number of problems P")
+    p.add_argument(
+        "--planners", nargs="+", choices=list(compare.PLANNERS), help="override the planners"
+    )
+    p.add_argument(
+        "--skip",
+        nargs="+",
+        default=[],
+        choices=list(compare.PLANNERS),
+        help="planners to leave out",
+    )
+    p.add_argument(
+        "--train-minutes",
+        type=float,
+        help="wall-clock budget of each TD3 variant's training (td3x, TD3), minutes",
+    )
+    p.add_argument("--no-plots", action="store_true", help="write no pictures")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the comparison the flags describe; prints the report."""
+    args = _parser().parse_args(argv)
+    config = compare.load_config(args.config)
+    changes = {}
+    if args.scene:
+        changes["scene"] = args.scene
+    if args.seeds:
+        changes["seeds"] = args.seeds
+    if args.brax_seeds:
+        changes["brax_seeds"] = args.brax_seeds
+    if args.num_problems:
+        changes["num_problems"] = args.num_problems
+    if args.train_minutes is not None:
+        changes["train_time_limit_s"] = 60.0 * args.train_minutes
+    planners = tuple(args.planners or config.planners)
+    changes["planners"] = tuple(p for p in planners if p not in args.skip)
+    config = dataclasses.replace(config, **changes)
+    comparison = compare.run_comparison(
+        config,
+        problems_path=args.problems,
+        td3x_runs=args.td3x_runs,
+        vanilla_runs=args.vanilla_runs,
+    )
+    files = compare.write_outputs(comparison, args.out, plots=not args.no_plots)
+    print(files["report"].read_text())
+    print("wrote", ", ".join(str(p) for p in files.values()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

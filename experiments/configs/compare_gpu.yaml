@@ -1,0 +1,66 @@
+# The comparison at GPU scale (one H100/H200), after shelf_gpu.yaml's recipe but smaller, since one
+# device command holds both scenes (see experiments/gpu_compare.sh, which sets the scene and the
+# training budget). Tolerances as shelf_gpu.yaml (the paper's are 0.01 m and 0.01 rad).
+#   python experiments/compare.py --config experiments/configs/compare_gpu.yaml --scene pillars \
+#     --train-minutes 1 --out out/pillars
+scene: shelf
+mode: kinematic
+num_problems: 32
+problem_seed: 0
+seeds: 3
+# brax compiles SAC and PPO afresh for each seed; one seed each keeps both scenes in one command.
+brax_seeds: 1
+planners: [td3x, td3, sac, ppo, rrt, teaching, td3x_toppra]
+# Shared by td3x (preset paper) and TD3 (preset vanilla), S = 3 seeds vmapped in one program.
+train:
+  num_envs: 1024
+  total_env_steps: 4000000
+  steps_per_epoch: 50
+  prefill_env_steps: 100000
+  updates_per_step: 4
+  batch_size: 4096
+  buffer_capacity: 1000000
+  actor_hidden: [256, 256]
+  critic_hidden: [512, 512]
+  eval_every: 25
+  eval_envs: 256
+  memory_budget_gb: 20
+hparams:
+  actor_lr: 0.0003
+  critic_lr: 0.001
+  gamma: 0.98
+env:
+  pool_size: 16384
+  # Filter off for both TD3 variants, as in shelf_gpu.yaml.
+  filter_order: 0
+reward:
+  r_T: 0.02
+  theta_T: 0.1
+# Seconds of training per TD3 variant after its compile; gpu_compare.sh sets it from MINUTES.
+train_time_limit_s: 120
+sac:
+  num_timesteps: 500000
+  num_envs: 512
+  batch_size: 1024
+  grad_updates_per_step: 4
+  hidden_layer_sizes: [256, 256]
+  min_replay_size: 16384
+  max_replay_size: 1000000
+  discounting: 0.98
+  num_evals: 5
+  num_eval_envs: 256
+ppo:
+  num_timesteps: 3000000
+  num_envs: 1024
+  batch_size: 256
+  num_minibatches: 16
+  unroll_length: 20
+  num_updates_per_batch: 4
+  discounting: 0.98
+  num_evals: 5
+  num_eval_envs: 256
+rrt:
+  time_limit_s: 2.0
+teaching:
+  random_tries: 256
+path_stride: 5

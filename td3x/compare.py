@@ -1,0 +1,1219 @@
+"""The paper's comparison, reproducible: every planner on one `ProblemSet`, scored by the same code.
+
+The paper reports that its improved TD3 cut the executed trajectory time against RRT (-57.03%),
+manual teaching (-22.94%), plain TD3 (-26.05%) and SAC (-20.5%). This module re-runs that
+comparison on a fixed, saved problem set, and every trajectory, whoever produced it, is judged by
+`td3x.evaluate.score_trajectory` (the env's own forward kinematics, distances and success tests):
+
+1. ``td3x``: TD3 with the "paper" preset, S seeds trained at once (`jax.vmap(trainer.train)`, one
+   compiled program), or loaded from ``td3x train`` run directories; its deterministic policy
+   pi(s) is rolled out by `td3x.evaluate.rollout_policy`.
+2. ``td3``: plain TD3 (the "vanilla" preset), the same way.
+3. ``sac``, 4. ``ppo``: brax's SAC and PPO (`td3x.brax_baselines`) on the td3x env, S seeds.
+5. ``rrt``: OMPL's RRT-Connect (`td3x.rrt`) start_q -> target_q, retimed by TOPP-RA
+   (`td3x.retime.retime_toppra`) at env.dt under the env's joint limits.
+6. ``teaching``: the teach-pendant via-point program (`td3x.teaching.plan_teaching`).
+7. ``td3x_toppra``: td3x's own joint path (its recorded q up to the episode's end, every k-th
+   sample plus the last) retimed by TOPP-RA, which separates path quality from timing quality.
+
+A planner that finds no trajectory for a problem (or whose training failed) is scored as a failure
+through `score_trajectory` itself (a non-finite trajectory: success 0, measured values NaN), never
+dropped. Statistics: for each seed, `td3x.evaluate.summarize` over the problem set (execution time
+and jerk over successes only); a table cell is the mean over seeds of those per-seed means, +- their
+standard deviation over seeds (numpy's, ddof 0). Execution-time reductions of td3x against a
+baseline use only the problems both solved (by at least one seed each): per problem, the mean
+execution time over the seeds that solved it; the reduction is 100 (T_td3x - T_base) / T_base of
+the means over those problems, negative when td3x is faster, as the paper's figures are.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from td3x import env as env_lib
+from td3x import evaluate, networks, problems, runner, train, trajectory
+from td3x import reward as reward_lib
+from td3x.problems import ProblemSet
+
+PLANNERS: dict[str, str] = {
+    "td3x": "td3x",
+    "td3": "TD3",
+    "sac": "SAC",
+    "ppo": "PPO",
+    "rrt": "RRT-Connect + TOPP-RA",
+    "teaching": "Manual teaching",
+    "td3x_toppra": "td3x path + TOPP-RA",
+}
+"""Planner id (config and command line) -> the name shown in tables and plots, in table order."""
+PAPER_REDUCTIONS_PERCENT: dict[str, float] = {
+    "rrt": -57.03,
+    "teaching": -22.94,
+    "td3": -26.05,
+    "sac": -20.5,
+}
+"""The paper's execution-time change of its method against each baseline, percent."""
+REDUCTION_BASELINES: tuple[str, ...] = ("rrt", "teaching", "td3", "sac", "ppo", "td3x_toppra")
+"""Planners td3x's execution time is compared against, in table order (the paper's four first)."""
+BAR_METRICS: tuple[str, ...] = (
+    "success_rate",
+    "collision_rate",
+    "execution_time_s",
+    "joint_path_length_rad",
+    "jerk_max",
+    "min_clearance_m",
+)
+"""Metrics drawn by the comparison bar chart."""
+TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("success_rate", "success"),
+    ("collision_rate", "collision"),
+    ("execution_time_s", "exec. time s (n)"),
+    ("joint_path_length_rad", "joint path rad"),
+    ("cartesian_path_length_m", "tool path m"),
+    ("jerk_mean", "jerk mean"),
+    ("jerk_max", "jerk max"),
+    ("jerk_integrated_sq", "int. jerk^2"),
+    ("min_clearance_m", "min clearance m"),
+    ("final_position_error_m", "final pos. err m"),
+    ("final_orientation_error_rad", "final ori. err rad"),
+    ("planning_time_s", "plan/infer s"),
+)
+"""(metric, column header) of the main table; metric names as `aggregate` writes them."""
+_LABELS = ("seed", "status")
+_TD3_PRESETS = {"td3x": "paper", "td3": "vanilla"}
+_BRAX_TRAINERS = {"sac": "train_sac", "ppo": "train_ppo"}
+
+Log = Callable[[str], None]
+"""A progress sink, ``log(line)`` (``print`` on the console)."""
+
+
+# --- settings ---
+
+
+@dataclasses.dataclass(frozen=True)
+class CompareConfig:
+    """Everything a comparison run depends on (YAML sections map one to one onto fields).
+
+    Attributes:
+      scene: bundled scene name or MJCF path.
+      mode: env mode, ``kinematic`` or ``dynamic``.
+      num_problems: P, problems drawn by `problems.make_problem_set` (unless a set is loaded).
+      problem_seed: the problem set's seed (held out from the training pool).
+      seeds: S, seeds per planner (seed_base .. seed_base + S - 1); td3x and TD3 train all S
+        at once, the other planners run once per seed.
+      seed_base: first seed.
+      brax_seeds: seeds for SAC and PPO, which brax compiles afresh for each seed (None: S).
+      planners: planner ids (keys of `PLANNERS`) to run, in any order.
+      train: `train.TrainConfig` overrides shared by td3x and TD3 (the preset fills the rest).
+      hparams: hyperparameter overrides shared by td3x and TD3.
+      env: `td3x.make_env` overrides (pool, filter, jitter...), applied after the preset's.
+      reward: `reward.RewardConfig` overrides (r_T, theta_T, max_steps_one_episode...).
+      train_time_limit_s: None trains td3x and TD3 with one `jax.vmap(trainer.train)` program;
+        a number instead loops a vmapped epoch until that many seconds have passed (or the run's
+        epochs are done), for a wall-clock budget. The noise schedule still spans
+        ``train.total_env_steps``.
+      sac: `brax_baselines.train_sac` keyword arguments (num_timesteps, num_envs, ...).
+      ppo: `brax_baselines.train_ppo` keyword arguments.
+      rrt: `rrt.plan_rrt_connect` keyword arguments (time_limit_s, resolution, simplify).
+      teaching: `teaching.plan_teaching` keyword arguments (resolution, random_tries).
+      toppra: `retime.retime_toppra` keyword arguments (safety, spacing), for rrt and td3x_toppra.
+      path_stride: k, td3x_toppra keeps every k-th sample of td3x's path plus the last.
+    """
+
+    scene: str = "shelf"
+    mode: str = "kinematic"
+    num_problems: int = 32
+    problem_seed: int = 0
+    seeds: int = 3
+    seed_base: int = 0
+    brax_seeds: int | None = None
+    planners: tuple[str, ...] = tuple(PLANNERS)
+    train: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    hparams: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    env: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    reward: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    train_time_limit_s: float | None = None
+    sac: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    ppo: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    rrt: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    teaching: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    toppra: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    path_stride: int = 5
+
+    def __post_init__(self):
+        unknown = sorted(set(self.planners) - set(PLANNERS))
+        if unknown:
+            raise ValueError(f"unknown planner(s) {unknown}; planners: {list(PLANNERS)}")
+        if self.seeds < 1 or self.num_problems < 1 or self.path_stride < 1:
+            raise ValueError("seeds, num_problems and path_stride must each be at least 1")
+        if self.brax_seeds is not None and not 1 <= self.brax_seeds <= self.seeds:
+            raise ValueError(
+                f"brax_seeds must lie in [1, seeds={self.seeds}], got {self.brax_seeds}"
+            )
+        if "td3x_toppra" in self.planners and "td3x" not in self.planners:
+            raise ValueError("planner td3x_toppra retimes td3x's paths: add td3x to planners")
+
+    @property
+    def seed_list(self) -> list[int]:
+        """The seeds, seed_base .. seed_base + S - 1."""
+        return list(range(self.seed_base, self.seed_base + self.seeds))
+
+
+def _tuples(section: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in dict(section or {}).items()}
+
+
+def config_from_mapping(data: Mapping[str, Any]) -> CompareConfig:
+    """Builds a `CompareConfig` from parsed YAML/JSON (lists become tuples).
+
+    Args:
+      data: a mapping with `CompareConfig` field names as keys.
+
+    Returns:
+      The config.
+
+    Raises:
+      ValueError: an unknown key.
+    """
+    names = {f.name for f in dataclasses.fields(CompareConfig)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"unknown comparison setting(s) {unknown}; known: {sorted(names)}")
+    values = dict(data)
+    for name in ("train", "hparams", "env", "reward", "sac", "ppo", "rrt", "teaching", "toppra"):
+        if name in values:
+            values[name] = _tuples(values[name])
+    if "planners" in values:
+        values["planners"] = tuple(values["planners"])
+    return CompareConfig(**values)
+
+
+def load_config(path: str | Path) -> CompareConfig:
+    """Reads a comparison config from a YAML or JSON file.
+
+    Args:
+      path: the file (``.yaml``/``.yml`` or JSON).
+
+    Returns:
+      The config.
+    """
+    text = Path(path).read_text()
+    if str(path).endswith((".yaml", ".yml")):
+        import yaml
+
+        data = yaml.safe_load(text) or {}
+    else:
+        data = json.loads(text)
+    return config_from_mapping(data)
+
+
+def run_spec(config: CompareConfig, planner: str) -> runner.RunSpec:
+    """The `runner.RunSpec` of td3x (preset paper) or TD3 (preset vanilla) under ``config``.
+
+    Args:
+      config: the comparison settings.
+      planner: ``td3x`` or ``td3``.
+
+    Returns:
+      The resolved spec (defaults, the preset, then the config's overrides).
+    """
+    return runner.resolve(
+        _TD3_PRESETS[planner],
+        scene=config.scene,
+        mode=config.mode,
+        train_overrides=config.train,
+        hparam_overrides=config.hparams,
+        env_overrides=config.env,
+        reward_overrides=config.reward,
+    )
+
+
+# --- statistics and tables (pure) ---
+
+
+@dataclasses.dataclass(frozen=True)
+class Stat:
+    """One metric of one planner over seeds.
+
+    Attributes:
+      mean: mean over seeds of the per-seed means (seeds where the metric is defined).
+      std: standard deviation over those seeds of the per-seed means (ddof 0).
+      seeds: how many seeds the metric is defined on (a success-only metric needs a success).
+    """
+
+    mean: float
+    std: float
+    seeds: int
+
+
+def seed_summaries(scores: Sequence[Sequence[dict]]) -> list[dict[str, float]]:
+    """`evaluate.summarize` of each seed's scores.
+
+    Args:
+      scores: per seed, one score dict per problem.
+
+    Returns:
+      One summary per seed.
+    """
+    return [
+        evaluate.summarize([{k: v for k, v in d.items() if k not in _LABELS} for d in per_problem])
+        for per_problem in scores
+    ]
+
+
+def aggregate(scores: Sequence[Sequence[dict]]) -> dict[str, Stat | int]:
+    """Mean +- std over seeds of every per-seed summary value.
+
+    Args:
+      scores: per seed, one score dict per problem (`score_trajectory` output, or any dicts with
+        at least ``success``).
+
+    Returns:
+      ``{metric: Stat}`` for every rate and every ``*_mean`` of the summaries (keyed without the
+      ``_mean`` suffix, e.g. ``execution_time_s``), plus the ints ``num_problems`` (per seed),
+      ``num_seeds`` and ``num_success`` (over all seeds).
+    """
+    summaries = seed_summaries(scores)
+    out: dict[str, Stat | int] = {
+        "num_problems": int(summaries[0]["num_problems"]),
+        "num_seeds": len(summaries),
+        "num_success": int(sum(s["num_success"] for s in summaries)),
+    }
+    for key in summaries[0]:
+        if key.endswith("_rate"):
+            name = key
+        elif key.endswith("_mean"):
+            name = key[: -len("_mean")]
+        else:
+            continue
+        values = np.asarray([s[key] for s in summaries], np.float64)
+        finite = values[np.isfinite(values)]
+        if finite.size:
+            out[name] = Stat(float(finite.mean()), float(finite.std()), int(finite.size))
+        else:
+            out[name] = Stat(math.nan, math.nan, 0)
+    return out
+
+
+def _format(value: float) -> str:
+    if not math.isfinite(value):
+        return "n/a"
+    return f"{value:.3g}" if abs(value) < 1e4 else f"{value:.3e}"
+
+
+def _cell(stat: Stat | None, count: int | None = None) -> str:
+    if stat is None or stat.seeds == 0:
+        text = "n/a"
+    else:
+        text = f"{_format(stat.mean)} ± {_format(stat.std)}"
+    return text if count is None else f"{text} (n={count})"
+
+
+def metrics_table(results: Mapping[str, Sequence[Sequence[dict]]]) -> str:
+    """The main markdown table: one row per planner, mean +- std over seeds.
+
+    Args:
+      results: planner id (or any name) -> per seed -> per problem score dicts.
+
+    Returns:
+      Markdown: planner, seeds, problems, then the `TABLE_COLUMNS` (execution time with the
+      number of successful (problem, seed) pairs it rests on).
+    """
+    header = ["planner", "seeds", "problems"] + [title for _, title in TABLE_COLUMNS]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for planner, scores in results.items():
+        stats = aggregate(scores)
+        row = [PLANNERS.get(planner, planner), str(stats["num_seeds"]), str(stats["num_problems"])]
+        for metric, _ in TABLE_COLUMNS:
+            count = stats["num_success"] if metric == "execution_time_s" else None
+            row.append(_cell(stats.get(metric), count))
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+@dataclasses.dataclass(frozen=True)
+class Reduction:
+    """td3x's execution time against one baseline, on the problems both solved.
+
+    Attributes:
+      baseline: the baseline's planner id.
+      problems: indices of the problems both solved (each by at least one seed).
+      time_s: td3x's mean execution time over those problems (per problem: mean over its seeds
+        that solved it), s; NaN if none.
+      baseline_time_s: the baseline's, the same way, s; NaN if none.
+      percent: 100 (time_s - baseline_time_s) / baseline_time_s; negative when td3x is faster.
+      paper_percent: the paper's figure for this baseline, NaN where it gives none.
+    """
+
+    baseline: str
+    problems: tuple[int, ...]
+    time_s: float
+    baseline_time_s: float
+    percent: float
+    paper_percent: float
+
+
+def solved_times(scores: Sequence[Sequence[dict]]) -> dict[int, float]:
+    """Per problem solved by at least one seed: mean execution time over the seeds that solved it.
+
+    Args:
+      scores: per seed, one score dict per problem (index = position in the list).
+
+    Returns:
+      ``{problem index: seconds}``.
+    """
+    times: dict[int, list[float]] = {}
+    for per_problem in scores:
+        for i, score in enumerate(per_problem):
+            if score["success"]:
+                times.setdefault(i, []).append(float(score["execution_time_s"]))
+    return {i: float(np.mean(t)) for i, t in sorted(times.items())}
+
+
+def execution_time_reduction(
+    ours: Sequence[Sequence[dict]], baseline: Sequence[Sequence[dict]], name: str
+) -> Reduction:
+    """td3x's execution-time change against one baseline, on the problems both solved.
+
+    Args:
+      ours: td3x's scores, per seed, per problem.
+      baseline: the baseline's, per seed, per problem (same problem order).
+      name: the baseline's planner id (for the paper's figure).
+
+    Returns:
+      The `Reduction` (NaN times and percent when no problem was solved by both).
+    """
+    mine, theirs = solved_times(ours), solved_times(baseline)
+    common = tuple(sorted(set(mine) & set(theirs)))
+    if common:
+        t_ours = float(np.mean([mine[i] for i in common]))
+        t_base = float(np.mean([theirs[i] for i in common]))
+        percent = 100.0 * (t_ours - t_base) / t_base if t_base > 0 else math.nan
+    else:
+        t_ours = t_base = percent = math.nan
+    return Reduction(
+        baseline=name,
+        problems=common,
+        time_s=t_ours,
+        baseline_time_s=t_base,
+        percent=percent,
+        paper_percent=PAPER_REDUCTIONS_PERCENT.get(name, math.nan),
+    )
+
+
+def reductions(
+    results: Mapping[str, Sequence[Sequence[dict]]], reference: str = "td3x"
+) -> list[Reduction]:
+    """`execution_time_reduction` of ``reference`` against each `REDUCTION_BASELINES` present.
+
+    Args:
+      results: planner id -> per seed -> per problem score dicts.
+      reference: the planner compared (td3x).
+
+    Returns:
+      One `Reduction` per baseline present in ``results``, in `REDUCTION_BASELINES` order; empty
+      when ``reference`` is absent.
+    """
+    if reference not in results:
+        return []
+    return [
+        execution_time_reduction(results[reference], results[name], name)
+        for name in REDUCTION_BASELINES
+        if name in results and name != reference
+    ]
+
+
+def _percent(value: float) -> str:
+    return f"{value:+.2f}%" if math.isfinite(value) else "n/a"
+
+
+def reduction_table(rows: Sequence[Reduction], num_problems: int) -> str:
+    """Markdown table of td3x's execution-time reductions, with the paper's figures beside them.
+
+    Args:
+      rows: the reductions (`reductions`).
+      num_problems: P, for the "both solved" column.
+
+    Returns:
+      Markdown, one row per baseline.
+    """
+    header = (
+        "| td3x vs | both solved | td3x exec. time s | baseline exec. time s | change | paper |"
+    )
+    lines = [header, "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {PLANNERS.get(r.baseline, r.baseline)} | {len(r.problems)}/{num_problems} | "
+            f"{_format(r.time_s)} | {_format(r.baseline_time_s)} | {_percent(r.percent)} | "
+            f"{_percent(r.paper_percent)} |"
+        )
+    return "\n".join(lines)
+
+
+def report_markdown(
+    results: Mapping[str, Sequence[Sequence[dict]]],
+    notes: Mapping[str, str] | None = None,
+    title: str = "td3x comparison",
+) -> str:
+    """The whole markdown report: the metrics table, the reduction table, and how to read them.
+
+    Args:
+      results: planner id -> per seed -> per problem score dicts.
+      notes: planner id -> a note (e.g. why its training failed), listed under the tables.
+      title: the heading.
+
+    Returns:
+      Markdown text.
+    """
+    num_problems = len(next(iter(results.values()))[0]) if results else 0
+    parts = [
+        f"# {title}",
+        "",
+        "Each cell: mean over seeds of the per-seed mean over the problem set ± the standard "
+        "deviation over seeds. Execution time and jerk are over successful problems only; n is "
+        "the number of successful (problem, seed) pairs. A planner that found no trajectory is "
+        "scored as a failure (success 0, its measured values left out).",
+        "",
+        metrics_table(results),
+        "",
+        "## Execution time of td3x against each baseline",
+        "",
+        "On the problems both solved (each by at least one seed; per problem the mean over the "
+        "seeds that solved it). Change = (td3x - baseline) / baseline; negative: td3x is faster.",
+        "",
+        reduction_table(reductions(results), num_problems),
+    ]
+    if notes:
+        parts += ["", "## Notes", ""] + [
+            f"- {PLANNERS.get(k, k)}: {v}" for k, v in notes.items() if v
+        ]
+    return "\n".join(parts) + "\n"
+
+
+# --- running the planners ---
+
+
+@dataclasses.dataclass
+class PlannerRun:
+    """One planner's scores on the problem set.
+
+    Attributes:
+      planner: the planner id.
+      scores: per seed, one `score_trajectory` dict per problem (plus ``problem``, ``seed``,
+        ``planned`` and ``status``).
+      trajectories: per seed, per problem, the joint trajectory (T+1, n) it was scored on, or
+        None where the planner found none.
+      info: what the run reports besides the scores (training wall time, env steps, training's
+        own final evaluation, errors).
+    """
+
+    planner: str
+    scores: list[list[dict]]
+    trajectories: list[list[np.ndarray | None]]
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def _log_to(log: Log | None, began: float) -> Log:
+    def emit(line: str) -> None:
+        if log is not None:
+            log(f"[compare {time.perf_counter() - began:7.1f}s] {line}")
+
+    return emit
+
+
+def failure_score(
+    env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, planning_time_s: float | None = None
+) -> dict:
+    """The score of "no trajectory" on problem i, by `score_trajectory` itself.
+
+    A one-sample non-finite trajectory: every flag False (success 0), measured values NaN (so the
+    means leave them out), ``planning_time_s`` as given.
+
+    Args:
+      env: the scoring env.
+      ps: the problems.
+      i: the problem's index.
+      planning_time_s: the time spent before giving up.
+
+    Returns:
+      A score dict with the keys of a real one.
+    """
+    nowhere = np.full((1, env.action_size), np.nan)
+    return evaluate.score_trajectory(env, ps, i, nowhere, planning_time_s=planning_time_s)
+
+
+def _score(
+    env: env_lib.ArmReachEnv,
+    ps: ProblemSet,
+    i: int,
+    seed: int,
+    q: np.ndarray | None,
+    planning_time_s: float,
+    status: str,
+) -> dict:
+    if q is None:
+        score = failure_score(env, ps, i, planning_time_s)
+    else:
+        score = evaluate.score_trajectory(env, ps, i, q, planning_time_s=planning_time_s)
+    score.update(problem=i, seed=seed, planned=q is not None, status=status)
+    return score
+
+
+def _failed_run(
+    planner: str, env: env_lib.ArmReachEnv, ps: ProblemSet, seeds: Sequence[int], error: str
+) -> PlannerRun:
+    """Every problem of every seed scored as a failure, with the reason kept."""
+    template = [_score(env, ps, i, -1, None, math.nan, error) for i in range(ps.num_problems)]
+    scores = [[dict(score, seed=seed) for score in template] for seed in seeds]
+    trajectories = [[None] * ps.num_problems for _ in seeds]
+    return PlannerRun(planner, scores, trajectories, {"error": error})
+
+
+def _policy_run(
+    planner: str,
+    scoring_env: env_lib.ArmReachEnv,
+    rollout_env: env_lib.ArmReachEnv,
+    ps: ProblemSet,
+    policies: Sequence[evaluate.DeterministicPolicy],
+    seeds: Sequence[int],
+    info: dict[str, Any],
+    log: Log,
+) -> PlannerRun:
+    """Rolls each seed's deterministic policy out on the set and scores every episode."""
+    scores, trajectories = [], []
+    for seed, policy in zip(seeds, policies, strict=True):
+        qs, lengths, seconds = evaluate.rollout_policy(rollout_env, ps, policy)
+        per_problem = seconds / ps.num_problems
+        seed_scores, seed_q = [], []
+        for i in range(ps.num_problems):
+            q = np.asarray(qs[i, : int(lengths[i]) + 1], np.float64)
+            seed_scores.append(_score(scoring_env, ps, i, seed, q, per_problem, "rollout"))
+            seed_q.append(q)
+        scores.append(seed_scores)
+        trajectories.append(seed_q)
+        rate = np.mean([s["success"] for s in seed_scores])
+        log(f"{PLANNERS[planner]} seed {seed}: success {rate:.2f} on {ps.num_problems} problems")
+    return PlannerRun(planner, scores, trajectories, info)
+
+
+def actor_policy(
+    nets: networks.Networks,
+    normalize_obs: bool,
+    actor_params: Any,
+    normalizer: networks.ObsNormalizer,
+) -> evaluate.DeterministicPolicy:
+    """The deterministic TD3 policy pi(s) of one actor, observation normalizer applied.
+
+    Args:
+      nets: the trainer's networks.
+      normalize_obs: whether the trainer normalized observations.
+      actor_params: the actor's parameters (one seed's).
+      normalizer: the observation statistics (one seed's).
+
+    Returns:
+      ``policy(obs) -> action`` in [-1, 1], jittable.
+    """
+
+    def policy(obs: jax.Array) -> jax.Array:
+        x = networks.normalize(normalizer, obs) if normalize_obs else obs
+        return nets.policy(actor_params, x)
+
+    return policy
+
+
+def train_td3_seeds(
+    spec: runner.RunSpec,
+    env: env_lib.ArmReachEnv,
+    seeds: Sequence[int],
+    time_limit_s: float | None = None,
+    log: Log | None = None,
+) -> tuple[list[evaluate.DeterministicPolicy], dict[str, Any]]:
+    """Trains one TD3 configuration for several seeds at once and returns each seed's policy.
+
+    Without a time limit the whole run is ``jax.jit(jax.vmap(trainer.train))`` over the seeds'
+    keys (one compiled program, the hparams shared); with one, ``vmap(trainer.init)`` and then
+    a compiled ``vmap(trainer.epoch)`` loop that stops after the first epoch past the limit. The
+    limit counts from the end of init, prefill and compilation (``setup_s``), so a variant that
+    compiles slower (PER) gets the same training time.
+
+    Args:
+      spec: the run's settings (`run_spec`).
+      env: the env built from them (`runner.build_env`).
+      seeds: the seeds (``PRNGKey(seed)`` each).
+      time_limit_s: the wall-clock budget, or None for the full run.
+      log: progress sink.
+
+    Returns:
+      ``(policies, info)``: one deterministic policy per seed; info holds ``wall_time_s``,
+      ``env_steps`` (per seed), ``epochs`` and, on the full run, each seed's final
+      ``eval/success_rate`` from the trainer's own evaluation, with a limit ``setup_s``.
+    """
+    log = log or (lambda _line: None)
+    hparams = train.default_hparams(**spec.hparams)
+    train.check_config(spec.train, hparams, env)
+    trainer = train.make_train(spec.train, env)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    began = time.perf_counter()
+    info: dict[str, Any] = {"preset": spec.preset}
+    if time_limit_s is None:
+        state, metrics = jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))(keys, hparams)
+        state = jax.block_until_ready(state)
+        epochs = trainer.num_epochs
+        info["final_eval_success_rate"] = np.asarray(
+            metrics.eval["eval/success_rate"][:, -1]
+        ).tolist()
+    else:
+        state = jax.jit(jax.vmap(trainer.init, in_axes=(0, None)))(keys, hparams)
+        epoch = jax.jit(jax.vmap(trainer.epoch, in_axes=(0, None)), donate_argnums=0)
+        epoch = epoch.lower(state, hparams).compile()
+        state = jax.block_until_ready(state)
+        info["setup_s"] = time.perf_counter() - began
+        deadline = time.perf_counter() + time_limit_s
+        epochs = 0
+        while epochs < trainer.num_epochs:
+            state, metrics = epoch(state, hparams)
+            epochs += 1
+            if epochs % max(1, trainer.num_epochs // 10) == 0 or time.perf_counter() > deadline:
+                rate = np.asarray(metrics["train/success_rate"]).round(2).tolist()
+                log(f"  epoch {epochs}/{trainer.num_epochs}, train success per seed {rate}")
+            if time.perf_counter() > deadline:
+                break
+        state = jax.block_until_ready(state)
+    info.update(
+        wall_time_s=time.perf_counter() - began,
+        epochs=int(epochs),
+        env_steps=trainer.env_steps_after(int(epochs)),
+    )
+    policies = [
+        actor_policy(
+            trainer.networks,
+            spec.train.normalize_obs,
+            jax.tree.map(lambda x, k=k: x[k], state.agent.actor_params),
+            jax.tree.map(lambda x, k=k: x[k], state.normalizer),
+        )
+        for k in range(len(seeds))
+    ]
+    return policies, info
+
+
+def load_runs(
+    run_dirs: Sequence[str | Path], ps: ProblemSet
+) -> tuple[list[evaluate.DeterministicPolicy], env_lib.ArmReachEnv, dict[str, Any]]:
+    """Policies exported by ``td3x train`` runs (one per directory, one seed each) and their env.
+
+    Args:
+      run_dirs: run directories (or ``policy.msgpack`` files), all of one scene and env.
+      ps: the problems they will be scored on (`problems.check_compatible` is enforced).
+
+    Returns:
+      ``(policies, env, info)``: the env rebuilt from the first run's recorded settings.
+
+    Raises:
+      ValueError: no directory, runs with different env settings, or a set they cannot score.
+    """
+    if not run_dirs:
+        raise ValueError("no run directories given")
+    loaded = [runner.load_policy(d) for d in run_dirs]
+    metas = [meta for _, meta in loaded]
+    keys = ("scene", "mode", "env", "reward")
+    if any({k: m[k] for k in keys} != {k: metas[0][k] for k in keys} for m in metas):
+        raise ValueError(f"runs {list(map(str, run_dirs))} were trained with different settings")
+    meta = metas[0]
+    overrides = _tuples(meta["env"])
+    if meta["reward"]:
+        overrides["reward"] = reward_lib.RewardConfig(**meta["reward"])
+    env = env_lib.make_env(meta["scene"], mode=meta["mode"], **overrides)
+    problems.check_compatible(env, ps)
+    info = {"run_dirs": [str(d) for d in run_dirs], "epochs": [m["epoch"] for m in metas]}
+    return [policy for policy, _ in loaded], env, info
+
+
+def run_brax(
+    planner: str,
+    config: CompareConfig,
+    env: env_lib.ArmReachEnv,
+    ps: ProblemSet,
+    log: Log,
+) -> PlannerRun:
+    """Trains brax's SAC or PPO for each seed (one after the other) and scores its policy.
+
+    Args:
+      planner: ``sac`` or ``ppo``.
+      config: the comparison settings (its ``sac`` / ``ppo`` section: the trainer's arguments).
+      env: the td3x env both train and roll out in (td3x's own).
+      ps: the problems.
+      log: progress sink.
+
+    Returns:
+      The run; a seed whose training fails or returns no policy is scored as failures.
+    """
+    from td3x import brax_baselines
+
+    trainer = getattr(brax_baselines, _BRAX_TRAINERS[planner])
+    kwargs = dict(config.sac if planner == "sac" else config.ppo)
+    scores, trajectories, info = [], [], {"seeds": []}
+    count = config.seeds if config.brax_seeds is None else config.brax_seeds
+    for seed in config.seed_list[:count]:
+        log(f"{PLANNERS[planner]} seed {seed}: training {kwargs.get('num_timesteps')} steps")
+
+        def progress(step: int, metrics: dict, seed: int = seed) -> None:
+            value = metrics.get("eval/episode_success", math.nan)
+            log(f"  {PLANNERS[planner]} seed {seed}: step {step}, eval success {float(value):.2f}")
+
+        try:
+            result = trainer(env, seed=seed, progress_fn=progress, **kwargs)
+            error = None if result.policy is not None else "training returned no policy"
+        except Exception as exc:  # noqa: BLE001 (a baseline's crash is scored, not fatal)
+            result, error = None, f"training failed: {type(exc).__name__}: {exc}"
+        if error is not None:
+            log(f"{PLANNERS[planner]} seed {seed}: {error}")
+            failed = _failed_run(planner, env, ps, [seed], error)
+            scores += failed.scores
+            trajectories += failed.trajectories
+            info["seeds"].append({"seed": seed, "error": error})
+            continue
+        info["seeds"].append(
+            {"seed": seed, "wall_time_s": result.wall_time_s, "env_steps": result.env_steps}
+        )
+        run = _policy_run(planner, env, env, ps, [result.policy], [seed], {}, log)
+        scores += run.scores
+        trajectories += run.trajectories
+    return PlannerRun(planner, scores, trajectories, info)
+
+
+def run_rrt(
+    config: CompareConfig, env: env_lib.ArmReachEnv, ps: ProblemSet, log: Log
+) -> PlannerRun:
+    """RRT-Connect start_q -> target_q, retimed by TOPP-RA at env.dt, per seed and problem.
+
+    Planning time is RRT's (shortcutting included) plus the retiming's.
+
+    Args:
+      config: the comparison settings (``rrt`` and ``toppra`` sections).
+      env: the scoring env (its collision test and limits).
+      ps: the problems.
+      log: progress sink.
+
+    Returns:
+      The run; a problem without a plan, or whose retiming fails, is a failure.
+    """
+    from td3x import retime, rrt
+
+    limits = (np.asarray(env.limits.qd_max), np.asarray(env.limits.qdd_max))
+    scores, trajectories = [], []
+    for seed in config.seed_list:
+        seed_scores, seed_q = [], []
+        for i in range(ps.num_problems):
+            task = problems.problem(ps, i)
+            plan = rrt.plan_rrt_connect(
+                env,
+                task.start_q,
+                task.target_q,
+                obstacles=problems.problem_obstacles(ps, i),
+                seed=seed,
+                **config.rrt,
+            )
+            q, status, seconds = None, plan.status, plan.planning_time_s
+            if plan.success:
+                began = time.perf_counter()
+                try:
+                    q = retime.retime_toppra(plan.path, *limits, env.dt, **config.toppra)
+                except RuntimeError as exc:
+                    status = f"retiming failed: {exc}"
+                seconds += time.perf_counter() - began
+            seed_scores.append(_score(env, ps, i, seed, q, seconds, status))
+            seed_q.append(q)
+        scores.append(seed_scores)
+        trajectories.append(seed_q)
+        rate = np.mean([s["success"] for s in seed_scores])
+        log(f"{PLANNERS['rrt']} seed {seed}: success {rate:.2f}")
+    return PlannerRun("rrt", scores, trajectories)
+
+
+def run_teaching(
+    config: CompareConfig, env: env_lib.ArmReachEnv, ps: ProblemSet, log: Log
+) -> PlannerRun:
+    """The teach-pendant program (`teaching.plan_teaching`) per seed and problem.
+
+    Args:
+      config: the comparison settings (``teaching`` section; the seed picks random via points).
+      env: the scoring env.
+      ps: the problems.
+      log: progress sink.
+
+    Returns:
+      The run; a problem without a collision-free program is a failure.
+    """
+    from td3x import teaching
+
+    scores, trajectories = [], []
+    for seed in config.seed_list:
+        seed_scores, seed_q = [], []
+        for i in range(ps.num_problems):
+            task = problems.problem(ps, i)
+            plan = teaching.plan_teaching(
+                env,
+                task.start_q,
+                task.target_q,
+                obstacles=problems.problem_obstacles(ps, i),
+                seed=seed,
+                **config.teaching,
+            )
+            q = plan.q if plan.success else None
+            seed_scores.append(_score(env, ps, i, seed, q, plan.planning_time_s, plan.status))
+            seed_q.append(q)
+        scores.append(seed_scores)
+        trajectories.append(seed_q)
+        rate = np.mean([s["success"] for s in seed_scores])
+        log(f"{PLANNERS['teaching']} seed {seed}: success {rate:.2f}")
+    return PlannerRun("teaching", scores, trajectories)
+
+
+def subsample_path(q: np.ndarray, stride: int) -> np.ndarray:
+    """Every ``stride``-th sample of a joint path plus its last: the waypoints TOPP-RA retimes.
+
+    Args:
+      q: joint path (T+1, n).
+      stride: k >= 1.
+
+    Returns:
+      ``q[::k]`` with ``q[-1]`` appended when it is not already the last row.
+    """
+    keep = q[::stride]
+    if (len(q) - 1) % stride:
+        keep = np.concatenate([keep, q[-1:]])
+    return keep
+
+
+def run_path_retimed(
+    config: CompareConfig, env: env_lib.ArmReachEnv, ps: ProblemSet, source: PlannerRun, log: Log
+) -> PlannerRun:
+    """td3x's own joint paths, subsampled (`subsample_path`) and retimed by TOPP-RA.
+
+    Planning time: td3x's inference time per problem plus the retiming's.
+
+    Args:
+      config: the comparison settings (``path_stride`` and ``toppra``).
+      env: the scoring env.
+      ps: the problems.
+      source: td3x's run (its trajectories and scores).
+      log: progress sink.
+
+    Returns:
+      The run; a path that TOPP-RA cannot retime is a failure.
+    """
+    from td3x import retime
+
+    limits = (np.asarray(env.limits.qd_max), np.asarray(env.limits.qdd_max))
+    scores, trajectories = [], []
+    for seed_scores_in, seed_q_in in zip(source.scores, source.trajectories, strict=True):
+        seed_scores, seed_q = [], []
+        for i, (origin, path) in enumerate(zip(seed_scores_in, seed_q_in, strict=True)):
+            seed = origin["seed"]
+            q, status, began = None, "retimed", time.perf_counter()
+            if path is None:
+                status = "td3x gave no path"
+            else:
+                try:
+                    waypoints = subsample_path(path, config.path_stride)
+                    q = retime.retime_toppra(waypoints, *limits, env.dt, **config.toppra)
+                except RuntimeError as exc:
+                    status = f"retiming failed: {exc}"
+            seconds = float(origin["planning_time_s"]) + time.perf_counter() - began
+            seed_scores.append(_score(env, ps, i, seed, q, seconds, status))
+            seed_q.append(q)
+        scores.append(seed_scores)
+        trajectories.append(seed_q)
+        rate = np.mean([s["success"] for s in seed_scores])
+        log(f"{PLANNERS['td3x_toppra']} seed {seed_scores[0]['seed']}: success {rate:.2f}")
+    return PlannerRun("td3x_toppra", scores, trajectories)
+
+
+@dataclasses.dataclass
+class Comparison:
+    """A finished comparison.
+
+    Attributes:
+      config: the settings it ran with.
+      problem_set: the problems every planner was scored on.
+      env: the scoring env (td3x's).
+      runs: planner id -> its `PlannerRun`, in `PLANNERS` order.
+      wall_time_s: seconds the whole comparison took.
+    """
+
+    config: CompareConfig
+    problem_set: ProblemSet
+    env: env_lib.ArmReachEnv
+    runs: dict[str, PlannerRun]
+    wall_time_s: float
+
+    def scores(self) -> dict[str, list[list[dict]]]:
+        """Planner id -> per seed -> per problem score dicts."""
+        return {name: run.scores for name, run in self.runs.items()}
+
+    def notes(self) -> dict[str, str]:
+        """Planner id -> a note on how it was obtained or why it failed."""
+        out = {}
+        for name, run in self.runs.items():
+            info = run.info
+            if "error" in info:
+                out[name] = info["error"]
+            elif "run_dirs" in info:
+                out[name] = f"loaded from {', '.join(info['run_dirs'])}"
+            elif "env_steps" in info:
+                out[name] = (
+                    f"trained here, {len(run.scores)} seeds vmapped, {info['env_steps']:,} env "
+                    f"steps per seed in {info['wall_time_s']:.0f} s"
+                )
+            elif "seeds" in info:
+                errors = [s["error"] for s in info["seeds"] if "error" in s]
+                steps = [s["env_steps"] for s in info["seeds"] if "env_steps" in s]
+                text = f"trained here, {len(info['seeds'])} seeds one after another"
+                text += f", {steps[0]:,} env steps each" if steps else ""
+                out[name] = text + (f"; {len(errors)} failed: {errors[0]}" if errors else "")
+        return out
+
+
+def _env_key(spec: runner.RunSpec) -> str:
+    return json.dumps([spec.scene, spec.mode, spec.env, spec.reward], sort_keys=True, default=str)
+
+
+def run_td3(
+    planner: str,
+    config: CompareConfig,
+    ps: ProblemSet,
+    envs: dict[str, env_lib.ArmReachEnv],
+    run_dirs: Sequence[str | Path] | None,
+    log: Log,
+) -> PlannerRun:
+    """td3x or TD3: trained here for every seed at once (`train_td3_seeds`), or loaded; scored.
+
+    Args:
+      planner: ``td3x`` (preset paper) or ``td3`` (preset vanilla).
+      config: the comparison settings.
+      ps: the problems.
+      envs: built envs by settings (`_env_key`), ``"score"`` the scoring env; a new one is added.
+      run_dirs: ``td3x train`` run directories to load instead of training (one seed each).
+      log: progress sink.
+
+    Returns:
+      The run; a training that raises is scored as failures, with the error kept.
+    """
+    if run_dirs:
+        policies, env, info = load_runs(run_dirs, ps)
+        log(f"{PLANNERS[planner]}: loaded {len(policies)} runs")
+        seeds = list(range(len(policies)))
+        return _policy_run(planner, envs["score"], env, ps, policies, seeds, info, log)
+    spec = run_spec(config, planner)
+    key = _env_key(spec)
+    if key not in envs:
+        envs[key] = runner.build_env(spec)
+    log(
+        f"{PLANNERS[planner]}: training {config.seeds} seeds at once (preset {spec.preset}, "
+        f"{spec.train.total_env_steps:,} env steps each)"
+    )
+    try:
+        policies, info = train_td3_seeds(
+            spec, envs[key], config.seed_list, config.train_time_limit_s, log
+        )
+    except Exception as exc:  # noqa: BLE001 (scored as failures, with the reason)
+        error = f"training failed: {type(exc).__name__}: {exc}"
+        log(f"{PLANNERS[planner]}: {error}")
+        return _failed_run(planner, envs["score"], ps, config.seed_list, error)
+    log(f"{PLANNERS[planner]}: trained in {info['wall_time_s']:.1f} s, {info['env_steps']:,} steps")
+    return _policy_run(planner, envs["score"], envs[key], ps, policies, config.seed_list, info, log)
+
+
+def run_comparison(
+    config: CompareConfig,
+    problems_path: str | Path | None = None,
+    td3x_runs: Sequence[str | Path] | None = None,
+    vanilla_runs: Sequence[str | Path] | None = None,
+    log: Log | None = print,
+) -> Comparison:
+    """Runs every planner of ``config`` on one problem set and scores them all the same way.
+
+    The scoring env is td3x's (preset paper with the config's overrides); TD3 rolls out in its own
+    env (the vanilla preset's filter setting), SAC and PPO train and roll out in td3x's env, and
+    the geometric planners use td3x's env's collision test and joint limits. The problem set is
+    drawn from the scoring env (`problems.make_problem_set`) or loaded from ``problems_path``.
+
+    Args:
+      config: the settings.
+      problems_path: a saved problem set to use instead of drawing one.
+      td3x_runs: ``td3x train`` run directories (one seed each) to load td3x from instead of
+        training it here.
+      vanilla_runs: the same for TD3 (vanilla preset runs).
+      log: progress sink (None: silent).
+
+    Returns:
+      The `Comparison`.
+    """
+    began = time.perf_counter()
+    log = _log_to(log, began)
+    envs: dict[str, env_lib.ArmReachEnv] = {}
+    td3x_spec = run_spec(config, "td3x")
+    log(f"building the {config.scene} env")
+    envs[_env_key(td3x_spec)] = envs["score"] = runner.build_env(td3x_spec)
+    env = envs["score"]
+    if problems_path is not None:
+        ps = problems.load_problem_set(problems_path, scene=env.scene.name)
+        problems.check_compatible(env, ps)
+        log(f"loaded {ps.num_problems} problems from {problems_path}")
+    else:
+        ps = problems.make_problem_set(env, config.num_problems, config.problem_seed)
+        log(f"drew {ps.num_problems} problems (seed {config.problem_seed})")
+    runs: dict[str, PlannerRun] = {}
+    chosen = [p for p in PLANNERS if p in config.planners]
+    for planner in chosen:
+        log(f"--- {PLANNERS[planner]}")
+        if planner in _TD3_PRESETS:
+            dirs = td3x_runs if planner == "td3x" else vanilla_runs
+            runs[planner] = run_td3(planner, config, ps, envs, dirs, log)
+        elif planner in _BRAX_TRAINERS:
+            runs[planner] = run_brax(planner, config, env, ps, log)
+        elif planner == "rrt":
+            runs[planner] = run_rrt(config, env, ps, log)
+        elif planner == "teaching":
+            runs[planner] = run_teaching(config, env, ps, log)
+        else:
+            runs[planner] = run_path_retimed(config, env, ps, runs["td3x"], log)
+    wall = time.perf_counter() - began
+    log(f"all planners done in {wall:.1f} s")
+    return Comparison(config=config, problem_set=ps, env=env, runs=runs, wall_time_s=wall)
+
+
+# --- files ---
+
+
+def _jsonable(value: Any) -> Any:
+    """JSON-ready values: NaN and inf become None, numpy scalars Python numbers."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def results_json(comparison: Comparison) -> dict[str, Any]:
+    """Everything measured, per problem, per planner, per seed, plus summaries and reductions.
+
+    Args:
+      comparison: the finished comparison.
+
+    Returns:
+      A JSON-ready dict (NaN written as null).
+    """
+    scores = comparison.scores()
+    ps = comparison.problem_set
+    planners = {}
+    for name, run in comparison.runs.items():
+        stats = aggregate(run.scores)
+        planners[name] = {
+            "name": PLANNERS[name],
+            "info": run.info,
+            "summary": {
+                k: dataclasses.asdict(v) if isinstance(v, Stat) else v for k, v in stats.items()
+            },
+            "seed_summaries": seed_summaries(run.scores),
+            "scores": run.scores,
+        }
+    return _jsonable(
+        {
+            "config": dataclasses.asdict(comparison.config),
+            "problem_set": {"scene": ps.scene, "seed": ps.seed, "num_problems": ps.num_problems}
+            | ps.settings(),
+            "wall_time_s": comparison.wall_time_s,
+            "planners": planners,
+            "reductions": [dataclasses.asdict(r) for r in reductions(scores)],
+        }
+    )
+
+
+def _problem0(run: PlannerRun) -> np.ndarray | None:
+    """The first seed's trajectory on problem 0 that exists (None if no seed has one)."""
+    for seed_q in run.trajectories:
+        if seed_q[0] is not None:
+            return seed_q[0]
+    return None
+
+
+def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = True) -> dict:
+    """Writes the report, the raw results, the problem set, problem 0's trajectories and plots.
+
+    Files: ``report.md`` (both tables), ``results.json`` (`results_json`), ``problems.npz``,
+    ``trajectories/<planner>_problem0.csv``, and with ``plots``: ``comparison_bars.png``,
+    ``tool_paths_problem0.png``, ``joints_<planner>_problem0.png`` for td3x and rrt.
+
+    Args:
+      comparison: the finished comparison.
+      out_dir: the folder (created).
+      plots: whether to draw the pictures (matplotlib).
+
+    Returns:
+      ``{what: path}`` of every file written.
+    """
+    out = Path(out_dir)
+    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    ps, env = comparison.problem_set, comparison.env
+    scores = comparison.scores()
+    files: dict[str, Path] = {}
+    files["problems"] = problems.save_problem_set(out / "problems.npz", ps)
+    title = f"td3x comparison: {ps.scene}, {ps.num_problems} problems"
+    files["report"] = out / "report.md"
+    files["report"].write_text(report_markdown(scores, comparison.notes(), title))
+    files["results"] = out / "results.json"
+    files["results"].write_text(json.dumps(results_json(comparison), indent=1))
+    first = {name: _problem0(run) for name, run in comparison.runs.items()}
+    first = {name: q for name, q in first.items() if q is not None}
+    for name, q in first.items():
+        path = out / "trajectories" / f"{name}_problem0.csv"
+        files[f"csv_{name}"] = trajectory.save_csv(
+            path, trajectory.Trajectory.from_positions(q, ps.dt)
+        )
+    if not plots:
+        return files
+    from td3x import plots as plots_lib
+
+    table = {}
+    for name, run in comparison.runs.items():
+        stats = aggregate(run.scores)
+        table[PLANNERS[name]] = {
+            m: (stats[m].mean, stats[m].std) for m in BAR_METRICS if isinstance(stats.get(m), Stat)
+        }
+    files["bars"] = plots_lib.comparison_bars(
+        table, out / "comparison_bars.png", metrics=BAR_METRICS, title=title
+    )
+    if first:
+        files["tool_paths"] = plots_lib.tool_path_3d(
+            env,
+            {PLANNERS[name]: q for name, q in first.items()},
+            out / "tool_paths_problem0.png",
+            obstacles=problems.problem_obstacles(ps, 0),
+            target_pos=np.asarray(ps.problems.target_pos[0]),
+            title=f"problem 0 of {ps.scene}",
+        )
+    for name in ("td3x", "rrt"):
+        q = first.get(name)
+        if q is not None and len(q) >= 2:
+            files[f"joints_{name}"] = plots_lib.joint_plot(
+                q,
+                ps.dt,
+                out / f"joints_{name}_problem0.png",
+                limits=env.limits,
+                title=f"{PLANNERS[name]}, problem 0",
+            )
+    return files

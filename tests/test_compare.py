@@ -1,0 +1,141 @@
+"""td3x.compare: the tables and reductions on hand-made scores, and a tiny end-to-end comparison."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from td3x import compare
+
+
+def _score(success: bool, time_s: float = math.nan, collision: bool = False) -> dict:
+    return {"success": success, "collision": collision, "execution_time_s": time_s}
+
+
+# td3x: 2 seeds x 3 problems; rrt: 1 seed x 3 problems. Hand-computed below.
+OURS = [
+    [_score(True, 1.0), _score(True, 2.0), _score(False)],
+    [_score(True, 3.0), _score(False), _score(False, collision=True)],
+]
+RRT = [[_score(True, 4.0), _score(False), _score(True, 5.0)]]
+
+
+def test_aggregate_is_mean_and_std_over_seeds_of_the_per_seed_means():
+    stats = compare.aggregate(OURS)
+    assert stats["num_problems"] == 3 and stats["num_seeds"] == 2 and stats["num_success"] == 3
+    # success per seed 2/3 and 1/3: mean 1/2, population std 1/6.
+    assert stats["success_rate"].mean == pytest.approx(0.5)
+    assert stats["success_rate"].std == pytest.approx(1 / 6)
+    # execution time over successes per seed: (1 + 2) / 2 = 1.5 and 3.0 -> 2.25 +- 0.75.
+    assert stats["execution_time_s"].mean == pytest.approx(2.25)
+    assert stats["execution_time_s"].std == pytest.approx(0.75)
+    assert stats["collision_rate"].mean == pytest.approx(1 / 6)
+
+
+def test_a_success_only_metric_skips_seeds_without_a_success():
+    stats = compare.aggregate([[_score(True, 2.0)], [_score(False)]])
+    assert stats["execution_time_s"] == compare.Stat(2.0, 0.0, 1)
+    assert stats["success_rate"].mean == pytest.approx(0.5)
+
+
+def test_reduction_uses_only_problems_both_solved():
+    assert compare.solved_times(OURS) == {0: 2.0, 1: 2.0}  # problem 0: mean of seeds 1.0, 3.0
+    r = compare.execution_time_reduction(OURS, RRT, "rrt")
+    # Problem 1 only td3x solved, problem 2 only RRT: both are left out.
+    assert r.problems == (0,)
+    assert r.time_s == pytest.approx(2.0) and r.baseline_time_s == pytest.approx(4.0)
+    assert r.percent == pytest.approx(-50.0)
+    assert r.paper_percent == -57.03
+
+
+def test_reduction_without_a_common_solved_problem_is_nan():
+    r = compare.execution_time_reduction(OURS, [[_score(False)] * 3], "sac")
+    assert r.problems == () and math.isnan(r.percent) and r.paper_percent == -20.5
+
+
+def test_tables_print_the_numbers():
+    text = compare.report_markdown({"td3x": OURS, "rrt": RRT})
+    ours_row = next(line for line in text.splitlines() if line.startswith("| td3x |"))
+    assert "| 2 | 3 | 0.5 ± 0.167 |" in ours_row and "2.25 ± 0.75 (n=3)" in ours_row
+    metric_row, reduction_row = [line for line in text.splitlines() if line.startswith("| RRT")]
+    assert "| 1 | 3 | 0.667 ± 0 | 0 ± 0 | 4.5 ± 0 (n=2) |" in metric_row
+    assert "| 1/3 | 2 | 4 | -50.00% | -57.03% |" in reduction_row
+
+
+def test_subsample_path_keeps_the_last_sample():
+    q = np.arange(12.0)[:, None] * np.ones((1, 6))
+    np.testing.assert_array_equal(compare.subsample_path(q, 5)[:, 0], [0, 5, 10, 11])
+    np.testing.assert_array_equal(compare.subsample_path(q[:11], 5)[:, 0], [0, 5, 10])
+
+
+def test_config_rejects_unknown_settings():
+    with pytest.raises(ValueError, match="unknown comparison setting"):
+        compare.config_from_mapping({"scenes": "shelf"})
+    with pytest.raises(ValueError, match="unknown planner"):
+        compare.config_from_mapping({"planners": ["td3x", "chomp"]})
+    with pytest.raises(ValueError, match="td3x_toppra retimes"):
+        compare.config_from_mapping({"planners": ["td3x_toppra"]})
+
+
+TINY = {
+    "scene": "open",
+    "num_problems": 4,
+    "seeds": 2,
+    "planners": ["td3x", "rrt", "teaching", "td3x_toppra"],
+    "train": {
+        "num_envs": 8,
+        "total_env_steps": 256,
+        "steps_per_epoch": 8,
+        "prefill_env_steps": 64,
+        "updates_per_step": 1,
+        "batch_size": 32,
+        "buffer_capacity": 512,
+        "actor_hidden": [16],
+        "critic_hidden": [16],
+        "eval_every": 2,
+        "eval_envs": 4,
+    },
+    "env": {"pool_size": 64, "filter_order": 0},
+    "reward": {"r_T": 0.05, "theta_T": 3.2, "max_steps_one_episode": 20},
+    "rrt": {"time_limit_s": 1.0},
+    "teaching": {"random_tries": 8},
+}
+
+
+def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
+    lines = []
+    comparison = compare.run_comparison(compare.config_from_mapping(TINY), log=lines.append)
+    files = compare.write_outputs(comparison, tmp_path)
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert list(results["planners"]) == ["td3x", "rrt", "teaching", "td3x_toppra"]
+    for name, planner in results["planners"].items():
+        # Failures are scored, never dropped: every seed holds all four problems.
+        assert planner["summary"]["num_problems"] == 4, name
+        assert [len(seed) for seed in planner["scores"]] == [4, 4], name
+    # Two seeds trained in one vmapped program, then each rolled out.
+    assert results["planners"]["td3x"]["info"]["env_steps"] >= 256
+    assert len(results["planners"]["td3x"]["info"]["final_eval_success_rate"]) == 2
+    # RRT-Connect has no obstacle to avoid in the open scene and lands on target_q exactly.
+    assert results["planners"]["rrt"]["summary"]["success_rate"]["mean"] == 1.0
+    report = (tmp_path / "report.md").read_text()
+    for name in ("td3x", "RRT-Connect + TOPP-RA", "Manual teaching", "td3x path + TOPP-RA"):
+        assert f"| {name} | 2 | 4 |" in report
+    assert "-57.03%" in report and "-22.94%" in report
+    for picture in ("bars", "tool_paths", "joints_td3x", "joints_rrt"):
+        assert files[picture].stat().st_size > 1000, picture
+    header = (tmp_path / "trajectories" / "rrt_problem0.csv").read_text().splitlines()[0]
+    assert header.split(",")[:2] == ["t", "q1"]
+    assert any("td3x seed 1" in line for line in lines)
+
+
+def test_a_training_time_limit_stops_after_the_first_epoch_past_it():
+    config = compare.config_from_mapping(TINY)
+    spec = compare.run_spec(config, "td3")
+    env = compare.runner.build_env(spec)
+    policies, info = compare.train_td3_seeds(spec, env, [0, 1], time_limit_s=0.0)
+    # Prefill of ceil(64 / 8) = 8 vectorized steps, then one epoch of 8: (8 + 8) * 8 env steps.
+    assert info["epochs"] == 1 and info["env_steps"] == 128 and info["setup_s"] > 0
+    obs = np.zeros(env.observation_size, np.float32)
+    actions = [np.asarray(p(obs)) for p in policies]
+    assert actions[0].shape == (env.action_size,) and not np.allclose(actions[0], actions[1])
