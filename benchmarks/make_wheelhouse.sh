@@ -12,7 +12,11 @@ platforms=(--platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64
            --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64)
 for v in $versions; do
   python3 -m pip download -q --no-deps --only-binary=:all: --python-version "$v" \
-    --implementation cp "${platforms[@]}" -d "$dest" "mujoco-core==4.0.1"
+    --implementation cp "${platforms[@]}" -d "$dest" "mujoco-core==4.0.1" "ompl==2.0.1" "toppra==0.6.10"
+  # PyBullet (the env benchmark's baseline) has no binary wheel for every Python (none for 3.12).
+  python3 -m pip download -q --no-deps --only-binary=:all: --python-version "$v" \
+    --implementation cp "${platforms[@]}" -d "$dest" "pybullet==3.2.7" \
+    || echo "no pybullet wheel for Python $v: the PyBullet baseline is skipped on such a host"
 done
 # Pure-Python wheels (one file serves every Python version).
 python3 -m pip download -q --no-deps -d "$dest" "mujoco==4.0.1" "mujoco-mjx==3.17.0" \

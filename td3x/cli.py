@@ -373,6 +373,12 @@ def _add_sweep_parser(sub) -> None:
         metavar="X",
         help="device memory for the population; default the device's limit",
     )
+    p.add_argument(
+        "--devices",
+        default="1",
+        metavar="N|all",
+        help="devices the population is split over (its member axis); default 1",
+    )
     p.add_argument("--out", help="sweep directory; default sweeps/<space>-<method>-<seed>")
     p.add_argument("--quiet", action="store_true", help="no console line per generation")
     p.set_defaults(func=_sweep)
@@ -404,6 +410,7 @@ def _sweep(args: argparse.Namespace) -> int:
             seed=args.seed,
             seeds_per_member=args.seeds_per_member,
             memory_budget_gb=args.memory_budget_gb,
+            devices=_num_devices(args.devices),
         )
         out = args.out or f"sweeps/{Path(args.space).stem}-{args.method}-{args.seed}"
         search = sweep.Sweep.start(space, settings, out)

@@ -3,7 +3,8 @@
 One `Mesh` with a single axis ``"data"`` spans the devices. The per-env arrays of a `TrainState`
 (the env states, per-env noise scales, running episode sums) and the replay buffer's rows are
 split along their leading axis; the networks, optimizer states, normalizer, PRNG key and counters
-are replicated. The trainer's functions are unchanged: jitted with these shardings as in- and
+are replicated (`shard_trainer`). A population of runs (`td3x.sweep`) splits along its member axis
+instead (`shard_leading`). The trainer's functions are unchanged: jitted with these shardings as in- and
 output shardings, XLA partitions the env step across devices, gathers each sampled batch and
 all-reduces the gradients, so an N-device run computes the same numbers as the one-device run with
 the same total batch (up to the order of floating-point sums).
@@ -142,6 +143,29 @@ def abstract_state(sharded: ShardedTrainer, trainer: train.Trainer, hparams: tra
         shapes,
         sharded.shardings,
     )
+
+
+def shard_leading(tree, mesh: Mesh):
+    """Places every leaf split along its leading axis over the mesh (e.g. a stacked population).
+
+    A jitted, vmapped function called on such arrays runs each device's slice of the population on
+    that device (GSPMD follows the input shardings).
+
+    Raises:
+      ValueError: a leading axis does not divide by the number of devices.
+    """
+    n = mesh.devices.size
+    split = NamedSharding(mesh, PartitionSpec(AXIS))
+
+    def put(leaf):
+        if leaf.shape[0] % n:
+            raise ValueError(
+                f"a leading axis of {leaf.shape[0]} does not split over {n} devices; use a "
+                f"multiple of {n}"
+            )
+        return jax.device_put(leaf, split)
+
+    return jax.tree.map(put, tree)
 
 
 def initialize_distributed(**kwargs) -> None:

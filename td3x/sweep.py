@@ -73,9 +73,10 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
 from td3x import env as env_lib
-from td3x import progress, replay, reward, runner, td3, train
+from td3x import progress, replay, reward, runner, sharding, td3, train
 
 METHODS: tuple[str, ...] = ("grid", "random", "ga")
 """Search methods: every grid point, independent random samples, or the genetic algorithm."""
@@ -1124,6 +1125,7 @@ def evaluate_population(
     build_env: EnvBuilder = runner.build_env,
     budget: tuple[int, str] | None = None,
     max_width: int | None = None,
+    mesh: Mesh | None = None,
 ) -> list[dict[str, Any]]:
     """Trains every member and measures its fitness, one vmapped program per group.
 
@@ -1138,6 +1140,7 @@ def evaluate_population(
         build_env: The env builder.
         budget: (bytes, source) to check each group against, or None for no check.
         max_width: The largest vmapped batch (population * seeds), or None for no padding.
+        mesh: Devices to split each group's runs over (`td3x.sharding.make_mesh`); None: one.
 
     Returns:
         One record per member, in order: ``success_rate``, ``execution_time_s`` (mean over
@@ -1154,16 +1157,21 @@ def evaluate_population(
         values = [specs[i].hparams for i in indices for _ in range(seeds)]
         keys = [k for i in indices for k in member_keys(specs[i], seeds)]
         width = len(values) if max_width is None else batch_width(len(values), max_width)
+        devices = 1 if mesh is None else mesh.devices.size
+        width = -(-width // devices) * devices
         values += [values[0]] * (width - len(values))
         keys += [keys[0]] * (width - len(keys))
         hparams = stack_hparams(values)
         train.check_config(group.spec.train, hparams, group.env)
-        if budget is not None and group.member_bytes * width > budget[0]:
+        per_device = group.member_bytes * width // devices
+        if budget is not None and per_device > budget[0]:
             raise ValueError(
-                f"a group of {width} runs needs {_format_bytes(group.member_bytes * width)}, "
-                f"more than the budget {_format_bytes(budget[0])} ({budget[1]})"
+                f"a group of {width} runs needs {_format_bytes(per_device)} per device "
+                f"({devices}), more than the budget {_format_bytes(budget[0])} ({budget[1]})"
             )
         keys = jnp.stack(keys)
+        if mesh is not None:
+            keys, hparams = sharding.shard_leading((keys, hparams), mesh)
         result = jax.device_get(group.population(keys, hparams))
         for n, i in enumerate(indices):
             rows = [_scalar_metrics(result, n * seeds + s) for s in range(seeds)]
@@ -1191,6 +1199,9 @@ class SweepSettings:
     memory_budget_gb: float | None = None
     """Device memory (GiB) the population may use; None: the device's limit, else the base
     run's ``train.memory_budget_gb``."""
+    devices: int | None = 1
+    """Devices the population is split over along its member axis (`td3x.sharding`); None: all.
+    Each group's width is padded to a multiple of it; the budget applies per device."""
 
 
 def _check_settings(settings: SweepSettings) -> None:
@@ -1414,6 +1425,7 @@ class Sweep:
             self.build_env,
             budget,
             max_width=self.settings.population * seeds,
+            mesh=None if self.settings.devices == 1 else sharding.make_mesh(self.settings.devices),
         )
         for key, values, rec in zip(new, new.values(), measured, strict=True):
             cache[key] = {"values": _jsonable(values), **rec}

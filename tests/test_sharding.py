@@ -6,6 +6,7 @@ XLA's device count is fixed when jax starts, so the checks run in a child proces
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -80,6 +81,26 @@ def _child(tmp: Path) -> None:
     # And training continues from the restored sharded state.
     state, metrics = sharded.epoch(restored_four, hparams)
     assert np.isfinite(float(metrics["train/critic_loss"]))
+
+    # A population (a vmapped train over 4 seeds) split along its member axis equals one device.
+    # (4 epochs: float differences of reordered sums grow with the length of the run.)
+    short = train_lib.make_train(
+        dataclasses.replace(config, total_env_steps=256, eval_every=4), env
+    )
+    population = jax.jit(jax.vmap(short.train, in_axes=(0, None)))
+    keys = jax.vmap(jax.random.PRNGKey)(jax.numpy.arange(DEVICES))
+    alone = population(keys, hparams)
+    split_keys = sharding.shard_leading(keys, mesh)
+    together = population(split_keys, hparams)
+    assert len(together[0].key.sharding.device_set) == DEVICES
+    # Ints (counters, buffer pointers, keys) exactly; floats to float32 noise (1 of ~2k network
+    # weights differed by 4e-5 after 4 epochs in the trial run).
+    for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves(together), strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4)
+        else:
+            np.testing.assert_array_equal(a, b)
 
     try:
         sharding.shard_trainer(
