@@ -38,4 +38,5 @@ reward:
   r_T: 0.05
   theta_T: 3.1416
   # Larger than the approach reward of a whole episode (w_a * reach, ~600), so a crash never pays.
+  # Not yet run on a GPU; on CPU at CI scale it traded crashes for time-outs (experiments/README.md).
   collision_penalty: 1000
