@@ -219,16 +219,7 @@ def _settings(args: argparse.Namespace) -> tuple[runner.RunSpec, str]:
             sections[section][name] = tuple(value) if isinstance(value, list) else value
         elif key in ("scene", "mode", "preset", "out", "checkpoint_every"):
             top[key] = value
-    spec = runner.resolve(
-        top.get("preset", "paper"),
-        scene=top.get("scene", "open"),
-        mode=top.get("mode", "kinematic"),
-        train_overrides=sections["train"],
-        hparam_overrides=sections["hparams"],
-        env_overrides=sections["env"],
-        reward_overrides=sections["reward"],
-        checkpoint_every=top.get("checkpoint_every", 10),
-    )
+    spec = runner.resolve_settings({**top, **sections})
     out = top.get("out") or f"runs/{Path(str(spec.scene)).stem}-{spec.preset}-{spec.train.seed}"
     return spec, out
 

@@ -137,6 +137,28 @@ def resolve(
     )
 
 
+def resolve_settings(settings: Mapping[str, Any]) -> RunSpec:
+    """`resolve` for settings in the layout of a ``td3x train --config`` file.
+
+    Args:
+      settings: top-level ``preset``, ``scene``, ``mode``, ``checkpoint_every`` and the sections
+        ``train``, ``hparams``, ``env``, ``reward`` (each optional; other keys are ignored).
+
+    Returns:
+      The resolved spec.
+    """
+    return resolve(
+        settings.get("preset", "paper"),
+        scene=settings.get("scene", "open"),
+        mode=settings.get("mode", "kinematic"),
+        train_overrides=settings.get("train"),
+        hparam_overrides=settings.get("hparams"),
+        env_overrides=settings.get("env"),
+        reward_overrides=settings.get("reward"),
+        checkpoint_every=settings.get("checkpoint_every", 10),
+    )
+
+
 def _hparam_values(hparams: train.Hparams) -> dict[str, float]:
     """Flat field -> value, each float32 written as its shortest decimal (0.005, not 0.00499999)."""
 

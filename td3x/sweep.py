@@ -692,16 +692,7 @@ def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> runner.RunSpec
     for name, value in values.items():
         section, _, field = name.partition(".")
         sections[section][field] = _tuples(value)
-    spec = runner.resolve(
-        base.get("preset", "paper"),
-        scene=base.get("scene", "open"),
-        mode=base.get("mode", "kinematic"),
-        train_overrides=sections["train"],
-        hparam_overrides=sections["hparams"],
-        env_overrides=sections["env"],
-        reward_overrides=sections["reward"],
-        checkpoint_every=base.get("checkpoint_every", 10),
-    )
+    spec = runner.resolve_settings({**base, **sections})
     hparams = dict(spec.hparams)
     hparams["noise_floor"] = min(hparams["noise_floor"], hparams["noise_start"])
     return dataclasses.replace(spec, hparams=hparams)
