@@ -568,6 +568,33 @@ def _score(
     return score
 
 
+Plan = Callable[[int, int, int], tuple[np.ndarray | None, float, str]]
+"""``plan(k, seed, i) -> (q or None, seconds, status)`` for seed number k and problem i."""
+
+
+def _scored_run(
+    planner: str,
+    env: env_lib.ArmReachEnv,
+    ps: ProblemSet,
+    seeds: Sequence[int],
+    plan: Plan,
+    log: Log,
+) -> PlannerRun:
+    """Plans and scores every problem for every seed; logs each seed's success rate."""
+    scores, trajectories = [], []
+    for k, seed in enumerate(seeds):
+        seed_scores, seed_q = [], []
+        for i in range(ps.num_problems):
+            q, seconds, status = plan(k, seed, i)
+            seed_scores.append(_score(env, ps, i, seed, q, seconds, status))
+            seed_q.append(q)
+        scores.append(seed_scores)
+        trajectories.append(seed_q)
+        rate = np.mean([s["success"] for s in seed_scores])
+        log(f"{PLANNERS[planner]} seed {seed}: success {rate:.2f}")
+    return PlannerRun(planner, scores, trajectories)
+
+
 def _failed_run(
     planner: str, env: env_lib.ArmReachEnv, ps: ProblemSet, seeds: Sequence[int], error: str
 ) -> PlannerRun:
@@ -809,34 +836,28 @@ def run_rrt(
     from td3x import retime, rrt
 
     limits = (np.asarray(env.limits.qd_max), np.asarray(env.limits.qdd_max))
-    scores, trajectories = [], []
-    for seed in config.seed_list:
-        seed_scores, seed_q = [], []
-        for i in range(ps.num_problems):
-            task = problems.problem(ps, i)
-            plan = rrt.plan_rrt_connect(
-                env,
-                task.start_q,
-                task.target_q,
-                obstacles=problems.problem_obstacles(ps, i),
-                seed=seed,
-                **config.rrt,
-            )
-            q, status, seconds = None, plan.status, plan.planning_time_s
-            if plan.success:
-                began = time.perf_counter()
-                try:
-                    q = retime.retime_toppra(plan.path, *limits, env.dt, **config.toppra)
-                except RuntimeError as exc:
-                    status = f"retiming failed: {exc}"
-                seconds += time.perf_counter() - began
-            seed_scores.append(_score(env, ps, i, seed, q, seconds, status))
-            seed_q.append(q)
-        scores.append(seed_scores)
-        trajectories.append(seed_q)
-        rate = np.mean([s["success"] for s in seed_scores])
-        log(f"{PLANNERS['rrt']} seed {seed}: success {rate:.2f}")
-    return PlannerRun("rrt", scores, trajectories)
+
+    def plan(_k: int, seed: int, i: int) -> tuple[np.ndarray | None, float, str]:
+        task = problems.problem(ps, i)
+        result = rrt.plan_rrt_connect(
+            env,
+            task.start_q,
+            task.target_q,
+            obstacles=problems.problem_obstacles(ps, i),
+            seed=seed,
+            **config.rrt,
+        )
+        q, status, seconds = None, result.status, result.planning_time_s
+        if result.success:
+            began = time.perf_counter()
+            try:
+                q = retime.retime_toppra(result.path, *limits, env.dt, **config.toppra)
+            except RuntimeError as exc:
+                status = f"retiming failed: {exc}"
+            seconds += time.perf_counter() - began
+        return q, seconds, status
+
+    return _scored_run("rrt", env, ps, config.seed_list, plan, log)
 
 
 def run_teaching(
@@ -855,27 +876,19 @@ def run_teaching(
     """
     from td3x import teaching
 
-    scores, trajectories = [], []
-    for seed in config.seed_list:
-        seed_scores, seed_q = [], []
-        for i in range(ps.num_problems):
-            task = problems.problem(ps, i)
-            plan = teaching.plan_teaching(
-                env,
-                task.start_q,
-                task.target_q,
-                obstacles=problems.problem_obstacles(ps, i),
-                seed=seed,
-                **config.teaching,
-            )
-            q = plan.q if plan.success else None
-            seed_scores.append(_score(env, ps, i, seed, q, plan.planning_time_s, plan.status))
-            seed_q.append(q)
-        scores.append(seed_scores)
-        trajectories.append(seed_q)
-        rate = np.mean([s["success"] for s in seed_scores])
-        log(f"{PLANNERS['teaching']} seed {seed}: success {rate:.2f}")
-    return PlannerRun("teaching", scores, trajectories)
+    def plan(_k: int, seed: int, i: int) -> tuple[np.ndarray | None, float, str]:
+        task = problems.problem(ps, i)
+        result = teaching.plan_teaching(
+            env,
+            task.start_q,
+            task.target_q,
+            obstacles=problems.problem_obstacles(ps, i),
+            seed=seed,
+            **config.teaching,
+        )
+        return (result.q if result.success else None), result.planning_time_s, result.status
+
+    return _scored_run("teaching", env, ps, config.seed_list, plan, log)
 
 
 def subsample_path(q: np.ndarray, stride: int) -> np.ndarray:
@@ -914,28 +927,22 @@ def run_path_retimed(
     from td3x import retime
 
     limits = (np.asarray(env.limits.qd_max), np.asarray(env.limits.qdd_max))
-    scores, trajectories = [], []
-    for seed_scores_in, seed_q_in in zip(source.scores, source.trajectories, strict=True):
-        seed_scores, seed_q = [], []
-        for i, (origin, path) in enumerate(zip(seed_scores_in, seed_q_in, strict=True)):
-            seed = origin["seed"]
-            q, status, began = None, "retimed", time.perf_counter()
-            if path is None:
-                status = "td3x gave no path"
-            else:
-                try:
-                    waypoints = subsample_path(path, config.path_stride)
-                    q = retime.retime_toppra(waypoints, *limits, env.dt, **config.toppra)
-                except RuntimeError as exc:
-                    status = f"retiming failed: {exc}"
-            seconds = float(origin["planning_time_s"]) + time.perf_counter() - began
-            seed_scores.append(_score(env, ps, i, seed, q, seconds, status))
-            seed_q.append(q)
-        scores.append(seed_scores)
-        trajectories.append(seed_q)
-        rate = np.mean([s["success"] for s in seed_scores])
-        log(f"{PLANNERS['td3x_toppra']} seed {seed_scores[0]['seed']}: success {rate:.2f}")
-    return PlannerRun("td3x_toppra", scores, trajectories)
+
+    def plan(k: int, _seed: int, i: int) -> tuple[np.ndarray | None, float, str]:
+        origin, path = source.scores[k][i], source.trajectories[k][i]
+        q, status, began = None, "retimed", time.perf_counter()
+        if path is None:
+            status = "td3x gave no path"
+        else:
+            try:
+                waypoints = subsample_path(path, config.path_stride)
+                q = retime.retime_toppra(waypoints, *limits, env.dt, **config.toppra)
+            except RuntimeError as exc:
+                status = f"retiming failed: {exc}"
+        return q, float(origin["planning_time_s"]) + time.perf_counter() - began, status
+
+    seeds = [row[0]["seed"] for row in source.scores]
+    return _scored_run("td3x_toppra", env, ps, seeds, plan, log)
 
 
 @dataclasses.dataclass
