@@ -178,6 +178,16 @@ def _recorder(
     return records, record
 
 
+def _env_args(env: Env) -> dict[str, Any]:
+    """How a td3x env goes into brax's trainers: our wrappers, its own step limit, no repeat."""
+    return {
+        "environment": env,
+        "episode_length": env.max_steps,
+        "wrap_env_fn": wrap_for_brax,
+        "action_repeat": 1,
+    }
+
+
 def train_sac(  # noqa: PLR0913 (brax's settings, stated one by one)
     env: Env,
     num_timesteps: int,
@@ -233,11 +243,8 @@ def train_sac(  # noqa: PLR0913 (brax's settings, stated one by one)
     policy, stopped = None, False
     try:
         make_policy, params, _ = sac.train(
-            environment=env,
+            **_env_args(env),
             num_timesteps=num_timesteps,
-            episode_length=env.max_steps,
-            wrap_env_fn=wrap_for_brax,
-            action_repeat=1,
             num_envs=num_envs,
             num_eval_envs=num_eval_envs,
             learning_rate=learning_rate,
@@ -334,11 +341,8 @@ def train_ppo(  # noqa: PLR0913 (brax's settings, stated one by one)
     stopped = False
     try:
         ppo.train(
-            environment=env,
+            **_env_args(env),
             num_timesteps=num_timesteps,
-            episode_length=env.max_steps,
-            wrap_env_fn=wrap_for_brax,
-            action_repeat=1,
             num_envs=num_envs,
             learning_rate=learning_rate,
             entropy_cost=entropy_cost,
