@@ -36,6 +36,8 @@ import toppra.constraint
 from numpy.typing import ArrayLike
 from scipy.interpolate import PchipInterpolator
 
+from td3x import trajectory
+
 _SAFETY_SHRINK = 0.95
 _SAFETY_TRIES = 6
 _GRID_PER_KNOT = 4
@@ -108,9 +110,10 @@ def within_limits(
     n = q.shape[1]
     v_lim = _per_joint_limit(qd_max, n, "qd_max")
     a_lim = _per_joint_limit(qdd_max, n, "qdd_max")
-    padded = np.concatenate([q[:1], q, q[-1:]])
-    velocity = np.diff(padded, axis=0) / dt
-    acceleration = np.diff(velocity, axis=0) / dt
+    # At rest after the end too: the last sample held for two more periods.
+    padded = np.concatenate([q, q[-1:], q[-1:]])
+    velocity = trajectory.velocities(padded, dt)
+    acceleration = trajectory.accelerations(padded, dt)
     return bool(
         np.all(np.abs(velocity) <= v_lim * (1 + rtol))
         and np.all(np.abs(acceleration) <= a_lim * (1 + rtol))
