@@ -1,0 +1,60 @@
+"""The CI arm learning test's settings at another step budget, for seeds 0-3 vmapped (CPU).
+
+    python experiments/tools/arm_seed_budget.py STEPS [envs=N] [utd=N] [HPARAM=VALUE ...]
+    e.g. python experiments/tools/arm_seed_budget.py 150000   (~23 min on 2 loaded cores)
+
+Prints the eval success rate of each seed (128 episodes) at the end of the run; this is how
+`tests/test_train.py`'s ARM_ENV_STEPS and ARM_SUCCESS were chosen.
+"""
+
+import math
+import sys
+import time
+
+import jax
+import numpy as np
+
+import td3x
+from td3x import reward
+from td3x import train as train_lib
+
+steps = int(sys.argv[1])
+extra = dict(a.split("=") for a in sys.argv[2:])
+num_envs, spe, prefill = int(extra.pop("envs", 32)), 20, 2048
+num_epochs = math.ceil((steps - prefill) / (num_envs * spe))
+config = train_lib.TrainConfig(
+    num_envs=num_envs,
+    total_env_steps=steps,
+    steps_per_epoch=spe,
+    prefill_env_steps=prefill,
+    updates_per_step=int(extra.pop("utd", 8)),
+    batch_size=256,
+    buffer_capacity=steps + num_envs * spe,
+    actor_hidden=(128, 128),
+    critic_hidden=(128, 128),
+    eval_every=num_epochs,
+    eval_envs=128,
+)
+hp = train_lib.default_hparams(
+    actor_lr=3e-4, critic_lr=1e-3, **{k: float(v) for k, v in extra.items()}
+)
+config, hp, env_over = train_lib.apply_preset("vanilla", config, hp)
+env = td3x.make_env(
+    "open",
+    mode="kinematic",
+    pool_size=256,
+    reward=reward.RewardConfig(r_T=0.05, theta_T=math.pi, max_steps_one_episode=100),
+    **env_over,
+)
+trainer = train_lib.make_train(config, env)
+keys = jax.vmap(jax.random.PRNGKey)(np.arange(4))
+t = time.perf_counter()
+_, m = jax.block_until_ready(jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))(keys, hp))
+print(
+    steps,
+    extra,
+    "success per seed",
+    np.asarray(m.eval["eval/success_rate"])[:, -1],
+    f"{time.perf_counter() - t:.0f}s",
+    flush=True,
+)
