@@ -179,9 +179,13 @@ def _recorder(
 
 
 def _env_args(env: Env) -> dict[str, Any]:
-    """How a td3x env goes into brax's trainers: our wrappers, its own step limit, no repeat."""
+    """How a td3x env goes into brax's trainers: our wrappers, its step limit, no repeat.
+
+    brax evaluates on the env's `evaluation_env` (no start curriculum) where it has one.
+    """
     return {
         "environment": env,
+        "eval_env": getattr(env, "evaluation_env", env),
         "episode_length": env.max_steps,
         "wrap_env_fn": wrap_for_brax,
         "action_repeat": 1,

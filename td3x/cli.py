@@ -37,6 +37,7 @@ _ENV_FLAGS = (
     "obstacle_jitter",
     "pool_size",
     "pool_seed",
+    "start_curriculum",
 )
 _HPARAM_CLASSES = (td3.TD3Hparams, train.Hparams)
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 import math
 import os
@@ -36,6 +37,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
+from scipy.spatial.transform import Rotation
 
 from td3x.wrappers import Env, State
 
@@ -48,6 +50,11 @@ OBS_SIZE = 20
 _POOL_BATCH = 512
 _POOL_MAX_BATCHES = 64
 _PAIRING_SHIFTS = 16
+_RAY_POINTS = 24
+_RAY_SPACING = 0.06
+_RAY_NOISE = 0.3
+_IK_DAMPING = 1e-4
+_JACOBIAN_EPS = 1e-3
 MODES = ("kinematic", "dynamic")
 METRIC_KEYS = (
     "R_a", "R_s", "R_t", "R_l", "R_o", "R_suc",
@@ -77,6 +84,11 @@ class EnvConfig:
         randomization); 0 keeps the scene fixed.
       pool_size: number of (start, target) problems drawn at construction.
       pool_seed: seed of that draw.
+      start_curriculum: fraction of the pool's starts moved towards their targets, a reverse
+        curriculum for confined scenes: such an episode starts at a collision-free point
+        ``q_target + u (q_start - q_target)``, u ~ U(0, 1), at least ``min_target_distance`` from
+        the target, so the final approach is met early and its value propagates to far starts.
+        Training only: `evaluation_env` and every held-out set use the scene's own starts.
     """
 
     mode: str = "kinematic"
@@ -92,6 +104,7 @@ class EnvConfig:
     obstacle_jitter: float = 0.0
     pool_size: int = 4096
     pool_seed: int = 0
+    start_curriculum: float = 0.0
 
 
 @struct.dataclass
@@ -179,6 +192,8 @@ class ArmReachEnv(Env):
             raise ValueError(f"pool_size must be at least 1, got {config.pool_size}")
         if config.obstacle_jitter < 0:
             raise ValueError(f"obstacle_jitter must be >= 0, got {config.obstacle_jitter}")
+        if not 0.0 <= config.start_curriculum <= 1.0:
+            raise ValueError(f"start_curriculum must be in [0, 1], got {config.start_curriculum}")
         self.scene = scene
         self.config = config
         model = scene.model
@@ -325,6 +340,16 @@ class ArmReachEnv(Env):
         """The scene's obstacles as arrays (without jitter)."""
         return self._obstacles
 
+    @functools.cached_property
+    def evaluation_env(self) -> ArmReachEnv:
+        """This env on the scene's own starts (``start_curriculum`` off): what runs are scored on.
+
+        The same pool seed gives the same targets and unmoved starts, so only the moved rows differ.
+        """
+        if self.config.start_curriculum == 0:
+            return self
+        return type(self)(self.scene, dataclasses.replace(self.config, start_curriculum=0.0))
+
     def configuration_distances(
         self, qs: np.ndarray, obstacles: geometry.Obstacles | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -377,6 +402,23 @@ class ArmReachEnv(Env):
         """Tool positions (B, 3) in m and quaternions (B, 4) (x, y, z, w) at configurations (B, n)."""
         kin = self._native_kinematics(np.asarray(qs, np.float32).reshape(-1, self.action_size))
         return kin.tool_pos, kin.tool_quat
+
+    def tool_jacobians(self, qs: np.ndarray) -> np.ndarray:
+        """Geometric tool Jacobians (linear; angular), (B, 6, n), by forward differences.
+
+        Args:
+          qs: joint configurations, shape (B, n) (rad).
+        """
+        qs = np.asarray(qs, np.float64).reshape(-1, self.action_size)
+        b, n = qs.shape
+        probes = qs[:, None] + np.concatenate([np.zeros((1, n)), _JACOBIAN_EPS * np.eye(n)])
+        pos, quat = self.tool_poses(probes.reshape(-1, n))
+        pos = pos.reshape(b, n + 1, 3).astype(np.float64)
+        rot = Rotation.from_quat(quat.astype(np.float64))
+        base = Rotation.from_quat(np.repeat(quat.reshape(b, n + 1, 4)[:, 0], n + 1, axis=0))
+        angular = (rot * base.inv()).as_rotvec().reshape(b, n + 1, 3)
+        jac = np.concatenate([pos[:, 1:] - pos[:, :1], angular[:, 1:]], axis=-1)
+        return jac.transpose(0, 2, 1) / _JACOBIAN_EPS
 
     def step(self, state: State, action: jax.Array) -> State:
         """Advances one control period.
@@ -640,14 +682,66 @@ class ArmReachEnv(Env):
             )
         rows = keep[np.arange(n) % keep.size]
         pick = shifts[rows, np.argmax(far[rows], axis=1)]
+        start = [col[rows] for col in start]
+        if cfg.start_curriculum > 0:
+            start = self._curriculum_starts(start, [col[pick] for col in target], inflated)
         return Problem(
-            start_q=jnp.asarray(start[0][rows]),
+            start_q=jnp.asarray(start[0]),
             target_q=jnp.asarray(target[0][pick]),
             target_pos=jnp.asarray(target[1][pick]),
             target_quat=jnp.asarray(target[2][pick]),
-            start_pos=jnp.asarray(start[1][rows]),
-            start_quat=jnp.asarray(start[2][rows]),
+            start_pos=jnp.asarray(start[1]),
+            start_quat=jnp.asarray(start[2]),
         )
+
+    def _curriculum_starts(
+        self, start: list[np.ndarray], target: list[np.ndarray], obstacles
+    ) -> list[np.ndarray]:
+        """Moves a ``start_curriculum`` fraction of the starts to points near their targets.
+
+        A reverse curriculum: each moved row casts a ray from its target configuration along the
+        joint direction that backs the tool out along its approach axis (orientation held, from
+        `tool_jacobians`), bent by a random direction of weight ``_RAY_NOISE``, with
+        ``_RAY_POINTS`` points ``_RAY_SPACING`` rad apart (clipped to the joint limits). The row
+        starts at one of the points before the ray's first collision, drawn uniformly among those
+        whose tool is at least ``min_target_distance`` from the target; a row with none keeps its
+        start. So the near starts lie in the confined region (a cubby) that far starts must enter,
+        each joined to its target by a checked straight joint path. The draw uses its own key:
+        the rest of the pool equals the one drawn without a curriculum.
+        """
+        cfg = self.config
+        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.pool_seed), 1), 3)
+        chosen = np.asarray(jax.random.uniform(keys[0], (cfg.pool_size,))) < cfg.start_curriculum
+        rows = np.flatnonzero(chosen)
+        q_t, goal, quat_t = (col[rows] for col in target)
+        n = q_t.shape[-1]
+        axis = Rotation.from_quat(quat_t).as_matrix()[:, :, 2]
+        twist = np.concatenate([-axis, np.zeros_like(axis)], axis=-1)[..., None]
+        jac = self.tool_jacobians(q_t)
+        eye = _IK_DAMPING * np.eye(6)
+        back = (
+            jac.transpose(0, 2, 1) @ np.linalg.solve(jac @ jac.transpose(0, 2, 1) + eye, twist)
+        )[..., 0]
+        noise = np.asarray(jax.random.normal(keys[1], q_t.shape))
+        direction = _unit(_unit(back) + _RAY_NOISE * _unit(noise))
+        low, high = np.asarray(self.limits.q_min), np.asarray(self.limits.q_max)
+        reach = _RAY_SPACING * np.arange(1, _RAY_POINTS + 1)[None, :, None]
+        points = np.clip(q_t[:, None] + reach * direction[:, None], low, high).astype(np.float32)
+        points = points.reshape(-1, n)
+        kin = self._native_kinematics(points)
+        d_o, d_self = (np.asarray(d) for d in self._batch_distances(kin.capsules, obstacles))
+        free = (d_o > cfg.reward.r_D) & (d_self > cfg.self_collision_margin)
+        gap = np.linalg.norm(kin.tool_pos - np.repeat(goal, _RAY_POINTS, axis=0), axis=-1)
+        eligible = np.cumprod(free.reshape(rows.size, _RAY_POINTS), axis=1).astype(bool) & (
+            gap.reshape(rows.size, _RAY_POINTS) >= cfg.min_target_distance
+        )
+        score = np.where(eligible, np.asarray(jax.random.uniform(keys[2], eligible.shape)), -1.0)
+        found = eligible.any(axis=1)
+        flat = (np.arange(rows.size) * _RAY_POINTS + np.argmax(score, axis=1))[found]
+        moved = [col.copy() for col in start]
+        for col, new in zip(moved, (points, kin.tool_pos, kin.tool_quat), strict=True):
+            col[rows[found]] = new[flat]
+        return moved
 
     def _sample_valid(
         self, distances, key, low, high, obstacles: geometry.Obstacles, margin: float, what: str
@@ -708,6 +802,10 @@ class ArmReachEnv(Env):
                 ).astype(f32),
             ),
         )
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
 def _all_finite(tree) -> jax.Array:

@@ -140,8 +140,8 @@ def make_problem_set(env: ArmReachEnv, num_problems: int, seed: int) -> ProblemS
     """Draws a fixed evaluation set, independent of the training pool, with the env's own sampler.
 
     A second env of the same scene and settings is built with ``pool_size=num_problems`` and
-    ``pool_seed=HELD_OUT_SEED_OFFSET + seed``; its pool gives the problems (collision-free starts,
-    reachable targets at least ``min_target_distance`` away). With obstacle jitter on, each
+    ``pool_seed=HELD_OUT_SEED_OFFSET + seed`` and no start curriculum; its pool gives the problems
+    (collision-free starts, reachable targets at least ``min_target_distance`` away). With obstacle jitter on, each
     problem's layout is the one that env's ``reset`` draws from key ``PRNGKey(pool seed)`` split per
     problem (the training distribution); otherwise every problem has the scene's obstacles.
 
@@ -164,7 +164,9 @@ def make_problem_set(env: ArmReachEnv, num_problems: int, seed: int) -> ProblemS
             f"seed {seed} gives pool seed {pool_seed}, which is the env's training pool_seed; "
             "pick another seed"
         )
-    config = dataclasses.replace(env.config, pool_size=num_problems, pool_seed=pool_seed)
+    config = dataclasses.replace(
+        env.config, pool_size=num_problems, pool_seed=pool_seed, start_curriculum=0.0
+    )
     draw = type(env)(env.scene, config)
     layouts = None
     if env.config.obstacle_jitter > 0:

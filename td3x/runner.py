@@ -360,7 +360,7 @@ def evaluate_policy(path: str | os.PathLike, episodes: int = 64, seed: int = 0) 
       mean final position (m) and orientation (rad) errors.
     """
     policy, meta = load_policy(path)
-    env = env_for_policy(meta)
+    env = env_for_policy(meta).evaluation_env
     return rollout.first_episode_stats(env, lambda obs, _key: policy(obs), episodes, seed)
 
 

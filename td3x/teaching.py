@@ -49,7 +49,6 @@ _APPROACH_DISTANCES_M = (0.15, 0.35, 0.5)
 _RANDOM_SPREAD_RAD = 1.0
 _JOG_STEP_M = 0.02
 _JOG_ITERATIONS = 2
-_JACOBIAN_EPS = 1e-3
 _DAMPING = 1e-6
 
 
@@ -83,22 +82,13 @@ def _pose(env: ArmReachEnv, qs: np.ndarray) -> tuple[np.ndarray, Rotation]:
     return np.asarray(pos, np.float64), Rotation.from_quat(np.asarray(quat, np.float64))
 
 
-def _pose_jacobian(env: ArmReachEnv, q: np.ndarray) -> np.ndarray:
-    """Geometric Jacobian (linear; angular) of the tool, (6, n), by forward differences."""
-    n = q.size
-    pos, rot = _pose(env, q[None] + np.vstack([np.zeros(n), _JACOBIAN_EPS * np.eye(n)]))
-    linear = (pos[1:] - pos[0]).T / _JACOBIAN_EPS
-    angular = (rot[1:] * rot[0].inv()).as_rotvec().T / _JACOBIAN_EPS
-    return np.vstack([linear, angular])
-
-
 def tool_retreat(env: ArmReachEnv, q: ArrayLike, distances: Sequence[float]) -> np.ndarray:
     """The configurations reached by jogging the tool back along its approach axis.
 
     A teach pendant's tool-frame jog: the tool moves back along its own z axis with its
     orientation held, followed in steps of at most 2 cm by damped least-squares inverse
-    kinematics (two Gauss-Newton iterations per step, Jacobian by finite differences of
-    `env.tool_poses`), so the arm stays on the branch of q; the configuration at each requested
+    kinematics (two Gauss-Newton iterations per step, Jacobian from `env.tool_jacobians`), so
+    the arm stays on the branch of q; the configuration at each requested
     distance is recorded on the way. The results are via-point candidates, not checked for
     collisions or joint limits here; each is within about 1 cm and 0.01 rad of its jogged pose.
 
@@ -128,7 +118,7 @@ def tool_retreat(env: ArmReachEnv, q: ArrayLike, distances: Sequence[float]) -> 
                 error = np.concatenate(
                     [target - now_pos[0], (rot[0] * now_rot[0].inv()).as_rotvec()]
                 )
-                jac = _pose_jacobian(env, q)
+                jac = env.tool_jacobians(q)[0]
                 q = q + jac.T @ np.linalg.solve(jac @ jac.T + _DAMPING * np.eye(6), error)
         out.append(q.copy())
         reached = distance

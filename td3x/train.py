@@ -528,6 +528,8 @@ class _Setup:
         config: The static settings.
         networks: Actor and critic modules.
         venv: The batched env, AutoResetWrapper(VmapWrapper(env)).
+        eval_venv: The same for evaluation, over ``env.evaluation_env`` where the env has one (a
+            training-only start curriculum is off there), else over env.
         eval_steps: Steps per evaluation episode.
         dt: Seconds per env step (env.dt, else 1.0) for eval/execution_time_s.
         prefill_iterations: Vectorized prefill steps.
@@ -536,6 +538,7 @@ class _Setup:
     config: TrainConfig
     networks: Networks
     venv: Env
+    eval_venv: Env
     eval_steps: int
     dt: float
     prefill_iterations: int
@@ -785,7 +788,7 @@ def _eval_step(
     """One deterministic step of every eval env; only first episodes still running count."""
     obs = _policy_input(setup, state.normalizer, carry.env_state.obs)
     action = setup.networks.policy(state.agent.actor_params, obs)
-    env_state = setup.venv.step(carry.env_state, action)
+    env_state = setup.eval_venv.step(carry.env_state, action)
     alive = carry.alive
     done = env_state.done > 0
     ended = alive & done
@@ -805,7 +808,7 @@ def _evaluate(setup: _Setup, state: TrainState, key: jax.Array) -> dict[str, jax
     num = setup.config.eval_envs
     zeros = jnp.zeros((num,), jnp.float32)
     carry = _EvalCarry(
-        env_state=setup.venv.reset(jax.random.split(key, num)),
+        env_state=setup.eval_venv.reset(jax.random.split(key, num)),
         alive=jnp.ones((num,), bool),
         episode_return=zeros,
         episode_length=zeros,
@@ -921,7 +924,8 @@ def make_train(config: TrainConfig, env: Env) -> Trainer:
     Args:
         config: Static settings.
         env: An unbatched brax Env with flat observations; it is batched here with
-            `td3x.wrappers.AutoResetWrapper(brax VmapWrapper(env))`.
+            `td3x.wrappers.AutoResetWrapper(brax VmapWrapper(env))`. Evaluation runs on its
+            ``evaluation_env`` attribute where it has one (`ArmReachEnv`), else on env.
 
     Returns:
         The `Trainer`.
@@ -943,6 +947,7 @@ def make_train(config: TrainConfig, env: Env) -> Trainer:
         config=config,
         networks=networks,
         venv=AutoResetWrapper(brax_training.VmapWrapper(env)),
+        eval_venv=AutoResetWrapper(brax_training.VmapWrapper(getattr(env, "evaluation_env", env))),
         eval_steps=eval_steps,
         dt=float(getattr(env, "dt", 1.0)),
         prefill_iterations=prefill_iterations,

@@ -1,7 +1,7 @@
 """CPU probe: the shelf scene at CI scale for one crash penalty (vanilla or paper preset, seed 0).
 
-    python experiments/tools/shelf_penalty_probe.py STEPS PENALTY PRESET
-    e.g. python experiments/tools/shelf_penalty_probe.py 300000 1000 vanilla   (~7 min, 2 cores)
+    python experiments/tools/shelf_penalty_probe.py STEPS PENALTY PRESET [START_CURRICULUM]
+    e.g. python experiments/tools/shelf_penalty_probe.py 300000 1000 vanilla 0.5  (~7 min, 2 cores)
 
 32 envs, 8 updates of batch 256 per vectorized step, 128-128 networks, filter off, position
 tolerance 5 cm, orientation ignored, 100-step episodes; prints eval success and collision rates
@@ -20,6 +20,7 @@ from td3x import reward
 from td3x import train as train_lib
 
 steps, penalty, preset = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
+curriculum = float(sys.argv[4]) if len(sys.argv) > 4 else 0.0
 num_envs, spe, prefill = 32, 20, 4096
 num_epochs = math.ceil((steps - prefill) / (num_envs * spe))
 evals = 5
@@ -46,6 +47,7 @@ env = td3x.make_env(
     "shelf",
     mode="kinematic",
     pool_size=1024,
+    start_curriculum=curriculum,
     reward=reward.RewardConfig(
         r_T=0.05, theta_T=math.pi, max_steps_one_episode=100, collision_penalty=penalty
     ),
@@ -59,6 +61,8 @@ print(
     steps,
     "penalty",
     penalty,
+    "curriculum",
+    curriculum,
     "success",
     np.round(np.asarray(m.eval["eval/success_rate"]), 3),
     "collision",
