@@ -26,7 +26,10 @@ hparams:
   noise_decay_steps: 20000000
   per_beta_anneal_steps: 20000000
 env:
-  pool_size: 65536
+  pool_size: 16384
+  # Half the training starts backed out 0.15-0.35 m from their target along the tool axis (the
+  # reverse curriculum of EnvConfig.start_curriculum); evaluation uses the scene's own starts.
+  start_curriculum: 0.5
   # The paper's Butterworth filter is off here: its state is not in the eq. 1 observation and on the
   # arm it slowed learning sharply in CPU trials (see open_cpu.yaml).
   filter_order: 0
@@ -37,6 +40,6 @@ reward:
   # collisions 99.6%, return ~600 > 0: the approach reward outweighed the crash).
   r_T: 0.05
   theta_T: 3.1416
-  # Larger than the approach reward of a whole episode (w_a * reach, ~600), so a crash never pays.
-  # Not yet run on a GPU; on CPU at CI scale it traded crashes for time-outs (experiments/README.md).
-  collision_penalty: 1000
+  # The paper's crash penalty. 1000 (more than a whole episode's approach reward) made CPU probes
+  # keep away and time out; with the start curriculum, 100 is the one that found successes there.
+  collision_penalty: 100

@@ -5,7 +5,7 @@
 
 32 envs, 8 updates of batch 256 per vectorized step, 128-128 networks, filter off, position
 tolerance 5 cm, orientation ignored, 100-step episodes; prints eval success and collision rates
-at five evenly spaced evaluations (128 episodes each).
+at five evenly spaced evaluations (128 episodes each) and the training success rate between them.
 """
 
 import math
@@ -67,6 +67,8 @@ print(
     np.round(np.asarray(m.eval["eval/success_rate"]), 3),
     "collision",
     np.round(np.asarray(m.eval["eval/collision_rate"]), 3),
+    "train success",
+    np.round(np.asarray(m.train["train/success_rate"]).reshape(evals, -1).mean(axis=1), 3),
     f"{time.perf_counter() - t:.0f}s",
     flush=True,
 )
