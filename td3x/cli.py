@@ -15,6 +15,7 @@ import dataclasses
 import inspect
 import json
 import math
+import re
 import sys
 import textwrap
 import time
@@ -35,6 +36,7 @@ _ENV_FLAGS = (
     "self_collision_margin",
     "min_target_distance",
     "obstacle_jitter",
+    "observe_filter",
     "pool_size",
     "pool_seed",
     "start_curriculum",
@@ -43,8 +45,8 @@ _HPARAM_CLASSES = (td3.TD3Hparams, train.Hparams)
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """The docstrings written under the fields of a dataclass, by field name."""
-    docs: dict[str, str] = {}
+    """The docs of a dataclass's fields by name: its ``Attributes:`` section, then field docstrings."""
+    docs = _attribute_section(inspect.getdoc(cls) or "")
     for klass in reversed(cls.__mro__):
         try:
             tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
@@ -60,6 +62,22 @@ def field_docs(cls: type) -> dict[str, str]:
                 and isinstance(nxt.value.value, str)
             ):
                 docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _attribute_section(doc: str) -> dict[str, str]:
+    """``name: text`` entries of a Google-style ``Attributes:`` section, continuation lines joined."""
+    docs: dict[str, str] = {}
+    lines = doc.split("Attributes:", 1)[1].splitlines() if "Attributes:" in doc else []
+    name = None
+    for line in lines:
+        entry = re.match(r"^  (\w+): (.*)$", line)
+        if entry:
+            name, docs[entry[1]] = entry[1], entry[2]
+        elif name and line.startswith("    "):
+            docs[name] += " " + line.strip()
+        elif line.strip():
+            break
     return docs
 
 

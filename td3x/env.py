@@ -82,13 +82,16 @@ class EnvConfig:
       min_target_distance: least tool distance (m) between an episode's start and its target.
       obstacle_jitter: half-width (m) of the uniform per-episode shift of each obstacle (domain
         randomization); 0 keeps the scene fixed.
+      observe_filter: append the Butterworth filter's delay lines, divided by the full-action
+        increment, to the observation (after eq. 1's 20 floats), so that the policy sees the lag
+        the filter adds; eq. 1 alone does not hold it. No effect with the filter off.
       pool_size: number of (start, target) problems drawn at construction.
       pool_seed: seed of that draw.
-      start_curriculum: fraction of the pool's starts moved towards their targets, a reverse
-        curriculum for confined scenes: such an episode starts at a collision-free point
-        ``q_target + u (q_start - q_target)``, u ~ U(0, 1), at least ``min_target_distance`` from
-        the target, so the final approach is met early and its value propagates to far starts.
-        Training only: `evaluation_env` and every held-out set use the scene's own starts.
+      start_curriculum: fraction of the training pool whose starts are moved near their
+        targets, a reverse curriculum for confined scenes: backed out along the tool's approach
+        axis, at least ``min_target_distance`` from the target, on a checked straight joint path,
+        so the final approach is met early and its value propagates to far starts. Training only:
+        `evaluation_env` and held-out problem sets use the scene's own starts.
     """
 
     mode: str = "kinematic"
@@ -102,6 +105,7 @@ class EnvConfig:
     self_collision_margin: float = 0.0
     min_target_distance: float = 0.15
     obstacle_jitter: float = 0.0
+    observe_filter: bool = False
     pool_size: int = 4096
     pool_seed: int = 0
     start_curriculum: float = 0.0
@@ -215,6 +219,8 @@ class ArmReachEnv(Env):
             if config.filter_order > 0
             else filters.identity_filter()
         )
+        sections = self.filter.sos.shape[0]
+        self._filter_obs_size = 2 * sections * qd_max.size if config.observe_filter else 0
         self._obstacles = jax.tree.map(jnp.asarray, scene.obstacles)
         self._capsule_geoms = jnp.asarray(scene.capsule_geoms)
         self._capsule_radius = jnp.asarray(scene.capsule_radius, jnp.float32)
@@ -229,8 +235,11 @@ class ArmReachEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        """20 floats: A (6 angles), P (3 position + 4 quaternion), D (3 + 1), T (3 flags)."""
-        return OBS_SIZE
+        """20 floats: A (6 angles), P (3 position + 4 quaternion), D (3 + 1), T (3 flags).
+
+        With ``observe_filter``, the filter's delay lines follow (2 per section and joint).
+        """
+        return OBS_SIZE + self._filter_obs_size
 
     @property
     def action_size(self) -> int:
@@ -557,12 +566,13 @@ class ArmReachEnv(Env):
         )
 
     def _observation(self, arm: ArmState, collision, pos_ok, pose_ok) -> jax.Array:
-        """Eq. 1: s_t = [A, P, D, T]."""
+        """Eq. 1: s_t = [A, P, D, T], then the scaled filter state if observed."""
         flags = jnp.stack([collision, pos_ok, pose_ok]).astype(jnp.float32)
         delta = arm.problem.target_pos - arm.tool_pos
-        return jnp.concatenate(
-            [arm.q, arm.tool_pos, arm.tool_quat, delta, arm.angle[None], flags]
-        ).astype(jnp.float32)
+        parts = [arm.q, arm.tool_pos, arm.tool_quat, delta, arm.angle[None], flags]
+        if self._filter_obs_size:
+            parts.append((arm.filter_state.z / self._max_increment).reshape(-1))
+        return jnp.concatenate(parts).astype(jnp.float32)
 
     def _kinematics(self, q: jax.Array) -> Kinematics:
         """Forward kinematics through MJX: tool pose and world-frame link capsules."""

@@ -348,3 +348,19 @@ def test_jittered_pool_stays_valid_and_floor_is_not_inflated():
         layout = jax.tree.map(lambda x, i=i: x[i], states.pipeline_state.obstacles)
         q = np.asarray(states.pipeline_state.q[i])[None]
         assert env.configurations_free(q, layout)[0]
+
+
+def test_observed_filter_state_follows_eq1_scaled_by_the_full_increment():
+    plain, env = small_env("open"), small_env("open", observe_filter=True)
+    extra = 2 * env.filter.sos.shape[0] * env.action_size
+    assert extra > 0 and env.observation_size == env_lib.OBS_SIZE + extra
+    assert small_env("open", filter_order=0, observe_filter=True).observation_size == 20
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    state, reference = jax.jit(jax.vmap(env.reset))(keys), jax.jit(jax.vmap(plain.reset))(keys)
+    np.testing.assert_array_equal(state.obs[:, : env_lib.OBS_SIZE], reference.obs)
+    np.testing.assert_array_equal(state.obs[:, env_lib.OBS_SIZE :], 0.0)
+    state = jax.jit(jax.vmap(env.step))(state, jnp.full((2, env.action_size), 0.5))
+    z = np.asarray(state.pipeline_state.filter_state.z)
+    expected = (z / np.asarray(env._max_increment)).reshape(2, -1)
+    np.testing.assert_allclose(state.obs[:, env_lib.OBS_SIZE :], expected, rtol=1e-6)
+    assert np.abs(expected).max() > 0.1

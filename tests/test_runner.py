@@ -12,7 +12,8 @@ import jax
 import numpy as np
 import pytest
 
-from td3x import checkpoint, cli, runner
+from td3x import checkpoint, cli, reward, runner
+from td3x import env as env_lib
 
 TINY = [
     "--scene", "open", "--num-envs", "4", "--total-env-steps", "420", "--steps-per-epoch", "4",
@@ -156,3 +157,11 @@ def test_start_refuses_an_existing_run_and_resume_takes_no_settings(tmp_path, ca
     assert cli.main(["train", "--resume", str(out), "--num-envs", "8"]) == 2
     assert "--resume takes no other settings" in capsys.readouterr().err
     assert cli.main(["train", "--resume", str(tmp_path / "nothing")]) == 2
+
+
+def test_flag_help_comes_from_attribute_sections_and_field_docstrings():
+    env_docs = cli.field_docs(env_lib.EnvConfig)
+    assert env_docs["pool_seed"] == "seed of that draw."
+    assert env_docs["observe_filter"].startswith("append the Butterworth filter's delay lines,")
+    assert env_docs["observe_filter"].endswith("No effect with the filter off.")
+    assert "Paper: 0.01 m." in cli.field_docs(reward.RewardConfig)["r_T"]
