@@ -25,7 +25,19 @@ from typing import Any, get_type_hints
 import jax
 import numpy as np
 
-from td3x import checkpoint, report, reward, rollout, runner, scenes, sharding, sweep, td3, train
+from td3x import (
+    checkpoint,
+    report,
+    reward,
+    rollout,
+    runner,
+    scenes,
+    search_space,
+    sharding,
+    sweep,
+    td3,
+    train,
+)
 from td3x import env as env_lib
 
 _ENV_FLAGS = (
@@ -406,7 +418,7 @@ def _sweep(args: argparse.Namespace) -> int:
     else:
         if not args.space:
             raise ValueError("td3x sweep needs --space FILE (or --resume SWEEP_DIR)")
-        space = sweep.load_space(args.space)
+        space = search_space.load_space(args.space)
         base = dict(space.base)
         if args.scene:
             base["scene"] = args.scene

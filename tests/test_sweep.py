@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
-from td3x import cli, runner, sweep, train
+from td3x import cli, genetic, population, runner, search_space, sweep, train
 
 # --- the probe env ---
 
@@ -124,8 +124,8 @@ PROBE_TRAIN = {
 """One evaluation after 25 epochs of 5 steps x 8 envs (1000 env steps after a 128-step prefill)."""
 
 
-def probe_space(ga: dict | None = None, **extra) -> sweep.SearchSpace:
-    return sweep.space_from_mapping(
+def probe_space(ga: dict | None = None, **extra) -> search_space.SearchSpace:
+    return search_space.space_from_mapping(
         {
             "scene": "open",
             "preset": "vanilla",
@@ -159,18 +159,18 @@ def child_main(argv: list[str]) -> None:
             {"hparams.actor_lr": 1e-3, "hparams.critic_lr": 1e-3},
             {"hparams.actor_lr": 1e-2, "hparams.critic_lr": 2e-4},
         ]
-        specs = [sweep.member_spec(space, v) for v in values]
-        records = sweep.evaluate_population(specs, space.heldout, 1, probe_env, max_width=2)
-        group = sweep.build_group(sweep.static_key(specs[0]), space.heldout, probe_env)
+        specs = [population.member_spec(space, v) for v in values]
+        records = population.evaluate_population(specs, space.heldout, 1, probe_env, max_width=2)
+        group = population.build_group(population.static_key(specs[0]), space.heldout, probe_env)
         alone = []
         for spec in specs:
             result = jax.device_get(
                 jax.jit(group.member)(
-                    sweep.member_keys(spec, 1)[0], train.default_hparams(**spec.hparams)
+                    population.member_keys(spec, 1)[0], train.default_hparams(**spec.hparams)
                 )
             )
             batched = jax.tree.map(lambda x: np.asarray(x)[None], result)
-            alone.append(sweep._scalar_metrics(batched, 0))
+            alone.append(population._scalar_metrics(batched, 0))
         print(json.dumps({"population": [r["metrics"] for r in records], "alone": alone}))
         return
     out = Path(argv[1])
@@ -178,7 +178,7 @@ def child_main(argv: list[str]) -> None:
         sweep.Sweep.resume(out, probe_env).run()
         return
     if "stall" in argv:  # the second generation's training never ends: killed there
-        measure = sweep.evaluate_population
+        measure = population.evaluate_population
         calls = []
 
         def stalling(*args, **kwargs):
@@ -187,7 +187,7 @@ def child_main(argv: list[str]) -> None:
                 time.sleep(600)
             return measure(*args, **kwargs)
 
-        sweep.evaluate_population = stalling
+        sweep.evaluate_population = stalling  # the name `Sweep` calls (imported into sweep)
     settings = sweep.SweepSettings(method="ga", population=2, generations=3, seed=3)
     sweep.Sweep.start(probe_space(RESUME_GA), settings, out, probe_env).run()
 
@@ -227,7 +227,7 @@ def compile_cache(tmp_path_factory) -> Path:
 
 
 def test_space_parsing_and_refusals():
-    space = sweep.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
+    space = search_space.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
     names = {p.name for p in space.params}
     assert {"hparams.actor_lr", "env.filter_cutoff_hz", "reward.w_a"} <= names
     assert [p.static for p in space.params if p.name == "reward.w_a"] == [True]
@@ -247,23 +247,23 @@ def test_space_parsing_and_refusals():
     ]  # fmt: skip
     for data, message in bad:
         with pytest.raises(ValueError, match=message):
-            sweep.space_from_mapping(data)
+            search_space.space_from_mapping(data)
 
 
 def test_unit_encoding_rounding_and_grid():
-    log = sweep.Param("hparams.actor_lr", low=1e-5, high=1e-1, log=True, points=3)
-    lin = sweep.Param("hparams.gamma", low=0.0, high=2.0)
-    assert sweep.from_unit(log, 0.5) == pytest.approx(1e-3, rel=1e-12)
-    assert sweep.to_unit(log, 1e-4) == pytest.approx(0.25)
-    assert sweep.from_unit(lin, 0.25) == 0.5
-    assert sweep.from_unit(lin, 1.7) == 2.0  # clipped
-    assert sweep.round_significant(0.00123456) == 0.001235
-    assert sweep.round_significant(98765.4) == 98770.0
-    space = sweep.SearchSpace(
-        params=(log, sweep.Param("train.batch_size", choices=(64, 128))),
+    log = search_space.Param("hparams.actor_lr", low=1e-5, high=1e-1, log=True, points=3)
+    lin = search_space.Param("hparams.gamma", low=0.0, high=2.0)
+    assert search_space.from_unit(log, 0.5) == pytest.approx(1e-3, rel=1e-12)
+    assert search_space.to_unit(log, 1e-4) == pytest.approx(0.25)
+    assert search_space.from_unit(lin, 0.25) == 0.5
+    assert search_space.from_unit(lin, 1.7) == 2.0  # clipped
+    assert search_space.round_significant(0.00123456) == 0.001235
+    assert search_space.round_significant(98765.4) == 98770.0
+    space = search_space.SearchSpace(
+        params=(log, search_space.Param("train.batch_size", choices=(64, 128))),
         base={"env": {"pool_seed": 0}},
     )
-    grid = sweep.grid_members(space)
+    grid = search_space.grid_members(space)
     assert [g["hparams.actor_lr"] for g in grid] == [1e-5, 1e-5, 0.001, 0.001, 0.1, 0.1]
     assert [g["train.batch_size"] for g in grid] == [64, 128] * 3
 
@@ -273,33 +273,33 @@ def test_unit_encoding_rounding_and_grid():
 
 def test_fitness_order_is_lexicographic_success_then_time():
     fitness = np.array([[0.5, -1.0], [0.5, -0.5], [0.8, -3.0], [0.8, -np.inf], [0.0, -np.inf]])
-    np.testing.assert_array_equal(sweep.fitness_order(fitness), [2, 3, 1, 0, 4])
-    np.testing.assert_array_equal(sweep.fitness_ranks(fitness), [3, 2, 0, 1, 4])
+    np.testing.assert_array_equal(genetic.fitness_order(fitness), [2, 3, 1, 0, 4])
+    np.testing.assert_array_equal(genetic.fitness_ranks(fitness), [3, 2, 0, 1, 4])
 
 
 def test_selection_operators():
-    np.testing.assert_allclose(sweep.rank_probabilities(5, 1.5), [0.3, 0.25, 0.2, 0.15, 0.1])
-    np.testing.assert_allclose(sweep.rank_probabilities(4, 1.0), [0.25] * 4)
+    np.testing.assert_allclose(genetic.rank_probabilities(5, 1.5), [0.3, 0.25, 0.2, 0.15, 0.1])
+    np.testing.assert_allclose(genetic.rank_probabilities(4, 1.0), [0.25] * 4)
     fitness = np.array([[0.1, 0.0], [0.9, 0.0], [0.5, 0.0], [0.3, 0.0], [0.2, 0.0]])
     rng = np.random.default_rng(0)
-    assert set(sweep.tournament_select(fitness, rng, 200, 64).tolist()) == {1}
-    uniform = sweep.tournament_select(fitness, rng, 5000, 1)
+    assert set(genetic.tournament_select(fitness, rng, 200, 64).tolist()) == {1}
+    uniform = genetic.tournament_select(fitness, rng, 5000, 1)
     assert np.all(np.abs(np.bincount(uniform, minlength=5) / 5000 - 0.2) < 0.03)
-    picks = sweep.rank_select(fitness, rng, 20000, 1.5)
+    picks = genetic.rank_select(fitness, rng, 20000, 1.5)
     # ranks: member 1 -> 0, 2 -> 1, 3 -> 2, 4 -> 3, 0 -> 4
     expected = np.array([0.1, 0.3, 0.25, 0.2, 0.15])
     assert np.all(np.abs(np.bincount(picks, minlength=5) / 20000 - expected) < 0.015)
 
 
-def toy_space(**ga) -> sweep.SearchSpace:
-    return sweep.SearchSpace(
+def toy_space(**ga) -> search_space.SearchSpace:
+    return search_space.SearchSpace(
         params=(
-            sweep.Param("hparams.actor_lr", low=1e-5, high=1e-1, log=True),
-            sweep.Param("hparams.gamma", low=0.0, high=1.0),
-            sweep.Param("reward.w_a", choices=("a", "b", "c")),
+            search_space.Param("hparams.actor_lr", low=1e-5, high=1e-1, log=True),
+            search_space.Param("hparams.gamma", low=0.0, high=1.0),
+            search_space.Param("reward.w_a", choices=("a", "b", "c")),
         ),
         base={"env": {"pool_seed": 0}},
-        ga=sweep.GASettings(**ga),
+        ga=search_space.GASettings(**ga),
     )
 
 
@@ -307,7 +307,7 @@ def test_mutation_moves_in_log_space_within_bounds():
     space = toy_space(mutation_rate=1.0, mutation_scale=0.1)
     rng = np.random.default_rng(1)
     member = {"hparams.actor_lr": 1e-3, "hparams.gamma": 0.5, "reward.w_a": "a"}
-    children = [sweep.mutate(member, space, rng) for _ in range(2000)]
+    children = [genetic.mutate(member, space, rng) for _ in range(2000)]
     logs = np.log10([c["hparams.actor_lr"] for c in children])
     assert logs.min() >= -5 and logs.max() <= -1
     assert np.median(logs) == pytest.approx(-3.0, abs=0.05)
@@ -322,23 +322,23 @@ def test_crossover_blends_ranges_and_inherits_choices():
     rng = np.random.default_rng(2)
     a = {"hparams.actor_lr": 1e-4, "hparams.gamma": 0.2, "reward.w_a": "a"}
     b = {"hparams.actor_lr": 1e-2, "hparams.gamma": 0.4, "reward.w_a": "c"}
-    children = [sweep.crossover(a, b, space, rng) for _ in range(2000)]
+    children = [genetic.crossover(a, b, space, rng) for _ in range(2000)]
     logs = np.log10([c["hparams.actor_lr"] for c in children])
     assert logs.min() >= -5 and logs.max() <= -1  # [-4, -2] widened by 0.5 * 2 each side
     assert np.mean(logs) == pytest.approx(-3.0, abs=0.1)
     gammas = np.array([c["hparams.gamma"] for c in children])
     assert gammas.min() >= 0.1 and gammas.max() <= 0.5
     assert {c["reward.w_a"] for c in children} == {"a", "c"}
-    copies = [sweep.crossover(a, b, toy_space(crossover_rate=0.0), rng) for _ in range(10)]
+    copies = [genetic.crossover(a, b, toy_space(crossover_rate=0.0), rng) for _ in range(10)]
     assert all(c == a for c in copies)
 
 
 def test_next_generation_keeps_the_elites_first():
     space = toy_space(elites=2)
     rng = np.random.default_rng(3)
-    population = [sweep.sample_member(space, rng) for _ in range(6)]
+    population = [search_space.sample_member(space, rng) for _ in range(6)]
     fitness = np.array([[0.1, -1], [0.7, -2], [0.7, -1], [0.2, -1], [0.0, -1], [0.5, -1]])
-    nxt = sweep.next_generation(population, fitness, space, rng)
+    nxt = genetic.next_generation(population, fitness, space, rng)
     assert len(nxt) == 6 and nxt[0] == population[2] and nxt[1] == population[1]
 
 
@@ -356,14 +356,14 @@ def test_ga_finds_the_optimum_of_a_toy_fitness(selection):
         return [score, 0.0]
 
     rng = np.random.default_rng(4)
-    population = [sweep.sample_member(space, rng) for _ in range(24)]
+    population = [search_space.sample_member(space, rng) for _ in range(24)]
     bests = []
     for _ in range(40):
         fitness = np.array([fitness_of(m) for m in population])
         bests.append(fitness[:, 0].max())
-        population = sweep.next_generation(population, fitness, space, rng)
+        population = genetic.next_generation(population, fitness, space, rng)
     fitness = np.array([fitness_of(m) for m in population])
-    best = population[int(sweep.fitness_order(fitness)[0])]
+    best = population[int(genetic.fitness_order(fitness)[0])]
     assert abs(math.log10(best["hparams.actor_lr"]) + 3) < 0.1, best
     assert abs(best["hparams.gamma"] - 0.7) < 0.05, best
     assert best["reward.w_a"] == "b"
@@ -375,41 +375,41 @@ def test_ga_finds_the_optimum_of_a_toy_fitness(selection):
 
 def test_member_spec_groups_and_batch_width():
     space = probe_space()
-    spec = sweep.member_spec(
+    spec = population.member_spec(
         space, {"hparams.actor_lr": 2e-3, "hparams.noise_start": 0.1, "hparams.noise_floor": 0.3}
     )
     assert spec.hparams["actor_lr"] == 2e-3 and spec.train.num_envs == 8
     assert spec.hparams["noise_floor"] == 0.1  # repaired to <= noise_start
     specs = [
-        sweep.member_spec(space, {"hparams.actor_lr": 1e-3}),
-        sweep.member_spec(space, {"hparams.actor_lr": 1e-3, "env.max_increment": 0.2}),
-        sweep.member_spec(space, {"hparams.actor_lr": 5e-3}),
-        sweep.member_spec(space, {"train.batch_size": 32}),
+        population.member_spec(space, {"hparams.actor_lr": 1e-3}),
+        population.member_spec(space, {"hparams.actor_lr": 1e-3, "env.max_increment": 0.2}),
+        population.member_spec(space, {"hparams.actor_lr": 5e-3}),
+        population.member_spec(space, {"train.batch_size": 32}),
     ]
-    assert list(sweep.group_members(specs).values()) == [[0, 2], [1], [3]]
-    assert [sweep.batch_width(n, 32) for n in (1, 2, 3, 5, 17, 32)] == [1, 2, 4, 8, 32, 32]
-    assert sweep.batch_width(20, 24) == 24
+    assert list(population.group_members(specs).values()) == [[0, 2], [1], [3]]
+    assert [population.batch_width(n, 32) for n in (1, 2, 3, 5, 17, 32)] == [1, 2, 4, 8, 32, 32]
+    assert population.batch_width(20, 24) == 24
 
 
 def test_memory_plan_refuses_with_the_numbers():
     space = probe_space()
-    plan = sweep.plan_memory(space, 4, 1, budget_gb=1.0, build_env=probe_env)
+    plan = population.plan_memory(space, 4, 1, budget_gb=1.0, build_env=probe_env)
     buffer = PROBE_TRAIN["buffer_capacity"] * ((3 + 1 + 1 + 3 + 1) * 4 + 4)
     assert plan.member_bytes > buffer  # buffer, networks, Adam, envs, batch...
     assert plan.max_population == train.GIB // plan.member_bytes
     budget_gb = 3.5 * plan.member_bytes / train.GIB
     with pytest.raises(ValueError, match="largest population that fits is 3"):
-        sweep.plan_memory(space, 4, 1, budget_gb=budget_gb, build_env=probe_env)
+        population.plan_memory(space, 4, 1, budget_gb=budget_gb, build_env=probe_env)
     with pytest.raises(ValueError, match="largest population that fits is 1"):
-        sweep.plan_memory(space, 2, 2, budget_gb=budget_gb, build_env=probe_env)
+        population.plan_memory(space, 2, 2, budget_gb=budget_gb, build_env=probe_env)
 
 
 def test_best_config_file_is_what_td3x_train_reads(tmp_path):
-    space = sweep.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
-    values = sweep.sample_member(space, np.random.default_rng(5))
-    spec = sweep.member_spec(space, values)
+    space = search_space.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
+    values = search_space.sample_member(space, np.random.default_rng(5))
+    spec = population.member_spec(space, values)
     path = tmp_path / "best.yaml"
-    path.write_text(sweep.config_yaml(spec, ["a comment"]))
+    path.write_text(population.config_yaml(spec, ["a comment"]))
     args = cli.build_parser().parse_args(["train", "--config", str(path)])
     read, _ = cli._settings(args)
     assert read == spec
@@ -479,9 +479,9 @@ def test_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path, compile_cach
     records = search.completed()
     members = [m for r in records for m in r["members"]]
     fitness = np.array([m["fitness"] for m in members])
-    best = members[int(sweep.fitness_order(fitness)[0])]
+    best = members[int(genetic.fitness_order(fitness)[0])]
     read, _ = cli._settings(
         cli.build_parser().parse_args(["train", "--config", str(whole / sweep.BEST_FILE)])
     )
-    assert read == sweep.member_spec(search.space, best["values"])
+    assert read == population.member_spec(search.space, best["values"])
     assert all(0.0 <= m["success_rate"] <= 1.0 for m in members)

@@ -1,0 +1,553 @@
+"""Populations of TD3 runs: members as runs, trained together in vmapped groups, and their fitness.
+
+A member's values applied to the space's base run make its run (`member_spec`, a
+`td3x.runner.RunSpec`, written back as a ``td3x train --config`` file by `config_yaml`).
+
+How a population trains. Values in `td3x.train.Hparams` (learning rates, gamma, tau, exploration
+noise, target noise, PER exponents) are arrays, so members that differ only in them share one
+compiled program: their `Hparams` are stacked along a leading axis and the whole group runs as
+``jax.jit(jax.vmap(member))`` on one device, ``member`` being ``trainer.train`` followed by the
+fitness evaluation. Values in the ``train``, ``env`` and ``reward`` sections are static (shapes, scan
+lengths, and constants the env closes over: the Butterworth cutoff ``env.filter_cutoff_hz`` and the
+reward weights ``reward.w_a``... are compiled into the env today), so each distinct combination of
+them is its own compiled group, trained after the previous one. Declare those as a few discrete
+``choices``: a continuous range would make nearly every member its own group and compile.
+
+Fitness is measured on held-out problems, never on training return: each trained policy runs
+deterministically (`Trainer.evaluate`, the trainer's own evaluation) on ``heldout.episodes`` fresh
+episodes of the env rebuilt with another problem pool (``heldout.pool_seed``, distinct from the
+training pool's seed), all members with the same episode key. Fitness is the pair
+(success rate, -mean execution time of the successful episodes in s), compared lexicographically
+(`td3x.genetic.fitness_order`). A member with no success has execution time +inf. This module does
+not use `td3x.problems` / `td3x.evaluate`.
+
+Every member trains with the same seeds (``seeds_per_member`` keys from the base run's
+``train.seed``: common random numbers), so a configuration's fitness is a deterministic function of
+its values.
+
+Before any training the bytes one member needs (its `TrainState`, exactly, from
+``jax.eval_shape(trainer.init)``, plus the replay sampler's batch and scratch, evaluation env
+states and network activations) are compared with the memory budget; a population that does not
+fit is refused with the numbers and the largest population that fits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh
+
+from td3x import replay, runner, sharding, train
+from td3x.search_space import SECTIONS, HeldOut, SearchSpace, as_tuples, jsonable, sample_member
+
+# --- members as runs ---
+
+
+def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> runner.RunSpec:
+    """The run of one member: the base run with the member's values, resolved like ``td3x train``.
+
+    One repair: ``hparams.noise_floor`` is lowered to ``noise_start`` when it exceeds it (the
+    schedule requires floor <= start; ranges sampled independently may cross).
+
+    Args:
+        space: The space (its base run).
+        values: The member's values by qualified name.
+
+    Returns:
+        The resolved `td3x.runner.RunSpec`.
+
+    Raises:
+        ValueError: On a value the run refuses (unknown name).
+    """
+    base = space.base
+    sections = {s: {k: as_tuples(v) for k, v in dict(base.get(s) or {}).items()} for s in SECTIONS}
+    for name, value in values.items():
+        section, _, field = name.partition(".")
+        sections[section][field] = as_tuples(value)
+    spec = runner.resolve_settings({**base, **sections})
+    hparams = dict(spec.hparams)
+    hparams["noise_floor"] = min(hparams["noise_floor"], hparams["noise_start"])
+    return dataclasses.replace(spec, hparams=hparams)
+
+
+def static_key(spec: runner.RunSpec) -> str:
+    """The group of a run: its settings less the hyperparameters, as canonical JSON.
+
+    Args:
+        spec: The run.
+
+    Returns:
+        Runs with equal keys share one compiled program.
+    """
+    return json.dumps({**spec.to_json(), "hparams": {}}, sort_keys=True)
+
+
+def group_members(specs: Sequence[runner.RunSpec]) -> dict[str, list[int]]:
+    """Members by compiled group, groups in order of first appearance.
+
+    Args:
+        specs: The members' runs.
+
+    Returns:
+        `static_key` -> indices into `specs`.
+    """
+    groups: dict[str, list[int]] = {}
+    for i, spec in enumerate(specs):
+        groups.setdefault(static_key(spec), []).append(i)
+    return groups
+
+
+def config_yaml(spec: runner.RunSpec, header: Sequence[str] = ()) -> str:
+    """A run as a ``td3x train --config`` YAML file holding every resolved setting.
+
+    Args:
+        spec: The run.
+        header: Comment lines written first (without ``#``).
+
+    Returns:
+        The file's text; ``td3x train --config FILE`` rebuilds exactly `spec`.
+    """
+    import yaml
+
+    data = {
+        "scene": spec.scene,
+        "mode": spec.mode,
+        "preset": spec.preset,
+        "checkpoint_every": spec.checkpoint_every,
+        "train": jsonable(dataclasses.asdict(spec.train)),
+        "hparams": {k: float(v) for k, v in spec.hparams.items()},
+        "env": jsonable(dict(spec.env)),
+        "reward": jsonable(dict(spec.reward)),
+    }
+    comments = "".join(f"# {line}\n" for line in header)
+    return comments + yaml.safe_dump(data, sort_keys=False)
+
+
+# --- training a population ---
+
+EnvBuilder = Callable[[runner.RunSpec], Any]
+"""Builds a run's (unbatched brax) env from its spec; `td3x.runner.build_env` by default."""
+
+
+@flax.struct.dataclass
+class MemberResult:
+    """What one trained member returns (small arrays only; its training state stays on device).
+
+    Attributes:
+        heldout: `Trainer.evaluate` metrics on the held-out problems ("eval/success_rate",
+            "eval/execution_time_s", ...): the fitness.
+        final_eval: The last training-time evaluation (the training pool), for the record.
+        actor_norm: sqrt of the sum of squares of the trained actor's parameters (a fingerprint
+            of the weights).
+    """
+
+    heldout: dict[str, jax.Array]
+    final_eval: dict[str, jax.Array]
+    actor_norm: jax.Array
+
+
+def make_member_train(
+    trainer: train.Trainer, heldout_trainer: train.Trainer, heldout_key: jax.Array
+) -> Callable[[jax.Array, train.Hparams], MemberResult]:
+    """One member's whole run and its fitness evaluation, as one pure function.
+
+    Args:
+        trainer: The group's trainer (training env).
+        heldout_trainer: A trainer of the same networks on the held-out env, whose
+            `Trainer.evaluate` (``eval_envs`` = held-out episodes) measures fitness.
+        heldout_key: The held-out episode key (shared by all members).
+
+    Returns:
+        ``member(key, hparams) -> MemberResult``; ``jax.vmap`` it over keys and stacked hparams.
+    """
+
+    def member(key: jax.Array, hparams: train.Hparams) -> MemberResult:
+        state, metrics = trainer.train(key, hparams)
+        leaves = jax.tree.leaves(state.agent.actor_params)
+        return MemberResult(
+            heldout=heldout_trainer.evaluate(state, heldout_key),
+            final_eval={k: v[-1] for k, v in metrics.eval.items()},
+            actor_norm=jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in leaves)),
+        )
+
+    return member
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """The compiled pieces of one group of members (one static configuration)."""
+
+    spec: runner.RunSpec
+    """The group's settings (its hyperparameters are the base run's)."""
+    env: Any
+    """The training env."""
+    trainer: train.Trainer
+    """The trainer on the training env."""
+    heldout_trainer: train.Trainer
+    """The trainer on the held-out env (only its `evaluate` is used)."""
+    member: Callable[[jax.Array, train.Hparams], MemberResult]
+    """`make_member_train` of the two trainers."""
+    population: Callable[[jax.Array, train.Hparams], MemberResult]
+    """``jax.jit(jax.vmap(member))``: keys (M, 2) and hparams stacked to (M,)."""
+    member_bytes: int
+    """`member_nbytes` of one member."""
+
+
+def heldout_spec(spec: runner.RunSpec, heldout: HeldOut) -> runner.RunSpec:
+    """The run whose env draws the held-out problems (another pool seed).
+
+    Args:
+        spec: A member's run.
+        heldout: The held-out settings.
+
+    Returns:
+        `spec` with ``env.pool_seed`` = ``heldout.pool_seed`` (and ``env.pool_size`` =
+        ``heldout.pool_size`` when given).
+    """
+    env = {**dict(spec.env), "pool_seed": heldout.pool_seed}
+    if heldout.pool_size is not None:
+        env["pool_size"] = heldout.pool_size
+    return dataclasses.replace(spec, env=env)
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_env(key: str, build_env: EnvBuilder) -> Any:
+    """An env by its JSON settings (scene, mode, env, reward), built once per process."""
+    data = json.loads(key)
+    env = {k: as_tuples(v) for k, v in data["env"].items()}
+    spec = runner.RunSpec(scene=data["scene"], mode=data["mode"], env=env, reward=data["reward"])
+    return build_env(spec)
+
+
+def _env_of(spec: runner.RunSpec, build_env: EnvBuilder) -> Any:
+    """`build_env(spec)`, shared by the groups whose env settings are equal."""
+    data = {"scene": spec.scene, "mode": spec.mode, "env": spec.env, "reward": spec.reward}
+    return _cached_env(json.dumps(jsonable(data), sort_keys=True), build_env)
+
+
+@functools.lru_cache(maxsize=16)
+def build_group(key: str, heldout: HeldOut, build_env: EnvBuilder = runner.build_env) -> Group:
+    """The envs, trainers and jitted population function of a group (cached per process).
+
+    Args:
+        key: The group's `static_key`.
+        heldout: The held-out settings.
+        build_env: The env builder.
+
+    Returns:
+        The group.
+    """
+    spec = runner.RunSpec.from_json(json.loads(key))
+    env = _env_of(spec, build_env)
+    heldout_env = _env_of(heldout_spec(spec, heldout), build_env)
+    trainer = train.make_train(spec.train, env)
+    heldout_config = dataclasses.replace(spec.train, eval_envs=heldout.episodes)
+    heldout_trainer = train.make_train(heldout_config, heldout_env)
+    member = make_member_train(trainer, heldout_trainer, jax.random.PRNGKey(heldout.key_seed))
+    hparams = train.default_hparams(**spec.hparams)
+    return Group(
+        spec=spec,
+        env=env,
+        trainer=trainer,
+        heldout_trainer=heldout_trainer,
+        member=member,
+        population=jax.jit(jax.vmap(member)),
+        member_bytes=member_nbytes(trainer, hparams, env.action_size, heldout.episodes),
+    )
+
+
+def stack_hparams(values: Sequence[Mapping[str, float]]) -> train.Hparams:
+    """Hyperparameters of several runs stacked along a new leading axis.
+
+    Args:
+        values: Each run's `RunSpec.hparams`.
+
+    Returns:
+        An `Hparams` whose leaves have shape (len(values),).
+    """
+    members = [train.default_hparams(**v) for v in values]
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *members)
+
+
+def member_keys(spec: runner.RunSpec, seeds: int) -> list[jax.Array]:
+    """The training keys of every member: seeds ``train.seed`` .. ``train.seed + seeds - 1``.
+
+    Args:
+        spec: A member's run.
+        seeds: Seeds per member.
+
+    Returns:
+        `seeds` keys (`jax.random.PRNGKey`), the same for every member.
+    """
+    return [jax.random.PRNGKey(spec.train.seed + s) for s in range(seeds)]
+
+
+def tree_nbytes(tree: Any) -> int:
+    """Bytes of every array (or ShapeDtypeStruct) leaf of a pytree.
+
+    Args:
+        tree: The pytree.
+
+    Returns:
+        The sum of size * itemsize.
+    """
+    return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree))
+
+
+def member_nbytes(
+    trainer: train.Trainer, hparams: train.Hparams, action_size: int, heldout_episodes: int
+) -> int:
+    """Estimated device bytes of one trained member (a population of M needs M times this).
+
+    Counted: the whole `TrainState` (exact, ``jax.eval_shape(trainer.init)``: buffer, networks,
+    targets, Adam moments, env states, normalizer), one sampled batch and the PER sampler's
+    scratch (`td3x.replay.check_buffer_fits`), the states of the training evaluation's and the
+    held-out evaluation's envs, and the networks' activations for a batch (forward, backward and
+    target passes, float32).
+
+    Args:
+        trainer: The member's trainer.
+        hparams: Its hyperparameters (unstacked).
+        action_size: The env's action dimension.
+        heldout_episodes: Episodes of the held-out evaluation.
+
+    Returns:
+        Bytes.
+    """
+    cfg = trainer.config
+    state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), hparams)
+    item = train.example_transition(trainer.networks.obs_size, action_size)
+    replay_bytes = replay.check_buffer_fits(cfg.buffer_capacity, cfg.batch_size, item, 2**62)
+    env_bytes = tree_nbytes(state.env_state) // cfg.num_envs
+    widths = sum(cfg.actor_hidden) + 2 * sum(cfg.critic_hidden)
+    activations = 3 * 4 * cfg.batch_size * widths
+    return (
+        tree_nbytes(state)
+        - tree_nbytes(state.buffer)
+        + replay_bytes
+        + (cfg.eval_envs + heldout_episodes) * env_bytes
+        + activations
+    )
+
+
+def memory_budget_bytes(space: SearchSpace, budget_gb: float | None) -> tuple[int, str]:
+    """The bytes a population may use on the device, and where the number came from.
+
+    Args:
+        space: The space (its base run's ``train.memory_budget_gb`` is the last fallback).
+        budget_gb: An explicit budget in GiB, or None.
+
+    Returns:
+        (bytes, source): the explicit budget; else the device's ``memory_stats()["bytes_limit"]``
+        (GPUs); else the base run's ``TrainConfig.memory_budget_gb``.
+    """
+    if budget_gb is not None:
+        return int(budget_gb * train.GIB), f"--memory-budget-gb {budget_gb}"
+    stats = jax.devices()[0].memory_stats() or {}
+    if "bytes_limit" in stats:
+        return int(stats["bytes_limit"]), f"{jax.devices()[0].device_kind} bytes_limit"
+    gb = dict(space.base.get("train") or {}).get(
+        "memory_budget_gb", train.TrainConfig.memory_budget_gb
+    )
+    return int(gb * train.GIB), f"train.memory_budget_gb {gb}"
+
+
+def format_bytes(num: int) -> str:
+    """A byte count as GiB from 256 MiB up, else as MiB."""
+    return f"{num / train.GIB:.2f} GiB" if num >= 2**28 else f"{num / 2**20:.1f} MiB"
+
+
+def shape_variants(space: SearchSpace) -> list[dict[str, Any]]:
+    """Every combination of the ``train`` choices (the values that change array shapes).
+
+    Args:
+        space: The space.
+
+    Returns:
+        Partial members (values of the ``train.*`` dimensions only; one empty dict if none).
+    """
+    params = [p for p in space.params if p.section == "train"]
+    for p in params:
+        if p.choices is None:
+            raise ValueError(
+                f"space: {p.name} is compiled in (shapes, scan lengths): declare it as choices"
+            )
+    names = [p.name for p in params]
+    return [
+        dict(zip(names, combo, strict=True))
+        for combo in itertools.product(*(p.choices for p in params))
+    ]
+
+
+@dataclasses.dataclass(frozen=True)
+class MemoryPlan:
+    """The population's memory check, made before any training."""
+
+    member_bytes: int
+    """Estimated bytes of one member of the largest shape variant (`member_nbytes`)."""
+    members: int
+    """Members trained together at most: population * seeds_per_member."""
+    budget_bytes: int
+    """The budget (`memory_budget_bytes`)."""
+    budget_source: str
+    """Where the budget came from."""
+    max_population: int
+    """The largest population that fits: budget // (member_bytes * seeds_per_member)."""
+
+
+def plan_memory(
+    space: SearchSpace,
+    population: int,
+    seeds: int,
+    budget_gb: float | None = None,
+    build_env: EnvBuilder = runner.build_env,
+) -> MemoryPlan:
+    """Checks that a population fits the device, for the largest of its shape variants.
+
+    The worst case is the whole population in one group: every member in the same shapes.
+
+    Args:
+        space: The space.
+        population: Members per generation P.
+        seeds: Seeds per member.
+        budget_gb: Explicit budget in GiB, or None (see `memory_budget_bytes`).
+        build_env: The env builder.
+
+    Returns:
+        The plan.
+
+    Raises:
+        ValueError: When P * seeds members do not fit; the message gives the bytes per member,
+            the total, the budget and the largest population that fits.
+    """
+    budget, source = memory_budget_bytes(space, budget_gb)
+    worst = 0
+    reference = sample_member(space, np.random.default_rng(0))
+    for variant in shape_variants(space):
+        spec = member_spec(space, {**reference, **variant})
+        worst = max(worst, build_group(static_key(spec), space.heldout, build_env).member_bytes)
+    members = population * seeds
+    plan = MemoryPlan(
+        member_bytes=worst,
+        members=members,
+        budget_bytes=budget,
+        budget_source=source,
+        max_population=budget // (worst * seeds),
+    )
+    if members * worst > budget:
+        raise ValueError(
+            f"population {population} x {seeds} seed(s) = {members} members need "
+            f"{format_bytes(members * worst)} ({format_bytes(worst)} each: training state, "
+            f"replay batch and scratch, eval envs, activations), more than the budget "
+            f"{format_bytes(budget)} ({source}); the largest population that fits is "
+            f"{plan.max_population}: "
+            f"lower --population, the buffer capacity, num_envs or the batch size"
+        )
+    return plan
+
+
+def _scalar_metrics(result: MemberResult, row: int) -> dict[str, float]:
+    out = {f"heldout/{k.partition('/')[2]}": float(v[row]) for k, v in result.heldout.items()}
+    out.update(
+        {f"final/{k.partition('/')[2]}": float(v[row]) for k, v in result.final_eval.items()}
+    )
+    out["final/actor_norm"] = float(result.actor_norm[row])
+    return out
+
+
+def _reduce_seeds(rows: Sequence[dict[str, float]]) -> dict[str, Any]:
+    """One member's record from its seeds: mean metrics; fitness from the held-out metrics."""
+    metrics = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    success = [r["heldout/success_rate"] for r in rows]
+    times = [r["heldout/execution_time_s"] for r in rows if r["heldout/success_rate"] > 0]
+    execution_time = float(np.mean(times)) if times else math.inf
+    return {
+        "success_rate": float(np.mean(success)),
+        "execution_time_s": execution_time,
+        "fitness": [float(np.mean(success)), -execution_time],
+        "metrics": metrics,
+    }
+
+
+def batch_width(runs: int, max_width: int) -> int:
+    """The padded vmap width of a group: the next power of two, capped at max_width.
+
+    Args:
+        runs: Runs in the group, >= 1.
+        max_width: The cap (population * seeds), >= runs.
+
+    Returns:
+        E.g. 5 -> 8 for a cap of 32; 20 -> 24 for a cap of 24.
+    """
+    return min(1 << (runs - 1).bit_length(), max(max_width, runs))
+
+
+def evaluate_population(
+    specs: Sequence[runner.RunSpec],
+    heldout: HeldOut,
+    seeds: int = 1,
+    build_env: EnvBuilder = runner.build_env,
+    budget: tuple[int, str] | None = None,
+    max_width: int | None = None,
+    mesh: Mesh | None = None,
+) -> list[dict[str, Any]]:
+    """Trains every member and measures its fitness, one vmapped program per group.
+
+    A group of M runs (members x seeds) is padded to `batch_width` (M, max_width) runs by
+    repeating its first run (the copies' results are dropped), so a group compiles for at most
+    log2(max_width) + 2 widths however its size varies between generations.
+
+    Args:
+        specs: The members' runs.
+        heldout: The held-out settings.
+        seeds: Seeds per member (metrics averaged over them).
+        build_env: The env builder.
+        budget: (bytes, source) to check each group against, or None for no check.
+        max_width: The largest vmapped batch (population * seeds), or None for no padding.
+        mesh: Devices to split each group's runs over (`td3x.sharding.make_mesh`); None: one.
+
+    Returns:
+        One record per member, in order: ``success_rate``, ``execution_time_s`` (mean over
+        seeds with a success; inf if none), ``fitness`` [success, -time], ``metrics`` (held-out
+        and final training-evaluation metrics, seed means).
+
+    Raises:
+        ValueError: A group whose settings `td3x.train.check_config` refuses, or that exceeds
+            the budget.
+    """
+    records: list[dict[str, Any] | None] = [None] * len(specs)
+    for key, indices in group_members(specs).items():
+        group = build_group(key, heldout, build_env)
+        values = [specs[i].hparams for i in indices for _ in range(seeds)]
+        keys = [k for i in indices for k in member_keys(specs[i], seeds)]
+        width = len(values) if max_width is None else batch_width(len(values), max_width)
+        devices = 1 if mesh is None else mesh.devices.size
+        width = -(-width // devices) * devices
+        values += [values[0]] * (width - len(values))
+        keys += [keys[0]] * (width - len(keys))
+        hparams = stack_hparams(values)
+        train.check_config(group.spec.train, hparams, group.env)
+        per_device = group.member_bytes * width // devices
+        if budget is not None and per_device > budget[0]:
+            raise ValueError(
+                f"a group of {width} runs needs {format_bytes(per_device)} per device "
+                f"({devices}), more than the budget {format_bytes(budget[0])} ({budget[1]})"
+            )
+        keys = jnp.stack(keys)
+        if mesh is not None:
+            keys, hparams = sharding.shard_leading((keys, hparams), mesh)
+        result = jax.device_get(group.population(keys, hparams))
+        for n, i in enumerate(indices):
+            rows = [_scalar_metrics(result, n * seeds + s) for s in range(seeds)]
+            records[i] = _reduce_seeds(rows)
+    return records  # type: ignore[return-value]
