@@ -360,18 +360,21 @@ def evaluate_policy(path: str | os.PathLike, episodes: int = 64, seed: int = 0) 
       mean final position (m) and orientation (rad) errors.
     """
     policy, meta = load_policy(path)
-    env = env_for_policy(meta).evaluation_env
+    env = env_for_policy(meta)
     return rollout.first_episode_stats(env, lambda obs, _key: policy(obs), episodes, seed)
 
 
 def env_for_policy(meta: Mapping[str, Any], **overrides) -> env_lib.ArmReachEnv:
-    """The env an exported policy was trained on, from its metadata (`load_policy`).
+    """The env an exported policy was trained on, from its metadata (`load_policy`), for scoring.
+
+    Its start curriculum, if any, is off: scoring uses the scene's own starts.
 
     Args:
       meta: the policy's metadata.
       **overrides: env options to replace (e.g. ``pool_size``).
     """
     options = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["env"].items()}
+    options["start_curriculum"] = 0.0  # scoring uses the scene's own starts
     if meta["reward"]:
         options["reward"] = reward.RewardConfig(**meta["reward"])
     options.update(overrides)

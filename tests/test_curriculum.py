@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import td3x
-from td3x import brax_baselines, problems
+from td3x import brax_baselines, problems, runner
 from td3x import train as train_lib
 
 POOL = 512
@@ -96,3 +96,9 @@ def test_trainer_evaluates_on_the_scene_starts():
 def test_fraction_outside_unit_interval_is_an_error(fraction):
     with pytest.raises(ValueError, match="start_curriculum"):
         td3x.make_env("open", pool_size=16, start_curriculum=fraction)
+
+
+def test_an_exported_policy_is_scored_without_its_curriculum():
+    meta = {"scene": "open", "mode": "kinematic", "env": {"pool_size": 16, "start_curriculum": 0.5}}
+    env = runner.env_for_policy({**meta, "reward": {}})
+    assert env.config.start_curriculum == 0 and env.config.pool_size == 16
