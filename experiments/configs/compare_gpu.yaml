@@ -1,6 +1,8 @@
 # The comparison at GPU scale (one H100/H200), after shelf_gpu.yaml's recipe but smaller, since one
 # device command holds both scenes (see experiments/gpu_compare.sh, which sets the scene and the
-# training budget). Tolerances as shelf_gpu.yaml (the paper's are 0.01 m and 0.01 rad).
+# training budget). Env and reward as shelf_gpu.yaml, the recipe that learned the shelf on an H200
+# (start curriculum 0.5 for every learner's training, collision penalty 100; tolerances 5 cm and
+# orientation not required, where the paper's are 0.01 m and 0.01 rad).
 #   python experiments/compare.py --config experiments/configs/compare_gpu.yaml --scene pillars \
 #     --train-minutes 1 --out out/pillars
 scene: shelf
@@ -13,18 +15,18 @@ brax_seeds: 1
 planners: [td3x, td3, sac, ppo, rrt, teaching, td3x_toppra]
 # Shared by td3x (preset paper) and TD3 (preset vanilla), S = 3 seeds vmapped in one program.
 train:
-  num_envs: 1024
-  total_env_steps: 4000000
+  num_envs: 2048
+  total_env_steps: 20000000
   steps_per_epoch: 50
-  prefill_env_steps: 100000
-  updates_per_step: 4
-  batch_size: 4096
+  prefill_env_steps: 200000
+  updates_per_step: 8
+  batch_size: 8192
   buffer_capacity: 1000000
   actor_hidden: [256, 256]
   critic_hidden: [512, 512]
   eval_every: 25
   eval_envs: 256
-  memory_budget_gb: 20
+  memory_budget_gb: 40
 hparams:
   actor_lr: 0.0003
   critic_lr: 0.001
@@ -33,9 +35,11 @@ env:
   pool_size: 16384
   # Filter off for both TD3 variants, as in shelf_gpu.yaml.
   filter_order: 0
+  start_curriculum: 0.5
 reward:
-  r_T: 0.02
-  theta_T: 0.1
+  r_T: 0.05
+  theta_T: 3.1416
+  collision_penalty: 100
 # Seconds of training per TD3 variant after its compile; gpu_compare.sh sets it from MINUTES.
 train_time_limit_s: 120
 sac:
