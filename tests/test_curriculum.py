@@ -8,7 +8,6 @@ import pytest
 
 import td3x
 from td3x import brax_baselines, problems, runner
-from td3x import train as train_lib
 
 POOL = 512
 FRACTION = 0.5
@@ -66,30 +65,6 @@ def test_scoring_uses_the_scene_starts():
     reference = problems.make_problem_set(plain, 16, seed=1)
     np.testing.assert_array_equal(held_out.problems.start_q, reference.problems.start_q)
     assert brax_baselines._env_args(env)["eval_env"] is env.evaluation_env
-
-
-def test_trainer_evaluates_on_the_scene_starts():
-    plain = td3x.make_env("open", pool_size=64)
-    every = td3x.make_env("open", pool_size=64, start_curriculum=1.0)
-    assert np.any(np.asarray(plain.pool.start_q) != np.asarray(every.pool.start_q))
-    config = train_lib.TrainConfig(
-        num_envs=4,
-        total_env_steps=2_000,
-        steps_per_epoch=5,
-        prefill_env_steps=256,
-        batch_size=64,
-        buffer_capacity=2_048,
-        eval_envs=16,
-        actor_hidden=(16,),
-        critic_hidden=(16,),
-    )
-    hparams = train_lib.default_hparams()
-    trainers = [train_lib.make_train(config, env) for env in (plain, every)]
-    state = jax.jit(trainers[0].init)(jax.random.PRNGKey(0), hparams)
-    key = jax.random.PRNGKey(1)
-    scores = [jax.jit(t.evaluate)(state, key) for t in trainers]
-    for name, value in scores[0].items():
-        np.testing.assert_array_equal(value, scores[1][name], err_msg=name)
 
 
 @pytest.mark.parametrize("fraction", [-0.1, 1.5])

@@ -321,6 +321,21 @@ def test_evaluate_counts_each_env_first_episode_only():
     assert float(metrics["eval/execution_time_s"]) == pytest.approx(3 * env.dt)
 
 
+class PointMassScoredAsThreeSteps(PointMass):
+    """Trains as PointMass, is evaluated as ThreeStepEnv (the `evaluation_env` hook)."""
+
+    evaluation_env = ThreeStepEnv()
+
+
+def test_evaluate_runs_on_the_env_evaluation_env():
+    config = dataclasses.replace(PROBE_CONFIG, eval_envs=8)
+    trainer = train_lib.make_train(config, PointMassScoredAsThreeSteps())
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
+    metrics = jax.jit(trainer.evaluate)(state, jax.random.PRNGKey(1))
+    assert float(metrics["eval/success_rate"]) == 1.0
+    assert float(metrics["eval/episode_length"]) == 3.0
+
+
 # --- determinism, vmap, compile once ---
 
 
