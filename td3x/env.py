@@ -26,6 +26,7 @@ inflated by the largest jitter, so every problem stays valid under any jitter.
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import functools
 import io
@@ -229,7 +230,12 @@ class ArmReachEnv(Env):
         self._plane_mask = jnp.asarray(scene.plane_mask)
         self._self_pairs = jnp.asarray(scene.self_pairs)
         self._batch_distances = jax.jit(jax.vmap(self._distances, in_axes=(0, None)))
-        self.pool = self._draw_pool()
+        self._scene_pool = self._draw_pool()
+        self.pool = (
+            self._curriculum_pool(self._scene_pool)
+            if config.start_curriculum > 0
+            else self._scene_pool
+        )
 
     # -- brax Env API ------------------------------------------------------------------------
 
@@ -353,11 +359,15 @@ class ArmReachEnv(Env):
     def evaluation_env(self) -> ArmReachEnv:
         """This env on the scene's own starts (``start_curriculum`` off): what runs are scored on.
 
-        The same pool seed gives the same targets and unmoved starts, so only the moved rows differ.
+        It shares everything with this env but the pool: the one drawn before the curriculum moved
+        any start (same targets, unmoved starts equal).
         """
         if self.config.start_curriculum == 0:
             return self
-        return type(self)(self.scene, dataclasses.replace(self.config, start_curriculum=0.0))
+        plain = copy.copy(self)
+        plain.config = dataclasses.replace(self.config, start_curriculum=0.0)
+        plain.pool = self._scene_pool
+        return plain
 
     def configuration_distances(
         self, qs: np.ndarray, obstacles: geometry.Obstacles | None = None
@@ -653,6 +663,19 @@ class ArmReachEnv(Env):
 
     # -- the problem pool --------------------------------------------------------------------
 
+    def _inflated_obstacles(self) -> geometry.Obstacles:
+        """The obstacles grown by the largest jitter shift (sqrt(3) * jitter); planes never move.
+
+        A problem valid against these stays valid under any jitter.
+        """
+        grow = math.sqrt(3.0) * self.config.obstacle_jitter
+        obs = self._obstacles
+        return obs.replace(
+            sphere_radius=obs.sphere_radius + grow,
+            capsule_radius=obs.capsule_radius + grow,
+            box_half=obs.box_half + grow,
+        )
+
     def _draw_pool(self) -> Problem:
         """Rejection-samples ``pool_size`` valid (start, target) problems.
 
@@ -661,15 +684,7 @@ class ArmReachEnv(Env):
         step uses.
         """
         cfg, scene = self.config, self.scene
-        # Every jittered obstacle grown by the largest shift (sqrt(3) * jitter), so each problem
-        # stays valid under any jitter; planes never move and are not grown.
-        grow = math.sqrt(3.0) * cfg.obstacle_jitter
-        obs = self._obstacles
-        inflated = obs.replace(
-            sphere_radius=obs.sphere_radius + grow,
-            capsule_radius=obs.capsule_radius + grow,
-            box_half=obs.box_half + grow,
-        )
+        inflated = self._inflated_obstacles()
         margin = cfg.reward.r_D
         k_start, k_target = jax.random.split(jax.random.PRNGKey(cfg.pool_seed))
         distances = self._batch_distances
@@ -692,22 +707,17 @@ class ArmReachEnv(Env):
             )
         rows = keep[np.arange(n) % keep.size]
         pick = shifts[rows, np.argmax(far[rows], axis=1)]
-        start = [col[rows] for col in start]
-        if cfg.start_curriculum > 0:
-            start = self._curriculum_starts(start, [col[pick] for col in target], inflated)
         return Problem(
-            start_q=jnp.asarray(start[0]),
+            start_q=jnp.asarray(start[0][rows]),
             target_q=jnp.asarray(target[0][pick]),
             target_pos=jnp.asarray(target[1][pick]),
             target_quat=jnp.asarray(target[2][pick]),
-            start_pos=jnp.asarray(start[1]),
-            start_quat=jnp.asarray(start[2]),
+            start_pos=jnp.asarray(start[1][rows]),
+            start_quat=jnp.asarray(start[2][rows]),
         )
 
-    def _curriculum_starts(
-        self, start: list[np.ndarray], target: list[np.ndarray], obstacles
-    ) -> list[np.ndarray]:
-        """Moves a ``start_curriculum`` fraction of the starts to points near their targets.
+    def _curriculum_pool(self, pool: Problem) -> Problem:
+        """``pool`` with a ``start_curriculum`` fraction of its starts moved near their targets.
 
         A reverse curriculum: each moved row casts a ray from its target configuration along the
         joint direction that backs the tool out along its approach axis (orientation held, from
@@ -723,15 +733,13 @@ class ArmReachEnv(Env):
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.pool_seed), 1), 3)
         chosen = np.asarray(jax.random.uniform(keys[0], (cfg.pool_size,))) < cfg.start_curriculum
         rows = np.flatnonzero(chosen)
-        q_t, goal, quat_t = (col[rows] for col in target)
+        q_t, goal, quat_t = (
+            np.asarray(x)[rows] for x in (pool.target_q, pool.target_pos, pool.target_quat)
+        )
         n = q_t.shape[-1]
         axis = Rotation.from_quat(quat_t).as_matrix()[:, :, 2]
         twist = np.concatenate([-axis, np.zeros_like(axis)], axis=-1)[..., None]
-        jac = self.tool_jacobians(q_t)
-        eye = _IK_DAMPING * np.eye(6)
-        back = (
-            jac.transpose(0, 2, 1) @ np.linalg.solve(jac @ jac.transpose(0, 2, 1) + eye, twist)
-        )[..., 0]
+        back = damped_least_squares(self.tool_jacobians(q_t), twist, _IK_DAMPING)[..., 0]
         noise = np.asarray(jax.random.normal(keys[1], q_t.shape))
         direction = _unit(_unit(back) + _RAY_NOISE * _unit(noise))
         low, high = np.asarray(self.limits.q_min), np.asarray(self.limits.q_max)
@@ -739,7 +747,8 @@ class ArmReachEnv(Env):
         points = np.clip(q_t[:, None] + reach * direction[:, None], low, high).astype(np.float32)
         points = points.reshape(-1, n)
         kin = self._native_kinematics(points)
-        d_o, d_self = (np.asarray(d) for d in self._batch_distances(kin.capsules, obstacles))
+        distances = self._batch_distances(kin.capsules, self._inflated_obstacles())
+        d_o, d_self = (np.asarray(d) for d in distances)
         free = (d_o > cfg.reward.r_D) & (d_self > cfg.self_collision_margin)
         gap = np.linalg.norm(kin.tool_pos - np.repeat(goal, _RAY_POINTS, axis=0), axis=-1)
         eligible = np.cumprod(free.reshape(rows.size, _RAY_POINTS), axis=1).astype(bool) & (
@@ -748,10 +757,12 @@ class ArmReachEnv(Env):
         score = np.where(eligible, np.asarray(jax.random.uniform(keys[2], eligible.shape)), -1.0)
         found = eligible.any(axis=1)
         flat = (np.arange(rows.size) * _RAY_POINTS + np.argmax(score, axis=1))[found]
-        moved = [col.copy() for col in start]
-        for col, new in zip(moved, (points, kin.tool_pos, kin.tool_quat), strict=True):
-            col[rows[found]] = new[flat]
-        return moved
+        moved = rows[found]
+        return pool.replace(
+            start_q=pool.start_q.at[moved].set(points[flat]),
+            start_pos=pool.start_pos.at[moved].set(kin.tool_pos[flat]),
+            start_quat=pool.start_quat.at[moved].set(kin.tool_quat[flat]),
+        )
 
     def _sample_valid(
         self, distances, key, low, high, obstacles: geometry.Obstacles, margin: float, what: str
@@ -812,6 +823,18 @@ class ArmReachEnv(Env):
                 ).astype(f32),
             ),
         )
+
+
+def damped_least_squares(jac: np.ndarray, error: np.ndarray, damping: float) -> np.ndarray:
+    """The joint step ``J^T (J J^T + damping I)^-1 error`` (batched over leading axes).
+
+    Args:
+      jac: Jacobians, shape (..., 6, n).
+      error: pose errors or twists, shape (..., 6, k).
+      damping: the damping factor (>= 0).
+    """
+    jac_t = np.swapaxes(jac, -1, -2)
+    return jac_t @ np.linalg.solve(jac @ jac_t + damping * np.eye(jac.shape[-2]), error)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -141,9 +141,10 @@ def make_problem_set(env: ArmReachEnv, num_problems: int, seed: int) -> ProblemS
 
     A second env of the same scene and settings is built with ``pool_size=num_problems`` and
     ``pool_seed=HELD_OUT_SEED_OFFSET + seed`` and no start curriculum; its pool gives the problems
-    (collision-free starts, reachable targets at least ``min_target_distance`` away). With obstacle jitter on, each
-    problem's layout is the one that env's ``reset`` draws from key ``PRNGKey(pool seed)`` split per
-    problem (the training distribution); otherwise every problem has the scene's obstacles.
+    (collision-free starts, reachable targets at least ``min_target_distance`` away). With
+    obstacle jitter on, each problem's layout is the one that env's ``reset`` draws from key
+    ``PRNGKey(pool seed)`` split per problem (the training distribution); otherwise every problem
+    has the scene's obstacles.
 
     Args:
       env: the env (its scene and config are reused).

@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from td3x import geometry, retime
-from td3x.env import ArmReachEnv
+from td3x.env import ArmReachEnv, damped_least_squares
 from td3x.rrt import CollisionChecker
 
 _RAISED_JOINTS = (1, 2)
@@ -119,7 +119,7 @@ def tool_retreat(env: ArmReachEnv, q: ArrayLike, distances: Sequence[float]) -> 
                     [target - now_pos[0], (rot[0] * now_rot[0].inv()).as_rotvec()]
                 )
                 jac = env.tool_jacobians(q)[0]
-                q = q + jac.T @ np.linalg.solve(jac @ jac.T + _DAMPING * np.eye(6), error)
+                q = q + damped_least_squares(jac, error, _DAMPING)
         out.append(q.copy())
         reached = distance
     return np.stack(out)
