@@ -294,6 +294,12 @@ def _train(args: argparse.Namespace) -> int:
     print(
         f"done in {time.perf_counter() - t0:.0f} s: epoch {int(state.epoch)}; policy in {run.out / runner.POLICY_FILE}"
     )
+    best = run.best_evaluation()
+    if best is not None:
+        print(
+            f"best evaluation: success {best['success_rate']:.4f} at {best['env_steps']:,} env steps; "
+            f"that policy in {run.out / runner.BEST_POLICY_FILE}"
+        )
     stats = runner.evaluate_policy(run.out, episodes=min(256, max(16, run.spec.train.eval_envs)))
     _print_stats(stats)
     return 0

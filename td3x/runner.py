@@ -13,6 +13,8 @@ Layout of a run directory::
     checkpoints/      step_<epoch>/ with the whole training state (td3x.checkpoint)
     metrics.jsonl     one row per epoch (also metrics.csv and tb/ for TensorBoard)
     policy.msgpack    actor + observation normalizer for inference, written whenever a call ends
+    policy_best.msgpack  the same for the evaluation with the highest success rate so far (ties go to
+                      the shorter execution time); a run's success can fall late as it speeds up
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from td3x import env as env_lib
 
 RUN_FILE = "run.json"
 POLICY_FILE = "policy.msgpack"
+BEST_POLICY_FILE = "policy_best.msgpack"
 CHECKPOINT_DIR = "checkpoints"
 _RUN_FORMAT = 1
 
@@ -278,6 +281,7 @@ class Run:
                 done = epoch + 1
                 if done % cfg.eval_every == 0 or done == trainer.num_epochs:
                     metrics.update(self._evaluate(state, jax.random.fold_in(eval_key, done)))
+                    self._keep_best(state, jax.device_get(metrics))
                 else:
                     metrics.update(no_eval)
                 reporter.report(trainer.env_steps_after(done), jax.device_get(metrics))
@@ -295,8 +299,35 @@ class Run:
         self.export_policy(state)
         return state
 
-    def export_policy(self, state: train.TrainState) -> Path:
-        """Writes the actor and the observation normalizer for inference."""
+    def best_evaluation(self) -> dict[str, float] | None:
+        """The metrics of the best policy so far (`BEST_POLICY_FILE`), or None before any evaluation."""
+        path = self.out / BEST_POLICY_FILE
+        return checkpoint.load_policy(path)[1]["evaluation"] if path.exists() else None
+
+    def _keep_best(self, state: train.TrainState, metrics: Mapping[str, Any]) -> None:
+        """Exports the policy to `BEST_POLICY_FILE` when this evaluation beats the best so far."""
+        score = {
+            "env_steps": self.trainer.env_steps_after(int(state.epoch)),
+            "success_rate": float(metrics["eval/success_rate"]),
+            "execution_time_s": float(metrics["eval/execution_time_s"]),
+        }
+        best = self.best_evaluation()
+        if best is None or _rank(score) > _rank(best):
+            self.export_policy(state, BEST_POLICY_FILE, evaluation=score)
+
+    def export_policy(
+        self,
+        state: train.TrainState,
+        name: str = POLICY_FILE,
+        evaluation: Mapping[str, float] | None = None,
+    ) -> Path:
+        """Writes the actor and the observation normalizer for inference.
+
+        Args:
+          state: the training state to export.
+          name: the file name in the run directory.
+          evaluation: the evaluation metrics that chose this policy, kept in its metadata.
+        """
         cfg = self.spec.train
         meta = {
             "scene": self.spec.scene,
@@ -310,8 +341,15 @@ class Run:
             "normalize_obs": cfg.normalize_obs,
             "epoch": int(state.epoch),
         }
+        if evaluation is not None:
+            meta["evaluation"] = dict(evaluation)
         params = {"actor": state.agent.actor_params, "normalizer": state.normalizer}
-        return checkpoint.export_policy(self.out / POLICY_FILE, jax.device_get(params), meta)
+        return checkpoint.export_policy(self.out / name, jax.device_get(params), meta)
+
+
+def _rank(evaluation: Mapping[str, float]) -> tuple[float, float]:
+    """Orders evaluations: higher success first, then shorter execution time."""
+    return evaluation["success_rate"], -evaluation["execution_time_s"]
 
 
 def load_policy(path: str | os.PathLike):

@@ -139,6 +139,15 @@ def test_kill_and_resume_equals_uninterrupted_run(tmp_path, compile_cache):
     restored = run.initial_state()
     assert int(restored.epoch) == epochs
     assert leaves_equal(final, restored) == []
+    # The best evaluation's policy is kept, the same one whether or not the run was killed.
+    rows = [json.loads(line) for line in (tmp_path / "whole" / "metrics.jsonl").open()]
+    evals = [r for r in rows if not np.isnan(r["eval/success_rate"])]
+    assert len(evals) >= 2
+    best = whole.best_evaluation()
+    assert best["success_rate"] == pytest.approx(max(r["eval/success_rate"] for r in evals))
+    assert best == run.best_evaluation()
+    kept = [checkpoint.load_policy(d / runner.BEST_POLICY_FILE)[0] for d in (tmp_path / "whole", out)]
+    assert leaves_equal(*kept) == []
     # The export is there and `td3x eval` scores it.
     stats = runner.evaluate_policy(out, episodes=4)
     assert set(stats) >= {"success_rate", "collision_rate", "episode_length", "final_d_t"}
