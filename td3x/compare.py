@@ -44,6 +44,7 @@ from td3x import env as env_lib
 from td3x import evaluate, networks, problems, runner, train, trajectory
 from td3x import reward as reward_lib
 from td3x.problems import ProblemSet
+from td3x.search_space import as_tuples
 
 PLANNERS: dict[str, str] = {
     "td3x": "td3x",
@@ -169,7 +170,8 @@ class CompareConfig:
 
 
 def _tuples(section: Mapping[str, Any]) -> dict[str, Any]:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in dict(section or {}).items()}
+    """A settings section with its lists as tuples (hashable, as the dataclasses hold them)."""
+    return {k: as_tuples(v) for k, v in dict(section or {}).items()}
 
 
 def config_from_mapping(data: Mapping[str, Any]) -> CompareConfig:
