@@ -407,6 +407,13 @@ def _add_sweep_parser(sub) -> None:
         metavar="N|all",
         help="devices the population is split over (its member axis); default 1",
     )
+    p.add_argument(
+        "--no-base",
+        dest="include_base",
+        action="store_false",
+        help="leave the base configuration out (by default generation 0's member 0 is the "
+        "space's base run, so the best is compared with it; random and ga only)",
+    )
     p.add_argument("--out", help="sweep directory; default sweeps/<space>-<method>-<seed>")
     p.add_argument("--quiet", action="store_true", help="no console line per generation")
     p.set_defaults(func=_sweep)
@@ -415,10 +422,10 @@ def _add_sweep_parser(sub) -> None:
 def _sweep(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.resume:
-        if args.space or args.scene or args.mode or args.out:
+        if args.space or args.scene or args.mode or args.out or not args.include_base:
             raise ValueError(
-                "--resume takes no --space, --scene, --mode or --out: the sweep continues as "
-                "recorded in its sweep.json"
+                "--resume takes no --space, --scene, --mode, --out or --no-base: the sweep "
+                "continues as recorded in its sweep.json"
             )
         search = sweep.Sweep.resume(args.resume)
     else:
@@ -439,6 +446,7 @@ def _sweep(args: argparse.Namespace) -> int:
             seeds_per_member=args.seeds_per_member,
             memory_budget_gb=args.memory_budget_gb,
             devices=_num_devices(args.devices),
+            include_base=args.include_base,
         )
         out = args.out or f"sweeps/{Path(args.space).stem}-{args.method}-{args.seed}"
         search = sweep.Sweep.start(space, settings, out)
@@ -448,6 +456,8 @@ def _sweep(args: argparse.Namespace) -> int:
         f"done in {time.perf_counter() - t0:.0f} s: best held-out success "
         f"{best['success_rate']:.4f}, execution time {best['execution_time_s']:.4g} s"
     )
+    if result.base is not None:
+        print(f"  {sweep.base_comparison(best, result.base)}")
     for name, value in best["values"].items():
         print(f"  {name:28s} {value}")
     print(f"  results {search.out / sweep.RESULTS_FILE}, plot {search.out / sweep.PLOT_FILE}")

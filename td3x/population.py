@@ -48,7 +48,15 @@ import numpy as np
 from jax.sharding import Mesh
 
 from td3x import replay, runner, sharding, train
-from td3x.search_space import SECTIONS, HeldOut, SearchSpace, as_tuples, jsonable, sample_member
+from td3x.search_space import (
+    SECTIONS,
+    HeldOut,
+    SearchSpace,
+    as_tuples,
+    jsonable,
+    sample_member,
+    static_default,
+)
 
 # --- members as runs ---
 
@@ -57,7 +65,11 @@ def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> runner.RunSpec
     """The run of one member: the base run with the member's values, resolved like ``td3x train``.
 
     One repair: ``hparams.noise_floor`` is lowered to ``noise_start`` when it exceeds it (the
-    schedule requires floor <= start; ranges sampled independently may cross).
+    schedule requires floor <= start; ranges sampled independently may cross). One
+    normalization: an ``env`` or ``reward`` value equal to the field's default, where the base
+    run sets no override, is left out of the overrides (the run is the same), so that the base
+    configuration spelled out (`td3x.search_space.base_member`) is the base run and shares its
+    compiled group.
 
     Args:
         space: The space (its base run).
@@ -71,13 +83,29 @@ def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> runner.RunSpec
     """
     base = space.base
     sections = {s: {k: as_tuples(v) for k, v in dict(base.get(s) or {}).items()} for s in SECTIONS}
+    reference = {**base, **{s: dict(v) for s, v in sections.items()}}
     for name, value in values.items():
         section, _, field = name.partition(".")
         sections[section][field] = as_tuples(value)
     spec = runner.resolve_settings({**base, **sections})
     hparams = dict(spec.hparams)
     hparams["noise_floor"] = min(hparams["noise_floor"], hparams["noise_start"])
-    return dataclasses.replace(spec, hparams=hparams)
+    spec = dataclasses.replace(spec, hparams=hparams)
+    defaults = [
+        (section, field)
+        for section, _, field in (name.partition(".") for name in values)
+        if section in ("env", "reward")
+        and field in getattr(spec, section)
+        and getattr(spec, section)[field] == static_default(section, field)
+    ]
+    if not defaults:
+        return spec
+    base_spec = runner.resolve_settings(reference)
+    overrides = {"env": dict(spec.env), "reward": dict(spec.reward)}
+    for section, field in defaults:
+        if field not in getattr(base_spec, section):
+            del overrides[section][field]
+    return dataclasses.replace(spec, **overrides)
 
 
 def static_key(spec: runner.RunSpec) -> str:
@@ -367,26 +395,34 @@ def format_bytes(num: int) -> str:
     return f"{num / train.GIB:.2f} GiB" if num >= 2**28 else f"{num / 2**20:.1f} MiB"
 
 
-def shape_variants(space: SearchSpace) -> list[dict[str, Any]]:
+def shape_variants(
+    space: SearchSpace, extra: Sequence[Mapping[str, Any]] = ()
+) -> list[dict[str, Any]]:
     """Every combination of the ``train`` choices (the values that change array shapes).
 
     Args:
         space: The space.
+        extra: Members whose ``train`` values join the choices (the base configuration, whose
+            values may be off the list and are inherited by the GA's children).
 
     Returns:
         Partial members (values of the ``train.*`` dimensions only; one empty dict if none).
     """
     params = [p for p in space.params if p.section == "train"]
+    axes = []
     for p in params:
         if p.choices is None:
             raise ValueError(
                 f"space: {p.name} is compiled in (shapes, scan lengths): declare it as choices"
             )
+        values = list(p.choices)
+        for member in extra:
+            value = as_tuples(member[p.name])
+            if value not in values:
+                values.append(value)
+        axes.append(values)
     names = [p.name for p in params]
-    return [
-        dict(zip(names, combo, strict=True))
-        for combo in itertools.product(*(p.choices for p in params))
-    ]
+    return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*axes)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -411,6 +447,7 @@ def plan_memory(
     seeds: int,
     budget_gb: float | None = None,
     build_env: EnvBuilder = runner.build_env,
+    extra: Sequence[Mapping[str, Any]] = (),
 ) -> MemoryPlan:
     """Checks that a population fits the device, for the largest of its shape variants.
 
@@ -422,6 +459,8 @@ def plan_memory(
         seeds: Seeds per member.
         budget_gb: Explicit budget in GiB, or None (see `memory_budget_bytes`).
         build_env: The env builder.
+        extra: Members whose ``train`` values count as further choices (`shape_variants`): the
+            base configuration when the sweep measures it.
 
     Returns:
         The plan.
@@ -433,7 +472,7 @@ def plan_memory(
     budget, source = memory_budget_bytes(space, budget_gb)
     worst = 0
     reference = sample_member(space, np.random.default_rng(0))
-    for variant in shape_variants(space):
+    for variant in shape_variants(space, extra):
         spec = member_spec(space, {**reference, **variant})
         worst = max(worst, build_group(static_key(spec), space.heldout, build_env).member_bytes)
     members = population * seeds

@@ -15,7 +15,8 @@ A range value has a position in [0, 1] (`to_unit`, `from_unit`; in log10 space w
 sampling, crossover and mutation work. Values made from a position are rounded to
 `SIGNIFICANT_DIGITS` significant digits: readable, exactly reproducible in a config file, and
 repeated configurations are recognized. `sample_member` draws a member uniformly; `grid_members`
-lists every grid point.
+lists every grid point; `base_member` spells out the base run itself as a member (the reference a
+sweep measures beside its samples), whose values may lie outside the ranges and choices.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from td3x import env as env_lib
-from td3x import reward, td3, train
+from td3x import reward, runner, td3, train
 
 SELECTIONS: tuple[str, ...] = ("tournament", "rank")
 """GA parent selection: tournament, or linear ranking (roulette on ranks)."""
@@ -54,6 +55,14 @@ _SECTION_FIELDS: dict[str, frozenset[str]] = {
     "train": frozenset(f.name for f in dataclasses.fields(train.TrainConfig)),
     "env": frozenset(f.name for f in dataclasses.fields(env_lib.EnvConfig)) - {"mode", "reward"},
     "reward": frozenset(f.name for f in dataclasses.fields(reward.RewardConfig)),
+}
+_STATIC_DEFAULTS: dict[str, dict[str, Any]] = {
+    "env": {
+        f.name: f.default
+        for f in dataclasses.fields(env_lib.EnvConfig)
+        if f.name in _SECTION_FIELDS["env"]
+    },
+    "reward": {f.name: f.default for f in dataclasses.fields(reward.RewardConfig)},
 }
 
 
@@ -337,13 +346,21 @@ def round_significant(value: float, digits: int = SIGNIFICANT_DIGITS) -> float:
 def to_unit(param: Param, value: float) -> float:
     """A range value's position in [0, 1] (in log10 space when `Param.log`).
 
+    A value outside [low, high] (the base run's may be: `base_member`) sits at the nearer bound,
+    so that crossover and mutation from it stay finite and within the range (a log range's
+    value <= 0 included).
+
     Args:
         param: A range dimension.
-        value: A value within [low, high].
+        value: A value, normally within [low, high].
 
     Returns:
-        0 at low, 1 at high.
+        0 at low (and below), 1 at high (and above).
     """
+    if value <= param.low:
+        return 0.0
+    if value >= param.high:
+        return 1.0
     if param.log:
         return math.log10(value / param.low) / math.log10(param.high / param.low)
     return (value - param.low) / (param.high - param.low)
@@ -408,3 +425,55 @@ def grid_members(space: SearchSpace) -> list[dict[str, Any]]:
             axes.append([from_unit(p, u) for u in np.linspace(0.0, 1.0, p.points)])
     names = [p.name for p in space.params]
     return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*axes)]
+
+
+def static_default(section: str, field: str) -> Any:
+    """The value a static field takes when no override sets it.
+
+    Args:
+        section: ``env`` or ``reward``.
+        field: A field of `td3x.env.EnvConfig` or `td3x.reward.RewardConfig`.
+
+    Returns:
+        The dataclass default.
+    """
+    return _STATIC_DEFAULTS[section][field]
+
+
+def base_member(space: SearchSpace) -> dict[str, Any]:
+    """The base run's own value of every dimension: the base configuration as a member.
+
+    ``hparams`` values come from the resolved base run (preset included; ``noise_floor`` lowered
+    to ``noise_start`` as `td3x.population.member_spec` does), ``train`` values from its
+    `td3x.train.TrainConfig`, ``env`` and ``reward`` values from its resolved overrides (the
+    preset's ``env`` included), else the `td3x.env.EnvConfig` / `td3x.reward.RewardConfig`
+    default. ``member_spec(space, base_member(space))`` is the base run, ``member_spec(space, {})``.
+
+    The values need not lie within a range or among the choices (the base is a reference, not a
+    sample): `to_unit` puts an out-of-range value at the nearer bound, and a choice gene off the
+    list mutates to one of the choices. Children that copy such a gene from the base carry it
+    (a compiled-in one is then another group; `td3x.population.plan_memory` counts its shapes).
+
+    Args:
+        space: The space.
+
+    Returns:
+        Values by qualified name, in the order of ``space.params``.
+    """
+    sections = {
+        s: {k: as_tuples(v) for k, v in dict(space.base.get(s) or {}).items()} for s in SECTIONS
+    }
+    spec = runner.resolve_settings({**space.base, **sections})
+    hparams = dict(spec.hparams)
+    hparams["noise_floor"] = min(hparams["noise_floor"], hparams["noise_start"])
+    member: dict[str, Any] = {}
+    for p in space.params:
+        if p.section == "hparams":
+            value = hparams[p.field]
+        elif p.section == "train":
+            value = getattr(spec.train, p.field)
+        else:
+            overrides = spec.env if p.section == "env" else spec.reward
+            value = overrides.get(p.field, static_default(p.section, p.field))
+        member[p.name] = as_tuples(value)
+    return member

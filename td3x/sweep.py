@@ -22,6 +22,13 @@ episodes in s), compared lexicographically. Every member trains with the same se
 configurations already measured (GA elites, repeated children) are not trained again. A population
 that does not fit the memory budget is refused before any training.
 
+The base configuration is measured too (`SweepSettings.include_base`, ``td3x sweep --no-base`` to
+leave it out): for the random search and the GA, generation 0's member 0 is the space's base run
+itself (`td3x.search_space.base_member`), trained with the same seeds and judged on the same
+held-out problems as every other member, so a sweep says by how much its best beats the default
+(`SweepResult.base`, the console, ``best.yaml``'s header, ``results.csv``'s ``base`` column and a
+dashed line in ``fitness.png``). The GA selects and breeds it like any other member.
+
 The pieces: `td3x.search_space` (the space file, value encoding, sampling, the grid),
 `td3x.genetic` (fitness order and the GA operators), `td3x.population` (members as runs, training
 a population in vmapped groups, held-out fitness, the memory check). This module runs the
@@ -69,6 +76,7 @@ from td3x.population import (
 )
 from td3x.search_space import (
     SearchSpace,
+    base_member,
     check_space,
     grid_members,
     jsonable,
@@ -106,6 +114,10 @@ class SweepSettings:
     devices: int | None = 1
     """Devices the population is split over along its member axis (`td3x.sharding`); None: all.
     Each group's width is padded to a multiple of it; the budget applies per device."""
+    include_base: bool = True
+    """Random search and GA: generation 0's member 0 is the base configuration
+    (`td3x.search_space.base_member`), the other P - 1 sampled; its record is marked ``base``.
+    No effect on the grid."""
 
 
 def _check_settings(settings: SweepSettings) -> None:
@@ -115,6 +127,8 @@ def _check_settings(settings: SweepSettings) -> None:
         value = getattr(settings, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    if not isinstance(settings.include_base, bool):
+        raise ValueError(f"include_base must be a bool, got {settings.include_base!r}")
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
@@ -145,6 +159,9 @@ class SweepResult:
     """The fittest member over all generations (earliest on ties): its record with ``values``."""
     best_spec: runner.RunSpec
     """The best member's run (written to ``best.yaml``)."""
+    base: dict[str, Any] | None = None
+    """The base configuration's record (generation 0's member 0, with ``values``), or None when
+    the sweep does not measure it (grid, ``include_base`` off, a sweep from before the field)."""
 
 
 class Sweep:
@@ -171,6 +188,8 @@ class Sweep:
         self.settings = settings
         self.out = Path(out)
         self.build_env = build_env
+        # The base configuration's values when the sweep measures it (`measures_base`).
+        self.base_values = base_member(space) if self.measures_base() else None
 
     @classmethod
     def start(
@@ -224,6 +243,10 @@ class Sweep:
         space = space_from_mapping(data["space"])
         return cls(space, SweepSettings(**data["settings"]), out, build_env)
 
+    def measures_base(self) -> bool:
+        """Whether generation 0's member 0 is the base configuration (random search, GA)."""
+        return self.settings.include_base and self.settings.method in ("random", "ga")
+
     def num_generations(self) -> int:
         """Generations this sweep runs (grid: enough for every point, capped by the setting)."""
         if self.settings.method == "grid":
@@ -245,7 +268,10 @@ class Sweep:
         if method == "grid":
             return grid_members(self.space)[generation * size : (generation + 1) * size]
         if method == "random" or previous is None:
-            return [sample_member(self.space, rng) for _ in range(size)]
+            first = (
+                [dict(self.base_values)] if generation == 0 and self.base_values is not None else []
+            )
+            return first + [sample_member(self.space, rng) for _ in range(size - len(first))]
         members = previous["members"]
         fitness = np.array([m["fitness"] for m in members], np.float64)
         return next_generation([m["values"] for m in members], fitness, self.space, rng)
@@ -269,11 +295,17 @@ class Sweep:
             settings.seeds_per_member,
             settings.memory_budget_gb,
             self.build_env,
+            extra=() if self.base_values is None else (self.base_values,),
         )
         if console:
+            base = (
+                "the base configuration"
+                if self.base_values is not None
+                else "no base configuration"
+            )
             print(
-                f"sweep {settings.method}: {settings.population} members x {total} generations, "
-                f"{format_bytes(plan.member_bytes)} per member, budget "
+                f"sweep {settings.method}: {settings.population} members x {total} generations "
+                f"({base} in generation 0), {format_bytes(plan.member_bytes)} per member, budget "
                 f"{format_bytes(plan.budget_bytes)} ({plan.budget_source}): at most "
                 f"{plan.max_population} members fit",
                 flush=True,
@@ -333,9 +365,11 @@ class Sweep:
         )
         for key, values, rec in zip(new, new.values(), measured, strict=True):
             cache[key] = {"values": jsonable(values), **rec}
+        base_key = None if self.base_values is None else _member_key(self.base_values)
         members = []
         for i, key in enumerate(keys):
-            members.append({**cache[key], "member": i, "cached": key not in new})
+            flags = {"member": i, "cached": key not in new, "base": key == base_key}
+            members.append({**cache[key], **flags})
         return {"generation": generation, "trained": len(new), "members": members}
 
     def _write_outputs(self, records: list[dict[str, Any]]) -> SweepResult:
@@ -344,6 +378,7 @@ class Sweep:
         fitness = np.array([m["fitness"] for m in everything], np.float64)
         best = everything[int(fitness_order(fitness)[0])]
         best_spec = member_spec(self.space, best["values"])
+        base = base_record(records)
         _write_atomic(self.out / RESULTS_FILE, results_csv(records, self.space).encode())
         header = [
             f"Best of sweep '{self.out}' ({self.settings.method}), first measured in "
@@ -351,11 +386,50 @@ class Sweep:
             f"held-out success rate {best['success_rate']:.4f}, execution time "
             f"{best['execution_time_s']:.4g} s ({self.space.heldout.episodes} episodes, "
             f"pool_seed {self.space.heldout.pool_seed}).",
-            f"td3x train --config {self.out / BEST_FILE}",
         ]
+        if base is not None:
+            header.append(base_comparison(best, base) + ".")
+        header.append(f"td3x train --config {self.out / BEST_FILE}")
         _write_atomic(self.out / BEST_FILE, config_yaml(best_spec, header).encode())
         plot_fitness(records, self.out / PLOT_FILE)
-        return SweepResult(generations=records, best=best, best_spec=best_spec)
+        return SweepResult(generations=records, best=best, best_spec=best_spec, base=base)
+
+
+def base_record(records: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
+    """The base configuration's record: the first member marked ``base``, or None.
+
+    Args:
+        records: Generation records (those of sweeps from before the mark have none).
+
+    Returns:
+        The member's record (``values``, ``success_rate``, ``fitness``...), or None.
+    """
+    return next((dict(m) for r in records for m in r["members"] if m.get("base")), None)
+
+
+def base_comparison(best: Mapping[str, Any], base: Mapping[str, Any]) -> str:
+    """One line: the base configuration's held-out fitness and how the best compares.
+
+    Args:
+        best: The best member's record.
+        base: The base configuration's record.
+
+    Returns:
+        E.g. ``base configuration: held-out success 0.4102, execution time 3.21 s; best beats it
+        by +0.2305 success rate (execution time -0.42 s)``.
+    """
+    line = (
+        f"base configuration: held-out success {base['success_rate']:.4f}, execution time "
+        f"{base['execution_time_s']:.4g} s; "
+    )
+    if _member_key(best["values"]) == _member_key(base["values"]):
+        return line + "no member beats it (the best is the base)"
+    gain = best["success_rate"] - base["success_rate"]
+    time_s = best["execution_time_s"] - base["execution_time_s"]
+    faster = f"{time_s:+.3g} s" if math.isfinite(time_s) else "n/a"
+    if gain > 0:
+        return line + f"best beats it by {gain:+.4f} success rate (execution time {faster})"
+    return line + f"best beats it by {faster} execution time at equal success rate"
 
 
 def _first_generation(records: list[dict[str, Any]], member: Mapping[str, Any]) -> int:
@@ -383,8 +457,9 @@ def _generation_line(record: dict[str, Any], total: int, best: dict[str, Any], e
 def results_csv(records: Sequence[Mapping[str, Any]], space: SearchSpace) -> str:
     """Every member of every generation as CSV text.
 
-    Columns: generation, member, cached, success_rate, execution_time_s, then the values by
-    qualified name, then the metrics (``heldout/...``, ``final/...``).
+    Columns: generation, member, cached, base (1 for the base configuration), success_rate,
+    execution_time_s, then the values by qualified name, then the metrics (``heldout/...``,
+    ``final/...``).
 
     Args:
         records: Generation records.
@@ -399,7 +474,7 @@ def results_csv(records: Sequence[Mapping[str, Any]], space: SearchSpace) -> str
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(
-        ["generation", "member", "cached", "success_rate", "execution_time_s"]
+        ["generation", "member", "cached", "base", "success_rate", "execution_time_s"]
         + value_names
         + metric_names
     )
@@ -409,6 +484,7 @@ def results_csv(records: Sequence[Mapping[str, Any]], space: SearchSpace) -> str
                 generation,
                 m["member"],
                 int(m["cached"]),
+                int(m.get("base", False)),
                 repr(m["success_rate"]),
                 repr(m["execution_time_s"]),
             ]
@@ -427,7 +503,8 @@ def plot_fitness(records: Sequence[Mapping[str, Any]], path: str | os.PathLike) 
     """Plots fitness over generations (matplotlib, Agg backend, imported here).
 
     Top: held-out success rate, the generation's best and mean and the best so far; bottom:
-    execution time of each generation's best member.
+    execution time of each generation's best member. The base configuration's (`base_record`),
+    when measured, is a dashed horizontal line on both.
 
     Args:
         records: Generation records.
@@ -450,10 +527,16 @@ def plot_fitness(records: Sequence[Mapping[str, Any]], path: str | os.PathLike) 
     ax_s.plot(gens, best, "o-", label="generation best")
     ax_s.plot(gens, mean, "s--", label="generation mean")
     ax_s.plot(gens, np.maximum.accumulate(best), "k:", label="best so far")
+    ax_t.plot(gens, [t if math.isfinite(t) else np.nan for t in time_s], "o-", label="best")
+    base = base_record(records)
+    if base is not None:
+        ax_s.axhline(base["success_rate"], color="gray", ls="--", label="base configuration")
+        if math.isfinite(base["execution_time_s"]):
+            ax_t.axhline(base["execution_time_s"], color="gray", ls="--", label="base")
+            ax_t.legend(loc="upper right")
     ax_s.set_ylabel("held-out success rate")
     ax_s.set_ylim(-0.02, 1.02)
     ax_s.legend(loc="lower right")
-    ax_t.plot(gens, [t if math.isfinite(t) else np.nan for t in time_s], "o-")
     ax_t.set_ylabel("execution time of best (s)")
     ax_t.set_xlabel("generation")
     fig.tight_layout()

@@ -153,6 +153,8 @@ RESUME_GA = {"elites": 0, "crossover_rate": 1.0, "mutation_rate": 1.0}
 
 def child_main(argv: list[str]) -> None:
     """Entry of the child processes: ``equality`` prints JSON; ``sweep OUT [stall]``, ``resume OUT``."""
+    if argv[0] == "base":
+        return base_sweeps(Path(argv[1]))
     if argv[0] == "equality":
         space = probe_space()
         values = [
@@ -485,3 +487,156 @@ def test_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path, compile_cach
     )
     assert read == population.member_spec(search.space, best["values"])
     assert all(0.0 <= m["success_rate"] <= 1.0 for m in members)
+
+
+# --- the base configuration, measured by the sweep ---
+
+
+def base_sweeps(out: Path) -> None:
+    """Child: a GA sweep with the base configuration and one without (P = 2, 2 generations, the
+    second all elites: cached, so only generation 0 trains); prints each `SweepResult`'s base and
+    best as JSON."""
+    space = probe_space({"elites": 2})
+    results = {}
+    for name, include in (("base", True), ("nobase", False)):
+        settings = sweep.SweepSettings(
+            method="ga", population=2, generations=2, seed=3, include_base=include
+        )
+        result = sweep.Sweep.start(space, settings, out / name, probe_env).run(console=False)
+        results[name] = {"base": result.base, "best": result.best}
+    print(json.dumps(results))
+
+
+def test_base_member_is_the_base_run_and_breeds_within_bounds():
+    space = search_space.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
+    base = search_space.base_member(space)
+    assert list(base) == [p.name for p in space.params]
+    assert population.member_spec(space, base) == population.member_spec(space, {})
+    spec = population.member_spec(space, {})
+    assert base["hparams.actor_lr"] == spec.hparams["actor_lr"] == 3e-4
+    assert base["hparams.noise_decay_steps"] == 0.6 * spec.train.total_env_steps  # the preset's
+    assert base["reward.w_a"] == 600.0 and base["train.critic_hidden"] == (256, 256)
+    assert base["env.filter_cutoff_hz"] == 3.0  # EnvConfig's default, not among [2.0, 4.0]
+    # Off the ranges and the choices: the GA operators stay finite and within the bounds.
+    toy = toy_space(mutation_rate=1.0, crossover_rate=1.0)
+    odd = {"hparams.actor_lr": 0.0, "hparams.gamma": 7.0, "reward.w_a": "z"}
+    assert search_space.to_unit(toy.params[0], 0.0) == 0.0
+    assert search_space.to_unit(toy.params[1], 7.0) == 1.0
+    rng = np.random.default_rng(6)
+    other = search_space.sample_member(toy, rng)
+    for _ in range(200):
+        child_values = genetic.mutate(genetic.crossover(odd, other, toy, rng), toy, rng)
+        assert 1e-5 <= child_values["hparams.actor_lr"] <= 1e-1
+        assert 0.0 <= child_values["hparams.gamma"] <= 1.0
+        assert child_values["reward.w_a"] in ("a", "b", "c")
+    # The memory plan counts the base's shapes too.
+    variants = population.shape_variants(space, [{**base, "train.critic_hidden": (64, 64)}])
+    assert [v["train.critic_hidden"] for v in variants] == [(256, 256), (512, 512), (64, 64)]
+
+
+def test_base_comparison_csv_column_and_plot_line(tmp_path, monkeypatch):
+    def record(success, time_s, lr, base=False):
+        return {
+            "values": {"hparams.actor_lr": lr, "hparams.critic_lr": 1e-3},
+            "success_rate": success,
+            "execution_time_s": time_s,
+            "fitness": [success, -time_s],
+            "metrics": {},
+            "member": 0,
+            "cached": False,
+            "base": base,
+        }
+
+    base = record(0.25, 3.0, 3e-4, base=True)
+    line = sweep.base_comparison(record(0.5, 2.5, 1e-3), base)
+    assert line == (
+        "base configuration: held-out success 0.2500, execution time 3 s; "
+        "best beats it by +0.2500 success rate (execution time -0.5 s)"
+    )
+    assert "by -0.5 s execution time at equal success" in sweep.base_comparison(
+        record(0.25, 2.5, 1e-3), base
+    )
+    assert sweep.base_comparison(base, base).endswith("(the best is the base)")
+    old = {k: v for k, v in record(0.5, 2.0, 1e-3).items() if k != "base"}  # an older sweep
+    records = [{"generation": 0, "members": [base, {**old, "member": 1}]}]
+    assert sweep.base_record(records) == base
+    assert sweep.base_record([{"generation": 0, "members": [old]}]) is None
+    rows = sweep.results_csv(records, probe_space()).splitlines()
+    assert rows[0].split(",")[:4] == ["generation", "member", "cached", "base"]
+    assert [r.split(",")[3] for r in rows[1:]] == ["1", "0"]
+    import matplotlib.axes
+
+    lines = []
+    original = matplotlib.axes.Axes.axhline
+    monkeypatch.setattr(
+        matplotlib.axes.Axes,
+        "axhline",
+        lambda ax, y=0, *a, **k: lines.append((y, k.get("ls"))) or original(ax, y, *a, **k),
+    )
+    sweep.plot_fitness(records, tmp_path / "fitness.png")
+    assert lines == [(0.25, "--"), (3.0, "--")]  # success rate, then execution time
+
+
+def test_sweep_measures_the_base_as_member_0_of_generation_0(tmp_path, compile_cache):
+    results = json.loads(child(["base", str(tmp_path)], compile_cache).strip().splitlines()[-1])
+    space = probe_space({"elites": 2})
+
+    def generation(name, g):
+        path = tmp_path / name / sweep.GENERATIONS_DIR / f"gen_{g:04d}.json"
+        return json.loads(path.read_text())
+
+    with_base, without = generation("base", 0), generation("nobase", 0)
+    first = with_base["members"][0]
+    assert first["base"] and first["values"] == search_space.jsonable(
+        search_space.base_member(space)
+    )
+    assert not with_base["members"][1]["base"] and with_base["trained"] == 2
+    assert results["base"]["base"] == first  # SweepResult.base
+    assert 0.0 <= first["success_rate"] <= 1.0
+    # The other P - 1 members are sampled as without the base (the same generator).
+    assert without["members"][0]["values"] == with_base["members"][1]["values"]
+    # The GA keeps it like any other member: generation 1 is the two elites, cached.
+    again = generation("base", 1)
+    assert again["trained"] == 0 and sum(m["base"] for m in again["members"]) == 1
+    header = (tmp_path / "base" / sweep.BEST_FILE).read_text()
+    assert (
+        f"# base configuration: held-out success {first['success_rate']:.4f}, execution time "
+        f"{first['execution_time_s']:.4g} s; " in header
+    )
+    rows = (tmp_path / "base" / sweep.RESULTS_FILE).read_text().splitlines()
+    column = [r.split(",")[3] for r in rows]
+    assert column[:3] == ["base", "1", "0"] and sorted(column[3:]) == ["0", "1"]
+    # --no-base: no base member, no comparison.
+    assert results["nobase"]["base"] is None
+    assert not any(m["base"] for g in (0, 1) for m in generation("nobase", g)["members"])
+    assert "base configuration" not in (tmp_path / "nobase" / sweep.BEST_FILE).read_text()
+
+
+def test_cli_no_base_flag_and_old_sweep_files(tmp_path, monkeypatch):
+    class StopRunError(Exception):
+        pass
+
+    settings = []
+
+    def fake_run(self, console=True):
+        settings.append(self.settings)
+        raise StopRunError
+
+    monkeypatch.setattr(sweep.Sweep, "run", fake_run)
+    paper = str(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
+    for flags, out in ((["--no-base"], "a"), ([], "b")):
+        with pytest.raises(StopRunError):
+            cli.main(["sweep", "--space", paper, "--out", str(tmp_path / out), *flags])
+    assert [s.include_base for s in settings] == [False, True]
+    written = json.loads((tmp_path / "a" / sweep.SWEEP_FILE).read_text())
+    assert written["settings"]["include_base"] is False
+    assert cli.main(["sweep", "--resume", str(tmp_path / "a"), "--no-base"]) == 2
+    # A sweep.json written before the field resumes with the default (and a grid never has one).
+    path = tmp_path / "b" / sweep.SWEEP_FILE
+    data = json.loads(path.read_text())
+    del data["settings"]["include_base"]
+    path.write_text(json.dumps(data))
+    resumed = sweep.Sweep.resume(tmp_path / "b")
+    assert resumed.settings.include_base and resumed.base_values is not None
+    grid = sweep.Sweep(probe_space(), sweep.SweepSettings(method="grid"), tmp_path / "c")
+    assert grid.base_values is None
