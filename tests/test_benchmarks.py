@@ -128,3 +128,30 @@ def test_time_to_solve_smoke_writes_a_td3x_row(tmp_path):
     assert steps == sorted(steps) and len(steps) >= 1
     assert all(0.0 <= e[2] <= 1.0 for e in row["evals"])
     assert row["solved"] == (row["time_to_target_s"] is not None)
+
+
+def test_sweep_throughput_smoke_writes_a_population_row(tmp_path):
+    # P = 1 only (each width traces and compiles the whole run anew: about a minute of this CPU);
+    # --budget-s 0 skips P = 2 on its predicted time, so the skip path is exercised for free.
+    out = tmp_path / "sweep.json"
+    importlib.import_module("sweep_throughput").main(
+        ["--smoke", "--budget-s", "0", "--json", str(out)]
+    )
+    row, skipped = _rows(out)
+    expected = {
+        "population", "members", "env_steps_per_member", "eval_env_steps_per_member", "compile_s",
+        "run_s", "sequential_s", "sequential_measured_s", "agents_per_hour_vmapped",
+        "agents_per_hour_sequential", "ratio", "env_steps_per_s", "peak_bytes_in_use",
+        "planned_bytes",
+    }  # fmt: skip
+    assert expected <= set(row)
+    assert row["scene"] == "open" and row["population"] == row["members"] == 1
+    assert row["run_s"] > 0 and row["compile_s"] > 0 and row["sequential_measured_s"] > 0
+    # 4 envs x (4 prefill steps + 2 epochs x 2 steps) = 32 transitions per run.
+    assert row["env_steps_per_member"] == 32
+    # P = 1 is its own baseline: sequential = 1 x its run time.
+    assert row["sequential_s"] == row["run_s"] and row["ratio"] == 1.0
+    assert row["agents_per_hour_vmapped"] == row["agents_per_hour_sequential"]
+    assert math.isclose(row["env_steps_per_s"], 32 / row["run_s"], rel_tol=1e-3)
+    assert skipped["population"] == 2 and "--budget-s" in skipped["skipped"]
+    assert "run_s" not in skipped
