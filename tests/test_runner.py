@@ -146,7 +146,9 @@ def test_kill_and_resume_equals_uninterrupted_run(tmp_path, compile_cache):
     best = whole.best_evaluation()
     assert best["success_rate"] == pytest.approx(max(r["eval/success_rate"] for r in evals))
     assert best == run.best_evaluation()
-    kept = [checkpoint.load_policy(d / runner.BEST_POLICY_FILE)[0] for d in (tmp_path / "whole", out)]
+    kept = [
+        checkpoint.load_policy(d / runner.BEST_POLICY_FILE)[0] for d in (tmp_path / "whole", out)
+    ]
     assert leaves_equal(*kept) == []
     # The export is there and `td3x eval` scores it.
     stats = runner.evaluate_policy(out, episodes=4)
