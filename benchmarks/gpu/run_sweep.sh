@@ -4,7 +4,8 @@
 # of the P=1 program one after another, for P = 1, 8, 32, 128. Run from the repo root on the GPU
 # host; results go to $OUT (or ./gpu_out).
 #
-# Sizes, chosen to fit about 4 minutes on one H100 (an estimate: not yet run on a GPU). Members are
+# Sizes: about 5 minutes on one H100 (measured 2026-12-16: each width compiles in 45-55 s, then
+# runs in 1.7 s at P=1, 4.1 s at P=8, 12.0 s at P=32, 45.5 s at P=128). Members are
 # the shelf GA space's base run (experiments/spaces/shelf_gpu.yaml, the recipe that learned the
 # shelf downsized: 256 envs each, 4 updates of batch 2048 per vectorized step, critic 512-512,
 # PER, start curriculum 0.5), cut to STEPS = 204,800 env steps:
@@ -25,7 +26,7 @@ set -uo pipefail
 OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
 STEPS=${STEPS:-204800}
 POPULATIONS=${POPULATIONS:-1 8 32 128}
-BUDGET_S=${BUDGET_S:-210}
+BUDGET_S=${BUDGET_S:-360}
 SEQUENTIAL_MAX_P=${SEQUENTIAL_MAX_P:-0}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 source benchmarks/install_wheelhouse.sh || exit 1
