@@ -1,11 +1,17 @@
 """The paper's comparison on one problem set: td3x, TD3, SAC, PPO, RRT-Connect, manual teaching.
 
 A thin wrapper over `td3x.compare`: reads a config, runs every planner, writes report.md (the
-tables), results.json, problems.npz, trajectory CSVs and plots into --out.
+tables), results.json, problems.npz, trajectories.npz, trajectory CSVs and plots into --out. The
+outputs are rewritten after every planner, so a run cut off keeps what finished, and
+``--reuse DIR`` takes the planners DIR holds (on DIR's problems) instead of running them again:
+resume a cut run into the same --out, or split one comparison over machines.
 
     python experiments/compare.py --config experiments/configs/compare_cpu.yaml --out /tmp/cmp
+    # the learners on a GPU host, then the geometric planners here, on the same problems:
     python experiments/compare.py --config experiments/configs/compare_gpu.yaml --scene pillars \
-        --minutes 4 --out out/pillars
+        --planners td3x td3 sac ppo --train-minutes 2 --out gpu/pillars
+    python experiments/compare.py --config experiments/configs/compare_gpu.yaml --scene pillars \
+        --reuse gpu/pillars --out results/compare_pillars
 """
 
 from __future__ import annotations
@@ -43,6 +49,14 @@ def _parser() -> argparse.ArgumentParser:
         type=float,
         help="wall-clock budget of each TD3 variant's training (td3x, TD3), minutes",
     )
+    p.add_argument(
+        "--reuse",
+        nargs="+",
+        default=[],
+        metavar="DIR",
+        help="earlier comparison folders whose planners are taken as they are (their problems.npz "
+        "is the problem set; each planner from the first folder holding it)",
+    )
     p.add_argument("--no-plots", action="store_true", help="write no pictures")
     return p
 
@@ -65,11 +79,18 @@ def main(argv: list[str] | None = None) -> int:
     planners = tuple(args.planners or config.planners)
     changes["planners"] = tuple(p for p in planners if p not in args.skip)
     config = dataclasses.replace(config, **changes)
+    problems_path, reuse = args.problems, {}
+    for folder in args.reuse:
+        saved, runs = compare.load_results(folder)
+        problems_path = problems_path or saved
+        reuse.update({name: run for name, run in runs.items() if name not in reuse})
     comparison = compare.run_comparison(
         config,
-        problems_path=args.problems,
+        problems_path=problems_path,
         td3x_runs=args.td3x_runs,
         vanilla_runs=args.vanilla_runs,
+        reuse=reuse,
+        after_each=lambda partial: compare.write_outputs(partial, args.out, plots=False),
     )
     files = compare.write_outputs(comparison, args.out, plots=not args.no_plots)
     print(files["report"].read_text())

@@ -973,23 +973,33 @@ class Comparison:
         """Planner id -> a note on how it was obtained or why it failed."""
         out = {}
         for name, run in self.runs.items():
-            info = run.info
-            if "error" in info:
-                out[name] = info["error"]
-            elif "run_dirs" in info:
-                out[name] = f"loaded from {', '.join(info['run_dirs'])}"
-            elif "env_steps" in info:
-                out[name] = (
-                    f"trained here, {len(run.scores)} seeds vmapped, {info['env_steps']:,} env "
-                    f"steps per seed in {info['wall_time_s']:.0f} s"
-                )
-            elif "seeds" in info:
-                errors = [s["error"] for s in info["seeds"] if "error" in s]
-                steps = [s["env_steps"] for s in info["seeds"] if "env_steps" in s]
-                text = f"trained here, {len(info['seeds'])} seeds one after another"
-                text += f", {steps[0]:,} env steps each" if steps else ""
-                out[name] = text + (f"; {len(errors)} failed: {errors[0]}" if errors else "")
+            note = _run_note(run)
+            if "reused_from" in run.info:
+                note = (f"{note}; " if note else "") + f"taken from {run.info['reused_from']}"
+            if note:
+                out[name] = note
         return out
+
+
+def _run_note(run: PlannerRun) -> str | None:
+    """How a run was obtained (trained, loaded, in how long) or why it failed; None if untold."""
+    info = run.info
+    if "error" in info:
+        return info["error"]
+    if "run_dirs" in info:
+        return f"loaded from {', '.join(info['run_dirs'])}"
+    if "env_steps" in info:
+        return (
+            f"trained, {len(run.scores)} seeds vmapped, {info['env_steps']:,} env "
+            f"steps per seed in {info['wall_time_s']:.0f} s"
+        )
+    if "seeds" in info:
+        errors = [s["error"] for s in info["seeds"] if "error" in s]
+        steps = [s["env_steps"] for s in info["seeds"] if "env_steps" in s]
+        text = f"trained, {len(info['seeds'])} seeds one after another"
+        text += f", {steps[0]:,} env steps each" if steps else ""
+        return text + (f"; {len(errors)} failed: {errors[0]}" if errors else "")
+    return None
 
 
 def _env_key(spec: runner.RunSpec) -> str:
@@ -1048,6 +1058,8 @@ def run_comparison(
     td3x_runs: Sequence[str | Path] | None = None,
     vanilla_runs: Sequence[str | Path] | None = None,
     log: Log | None = print,
+    reuse: Mapping[str, PlannerRun] | None = None,
+    after_each: Callable[[Comparison], None] | None = None,
 ) -> Comparison:
     """Runs every planner of ``config`` on one problem set and scores them all the same way.
 
@@ -1063,6 +1075,11 @@ def run_comparison(
         training it here.
       vanilla_runs: the same for TD3 (vanilla preset runs).
       log: progress sink (None: silent).
+      reuse: planner runs measured before on the same problem set (`load_results`), taken as
+        they are instead of running those planners again: a comparison split over machines
+        (the learners on a GPU, the geometric planners on a CPU) or resumed after a cut.
+      after_each: called with the comparison so far after every planner (e.g. `write_outputs`,
+        so that a run cut off keeps what finished).
 
     Returns:
       The `Comparison`.
@@ -1085,7 +1102,12 @@ def run_comparison(
     chosen = [p for p in PLANNERS if p in config.planners]
     for planner in chosen:
         log(f"--- {PLANNERS[planner]}")
-        if planner in _TD3_PRESETS:
+        if reuse and planner in reuse:
+            runs[planner] = _reused(reuse[planner], ps)
+            log(
+                f"{PLANNERS[planner]}: {len(runs[planner].scores)} seeds taken from earlier results"
+            )
+        elif planner in _TD3_PRESETS:
             dirs = td3x_runs if planner == "td3x" else vanilla_runs
             runs[planner] = run_td3(planner, config, ps, envs, dirs, log)
         elif planner in _BRAX_TRAINERS:
@@ -1096,9 +1118,22 @@ def run_comparison(
             runs[planner] = run_teaching(config, env, ps, log)
         else:
             runs[planner] = run_path_retimed(config, env, ps, runs["td3x"], log)
+        if after_each is not None:
+            after_each(Comparison(config, ps, env, dict(runs), time.perf_counter() - began))
     wall = time.perf_counter() - began
     log(f"all planners done in {wall:.1f} s")
     return Comparison(config=config, problem_set=ps, env=env, runs=runs, wall_time_s=wall)
+
+
+def _reused(run: PlannerRun, ps: ProblemSet) -> PlannerRun:
+    """A run from `load_results`, checked against the problem set it is to be reported with."""
+    sizes = {len(seed) for seed in run.scores}
+    if sizes != {ps.num_problems}:
+        raise ValueError(
+            f"earlier results of {run.planner} hold {sorted(sizes)} problems per seed, the "
+            f"problem set {ps.num_problems}: reuse them with the problems.npz they were scored on"
+        )
+    return run
 
 
 # --- files ---
@@ -1164,7 +1199,8 @@ def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = Tru
     """Writes the report, the raw results, the problem set, problem 0's trajectories and plots.
 
     Files: ``report.md`` (both tables), ``results.json`` (`results_json`), ``problems.npz``,
-    ``trajectories/<planner>_problem0.csv``, and with ``plots``: ``comparison_bars.png``,
+    ``trajectories.npz`` (every planner's joint trajectory of every seed and problem, for
+    `load_results`), ``trajectories/<planner>_problem0.csv``, and with ``plots``: ``comparison_bars.png``,
     ``tool_paths_problem0.png``, ``joints_<planner>_problem0.png`` for td3x and rrt.
 
     Args:
@@ -1186,6 +1222,17 @@ def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = Tru
     files["report"].write_text(report_markdown(scores, comparison.notes(), title))
     files["results"] = out / "results.json"
     files["results"].write_text(json.dumps(results_json(comparison), indent=1))
+    files["trajectories"] = out / TRAJECTORIES_FILE
+    np.savez_compressed(
+        files["trajectories"],
+        **{
+            _trajectory_key(name, k, i): q
+            for name, run in comparison.runs.items()
+            for k, seed_q in enumerate(run.trajectories)
+            for i, q in enumerate(seed_q)
+            if q is not None
+        },
+    )
     first = {name: _problem0(run) for name, run in comparison.runs.items()}
     first = {name: q for name, q in first.items() if q is not None}
     for name, q in first.items():
@@ -1226,3 +1273,51 @@ def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = Tru
                 title=f"{PLANNERS[name]}, problem 0",
             )
     return files
+
+
+TRAJECTORIES_FILE = "trajectories.npz"
+"""Every scored joint trajectory of a comparison, keyed by `_trajectory_key`."""
+
+
+def _trajectory_key(planner: str, k: int, i: int) -> str:
+    return f"{planner}/seed{k}/problem{i}"
+
+
+def load_results(
+    out_dir: str | Path, planners: Sequence[str] | None = None
+) -> tuple[Path, dict[str, PlannerRun]]:
+    """The planner runs a comparison wrote (`write_outputs`), to reuse in another one.
+
+    Args:
+      out_dir: the comparison's folder (``results.json``, ``trajectories.npz``, ``problems.npz``).
+      planners: the planners to take (None: all it holds).
+
+    Returns:
+      ``(problems.npz path, {planner: PlannerRun})``: the scores as scored there (NaN restored
+      where JSON holds null), the trajectories, and the run's info plus ``reused_from``.
+
+    Raises:
+      ValueError: a folder without results, or a planner it does not hold.
+    """
+    out = Path(out_dir)
+    if not (out / "results.json").exists() or not (out / TRAJECTORIES_FILE).exists():
+        raise ValueError(f"'{out}' holds no comparison results (results.json, {TRAJECTORIES_FILE})")
+    results = json.loads((out / "results.json").read_text())["planners"]
+    names = list(results) if planners is None else [p for p in PLANNERS if p in planners]
+    missing = sorted(set(planners or ()) - set(results))
+    if missing:
+        raise ValueError(f"'{out}' holds no results of {missing}; it has {sorted(results)}")
+    runs = {}
+    with np.load(out / TRAJECTORIES_FILE) as saved:
+        for name in names:
+            scores = [
+                [{k: math.nan if v is None else v for k, v in score.items()} for score in seed]
+                for seed in results[name]["scores"]
+            ]
+            trajectories = [
+                [saved.get(_trajectory_key(name, k, i)) for i in range(len(seed))]
+                for k, seed in enumerate(scores)
+            ]
+            info = dict(results[name]["info"], reused_from=str(out))
+            runs[name] = PlannerRun(name, scores, trajectories, info)
+    return out / "problems.npz", runs

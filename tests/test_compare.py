@@ -127,6 +127,26 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     header = (tmp_path / "trajectories" / "rrt_problem0.csv").read_text().splitlines()[0]
     assert header.split(",")[:2] == ["t", "q1"]
     assert any("td3x seed 1" in line for line in lines)
+    # Saved runs are taken up again on the same problems (a GPU's learners, a CPU's planners):
+    # td3x reused as scored, its paths retimed here as in the first comparison.
+    problems_path, saved = compare.load_results(tmp_path, ["td3x"])
+    partials = []
+    again = compare.run_comparison(
+        compare.config_from_mapping({**TINY, "planners": ["td3x", "td3x_toppra"]}),
+        problems_path=problems_path,
+        reuse=saved,
+        log=None,
+        after_each=lambda c: partials.append(list(c.runs)),
+    )
+    assert partials == [["td3x"], ["td3x", "td3x_toppra"]]
+    for name in ("td3x", "td3x_toppra"):
+        for ours, theirs in zip(again.runs[name].scores, comparison.runs[name].scores, strict=True):
+            for a, b in zip(ours, theirs, strict=True):
+                for key in ("success", "execution_time_s", "joint_path_length_rad", "jerk_max"):
+                    np.testing.assert_equal(a[key], b[key], err_msg=f"{name} {key}")
+    assert "taken from" in again.notes()["td3x"] and "env steps per seed" in again.notes()["td3x"]
+    with pytest.raises(ValueError, match="holds no results of"):
+        compare.load_results(tmp_path, ["sac"])
 
 
 def test_a_training_time_limit_stops_after_the_first_epoch_past_it():
