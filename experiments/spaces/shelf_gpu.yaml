@@ -1,5 +1,5 @@
 # A GA over the shelf GPU recipe (experiments/configs/shelf_gpu.yaml, the run that learned the
-# shelf), sized for one H100/H200 in about 6 minutes, with the recipe itself measured beside it:
+# shelf), sized for one H100/H200 in about 7 minutes, with the recipe itself measured beside it:
 #   td3x sweep --space experiments/spaces/shelf_gpu.yaml --population 8 --generations 3 \
 #       --seeds-per-member 2 --out sweeps/shelf-gpu
 # Generation 0's member 0 is the base run below (the recipe, downsized), trained with the same two
@@ -9,18 +9,19 @@
 # budget: td3x train --config sweeps/shelf-gpu/best.yaml (raise train.total_env_steps first).
 #
 # Budget (per member run: 256 envs, 100 steps per epoch = 25,600 env steps per epoch):
-#   total_env_steps = 25,600 prefill + 50 epochs x 25,600 = 1,305,600 env steps, 2 evaluations
-#   (eval_every 25), 50 x 100 x 4 = 20,000 updates of batch 2048 (UTD 4: 32 sampled transitions
-#   per env step, the recipe's 8 x 8192 / 2048).
+#   total_env_steps = 25,600 prefill + 118 epochs x 25,600 = 3,046,400 env steps, 5 evaluations
+#   (eval_every 25 and the last), 118 x 100 x 4 = 47,200 updates of batch 2048 (UTD 4: 32 sampled
+#   transitions per env step, the recipe's 8 x 8192 / 2048).
 #   Each generation trains 16 runs side by side (8 members x 2 seeds; from generation 1 the 2
 #   elites are not trained again and the 6 x 2 = 12 new runs are padded to the same width 16, so
-#   one compiled program serves all three generations): 16 x 1.31M = 20.9M env steps.
-#   3 generations = 62.7M env steps, about 315 s at ~200k env steps/s (the recipe's rate on an
-#   H100 at the same 32 samples per env step, benchmarks/RESULTS.md), plus about a minute of
-#   compilation and env construction: about 6-7 minutes. 20 configurations are measured.
+#   one compiled program serves all three generations): 16 x 3.05M = 48.7M env steps.
+#   Measured (benchmarks/RESULTS.md, sweep throughput, H100): populations of these members train
+#   at 400k (P = 8) to 545k (P = 32) env steps/s, so a generation takes about 110 s and 3
+#   generations about 5.5 min, plus about 50 s of compilation and the env construction: about 7
+#   minutes. 20 configurations are measured.
 #   One member needs 0.26 GiB (the planner, run on CPU: 1M-transition buffer, PER tree, networks,
 #   Adam, eval envs): 16 runs take 4.2 GiB; 150 members x 2 seeds would fit 78 GiB.
-# A member's 1.3M env steps are 3% of the recipe's 40M: the sweep ranks configurations early in
+# A member's 3M env steps are 8% of the recipe's 40M: the sweep ranks configurations early in
 # learning (the recipe's evaluation success was 0.51 at 5.3M steps with 2048 envs). With
 # P = 8, the best of 20 configurations is also favoured by chance over the one base: retrain
 # best.yaml and the base with more seeds before calling the gain settled.
@@ -33,7 +34,7 @@ preset: paper
 checkpoint_every: 25
 train:
   num_envs: 256
-  total_env_steps: 1305600
+  total_env_steps: 3046400
   steps_per_epoch: 100
   prefill_env_steps: 25600
   updates_per_step: 4
@@ -49,8 +50,8 @@ hparams:
   critic_lr: 0.001
   gamma: 0.98
   # Exploration noise and PER beta anneal over half the run, as in the recipe (20M of 40M).
-  noise_decay_steps: 652800
-  per_beta_anneal_steps: 652800
+  noise_decay_steps: 1523200
+  per_beta_anneal_steps: 1523200
 env:
   # The recipe's 16384 problems, halved: env construction (the start curriculum's checked paths)
   # runs on the host before each group.
@@ -92,7 +93,7 @@ space:
     tau: {low: 1.0e-3, high: 2.0e-2, log: true}
     noise_start: {low: 0.1, high: 0.5}
     noise_floor: {low: 0.01, high: 0.1, log: true}
-    noise_decay_steps: {low: 2.0e+5, high: 1.3e+6, log: true}
+    noise_decay_steps: {low: 3.0e+5, high: 3.0e+6, log: true}
     target_noise: {low: 0.05, high: 0.4}
     target_noise_clip: {low: 0.2, high: 0.6}
     per_alpha: {low: 0.3, high: 0.9}
