@@ -16,7 +16,7 @@ for v in $versions; do
   # PyBullet (the env benchmark's baseline) has no binary wheel for every Python (none for 3.12).
   python3 -m pip download -q --no-deps --only-binary=:all: --python-version "$v" \
     --implementation cp "${platforms[@]}" -d "$dest" "pybullet==3.2.7" \
-    || echo "no pybullet wheel for Python $v: the PyBullet baseline is skipped on such a host"
+    || echo "no pybullet wheel for Python $v: build one with benchmarks/build_pybullet_wheel.sh"
 done
 # Pure-Python wheels (one file serves every Python version).
 python3 -m pip download -q --no-deps -d "$dest" "mujoco==4.0.1" "mujoco-mjx==3.17.0" \
