@@ -3,14 +3,15 @@
 # with matched settings, one process per size so that each peak-memory figure is its own) and
 # wall-clock time to a success rate (td3x, brax SAC, brax PPO). Run from the repo root on the GPU
 # host; results go to $OUT (or ./gpu_out). Budget knobs: TTS_SEEDS, TTS_LIMIT_S (per run),
-# TTS_METHODS (empty: no time to solve), THROUGHPUT_ENVS, THROUGHPUT_S (per throughput process).
+# TTS_METHODS (empty: no time to solve), THROUGHPUT_ENVS (empty: no throughput), THROUGHPUT_S
+# (per throughput process).
 set -uo pipefail
 OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
 TTS_SEEDS=${TTS_SEEDS:-1}
 TTS_LIMIT_S=${TTS_LIMIT_S:-150}
 TTS_METHODS=${TTS_METHODS-td3x sac ppo}
 THROUGHPUT_S=${THROUGHPUT_S:-150}
-THROUGHPUT_ENVS=${THROUGHPUT_ENVS:-1024 4096}
+THROUGHPUT_ENVS=${THROUGHPUT_ENVS-1024 4096}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 source benchmarks/install_wheelhouse.sh || exit 1
 python3 -c "import jax, brax; print('jax', jax.__version__, jax.devices(), 'brax', brax.__version__)" 2>&1 | grep -v warp
