@@ -390,11 +390,6 @@ def memory_budget_bytes(space: SearchSpace, budget_gb: float | None) -> tuple[in
     return int(gb * train.GIB), f"train.memory_budget_gb {gb}"
 
 
-def format_bytes(num: int) -> str:
-    """A byte count as GiB from 256 MiB up, else as MiB."""
-    return f"{num / train.GIB:.2f} GiB" if num >= 2**28 else f"{num / 2**20:.1f} MiB"
-
-
 def shape_variants(
     space: SearchSpace, extra: Sequence[Mapping[str, Any]] = ()
 ) -> list[dict[str, Any]]:
@@ -486,9 +481,9 @@ def plan_memory(
     if members * worst > budget:
         raise ValueError(
             f"population {population} x {seeds} seed(s) = {members} members need "
-            f"{format_bytes(members * worst)} ({format_bytes(worst)} each: training state, "
+            f"{replay.format_bytes(members * worst)} ({replay.format_bytes(worst)} each: training state, "
             f"replay batch and scratch, eval envs, activations), more than the budget "
-            f"{format_bytes(budget)} ({source}); the largest population that fits is "
+            f"{replay.format_bytes(budget)} ({source}); the largest population that fits is "
             f"{plan.max_population}: "
             f"lower --population, the buffer capacity, num_envs or the batch size"
         )
@@ -579,8 +574,8 @@ def evaluate_population(
         per_device = group.member_bytes * width // devices
         if budget is not None and per_device > budget[0]:
             raise ValueError(
-                f"a group of {width} runs needs {format_bytes(per_device)} per device "
-                f"({devices}), more than the budget {format_bytes(budget[0])} ({budget[1]})"
+                f"a group of {width} runs needs {replay.format_bytes(per_device)} per device "
+                f"({devices}), more than the budget {replay.format_bytes(budget[0])} ({budget[1]})"
             )
         keys = jnp.stack(keys)
         if mesh is not None:

@@ -147,7 +147,7 @@ class ReplaySample(NamedTuple):
 # Sizes, checked in Python before jit
 
 
-def _format_bytes(num_bytes: int) -> str:
+def format_bytes(num_bytes: int) -> str:
     """Human-readable binary size, e.g. 3435973837 -> "3.2 GiB"."""
     units = ("B", "KiB", "MiB", "GiB", "TiB")
     value, exponent = float(num_bytes), 0
@@ -253,10 +253,10 @@ def check_buffer_fits(
     if needed > memory_budget_bytes:
         raise ValueError(
             f"replay buffer with capacity={capacity}, batch_size={batch_size} needs "
-            f"{_format_bytes(needed)} ({needed} bytes: buffer {_format_bytes(state_bytes)}, "
-            f"sampled batch {_format_bytes(batch_bytes)}, sampler scratch "
-            f"{_format_bytes(scratch_bytes)}), more than memory_budget_bytes="
-            f"{_format_bytes(memory_budget_bytes)} ({memory_budget_bytes} bytes)"
+            f"{format_bytes(needed)} ({needed} bytes: buffer {format_bytes(state_bytes)}, "
+            f"sampled batch {format_bytes(batch_bytes)}, sampler scratch "
+            f"{format_bytes(scratch_bytes)}), more than memory_budget_bytes="
+            f"{format_bytes(memory_budget_bytes)} ({memory_budget_bytes} bytes)"
         )
     return needed
 

@@ -69,11 +69,11 @@ from td3x.population import (
     EnvBuilder,
     config_yaml,
     evaluate_population,
-    format_bytes,
     member_spec,
     memory_budget_bytes,
     plan_memory,
 )
+from td3x.replay import format_bytes
 from td3x.search_space import (
     SearchSpace,
     base_member,
