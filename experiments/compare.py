@@ -4,7 +4,8 @@ A thin wrapper over `td3x.compare`: reads a config, runs every planner, writes r
 tables), results.json, problems.npz, trajectories.npz, trajectory CSVs and plots into --out. The
 outputs are rewritten after every planner, so a run cut off keeps what finished, and
 ``--reuse DIR`` takes the planners DIR holds (on DIR's problems) instead of running them again:
-resume a cut run into the same --out, or split one comparison over machines.
+resume a cut run into the same --out, or split one comparison over machines (``--rerun P``
+runs planner P again all the same).
 
     python experiments/compare.py --config experiments/configs/compare_cpu.yaml --out /tmp/cmp
     # the learners on a GPU host, then the geometric planners here, on the same problems:
@@ -57,6 +58,13 @@ def _parser() -> argparse.ArgumentParser:
         help="earlier comparison folders whose planners are taken as they are (their problems.npz "
         "is the problem set; each planner from the first folder holding it)",
     )
+    p.add_argument(
+        "--rerun",
+        nargs="+",
+        default=[],
+        choices=list(compare.PLANNERS),
+        help="planners to run again although a --reuse folder holds them",
+    )
     p.add_argument("--no-plots", action="store_true", help="write no pictures")
     return p
 
@@ -79,11 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     planners = tuple(args.planners or config.planners)
     changes["planners"] = tuple(p for p in planners if p not in args.skip)
     config = dataclasses.replace(config, **changes)
-    problems_path, reuse = args.problems, {}
-    for folder in args.reuse:
-        saved, runs = compare.load_results(folder)
-        problems_path = problems_path or saved
-        reuse.update({name: run for name, run in runs.items() if name not in reuse})
+    reused_problems, reuse = compare.load_reused(args.reuse, args.rerun)
+    problems_path = args.problems or reused_problems
     comparison = compare.run_comparison(
         config,
         problems_path=problems_path,

@@ -1321,3 +1321,23 @@ def load_results(
             info = dict(results[name]["info"], reused_from=str(out))
             runs[name] = PlannerRun(name, scores, trajectories, info)
     return out / "problems.npz", runs
+
+
+def load_reused(
+    folders: Sequence[str | Path], rerun: Sequence[str] = ()
+) -> tuple[Path | None, dict[str, PlannerRun]]:
+    """The planner runs of several comparison folders, to reuse in one comparison.
+
+    Args:
+      folders: comparison folders (`write_outputs`); a planner is taken from the first that holds it.
+      rerun: planners to leave out although a folder holds them (they run again).
+
+    Returns:
+      ``(the first folder's problems.npz, or None without folders; {planner: PlannerRun})``.
+    """
+    problems_path, runs = None, {}
+    for folder in folders:
+        saved, held = load_results(folder)
+        problems_path = problems_path or saved
+        runs.update({n: run for n, run in held.items() if n not in runs and n not in rerun})
+    return problems_path, runs

@@ -147,6 +147,10 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     assert "taken from" in again.notes()["td3x"] and "env steps per seed" in again.notes()["td3x"]
     with pytest.raises(ValueError, match="holds no results of"):
         compare.load_results(tmp_path, ["sac"])
+    # Several folders: each planner from the first holding it; --rerun's planners are left out.
+    _, runs = compare.load_reused([tmp_path, tmp_path], rerun=["rrt"])
+    assert sorted(runs) == ["td3x", "td3x_toppra", "teaching"]
+    assert all(run.info["reused_from"] == str(tmp_path) for run in runs.values())
 
 
 def test_a_training_time_limit_stops_after_the_first_epoch_past_it():
