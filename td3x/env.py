@@ -10,8 +10,9 @@ Per step (eqs. 1-3, 9-17 of the paper):
 3. The kinematic constraints of eq. 3 project the filtered velocity ``dq / dt`` onto what the joint
    position, velocity and acceleration limits allow (`td3x.limits`); the filter comes first so that
    nothing after the projection can break a limit.
-4. ``kinematic`` mode sets the joint angles directly and runs MJX forward kinematics; ``dynamic`` mode
-   sends them as position-actuator targets and integrates MJX physics over the control period.
+4. ``kinematic`` mode sets the joint angles directly and runs forward kinematics (`mjx.kinematics`'
+   recursion over the arm's joint tree, `EnvConfig.kinematics`); ``dynamic`` mode sends them as
+   position-actuator targets and integrates MJX physics over the control period.
 5. The tool pose, the distances d_t, theta (eqs. 4-7) and d_o (link capsules against obstacle
    primitives, `td3x.geometry`) give the observation (eq. 1), the composite reward (eqs. 9-17,
    `td3x.reward`) and termination.
@@ -57,6 +58,7 @@ _RAY_NOISE = 0.3
 _IK_DAMPING = 1e-4
 _JACOBIAN_EPS = 1e-3
 MODES = ("kinematic", "dynamic")
+KINEMATICS = ("tree", "mjx")
 METRIC_KEYS = (
     "R_a", "R_s", "R_t", "R_l", "R_o", "R_suc",
     "d_t", "angle", "d_o", "d_self", "collision", "position_reached", "pose_reached",
@@ -93,6 +95,14 @@ class EnvConfig:
         axis, at least ``min_target_distance`` from the target, on a checked straight joint path,
         so the final approach is met early and its value propagates to far starts. Training only:
         `evaluation_env` and held-out problem sets use the scene's own starts.
+      kinematics: how a step gets the tool pose and the link capsules from the joint angles.
+        ``"tree"``: kinematic mode runs `mjx.kinematics`' own recursion over the arm's joint tree
+        for the frames the env reads (`ArmReachEnv._tree_kinematics`), dynamic mode reads the
+        frames the physics step's closing `mjx.kinematics` left in its data. ``"mjx"``: a fresh
+        `mjx.kinematics` over the whole model in both modes (the former path; on a CPU about
+        0.75 ms per env, most of a kinematic step). The two agree to float32 rounding (a few
+        1e-7 m). A model with joints other than hinges and slides, or mocap bodies, uses
+        ``"mjx"`` in kinematic mode.
     """
 
     mode: str = "kinematic"
@@ -110,6 +120,7 @@ class EnvConfig:
     pool_size: int = 4096
     pool_seed: int = 0
     start_curriculum: float = 0.0
+    kinematics: str = "tree"
 
 
 @struct.dataclass
@@ -199,6 +210,8 @@ class ArmReachEnv(Env):
             raise ValueError(f"obstacle_jitter must be >= 0, got {config.obstacle_jitter}")
         if not 0.0 <= config.start_curriculum <= 1.0:
             raise ValueError(f"start_curriculum must be in [0, 1], got {config.start_curriculum}")
+        if config.kinematics not in KINEMATICS:
+            raise ValueError(f"kinematics must be one of {KINEMATICS}, got '{config.kinematics}'")
         self.scene = scene
         self.config = config
         model = scene.model
@@ -229,6 +242,9 @@ class ArmReachEnv(Env):
         self._obstacle_capsules = jnp.asarray(scene.obstacle_capsules)
         self._plane_mask = jnp.asarray(scene.plane_mask)
         self._self_pairs = jnp.asarray(scene.self_pairs)
+        self._tree = (
+            _joint_tree(self._mjx_model, model, scene) if config.kinematics == "tree" else None
+        )
         self._batch_distances = jax.jit(jax.vmap(self._distances, in_axes=(0, None)))
         self._scene_pool = self._draw_pool()
         self.pool = (
@@ -464,10 +480,15 @@ class ArmReachEnv(Env):
         )
         if self.config.mode == "kinematic":
             q, qd, data = q_cmd, qd_cmd, None
+            kin = self._kinematics(q)
         else:
-            data = self._simulate(prev.data, q_cmd)
+            data = self._simulate(prev.data, q_cmd)  # ends with mjx.kinematics at data.qpos
             q, qd = data.qpos, data.qvel
-        kin = self._kinematics(q)
+            kin = (
+                self._read_kinematics(data)
+                if self.config.kinematics == "tree"
+                else self._mjx_kinematics(q)
+            )
         arm = ArmState(
             q=q,
             qd=qd,
@@ -585,7 +606,65 @@ class ArmReachEnv(Env):
         return jnp.concatenate(parts).astype(jnp.float32)
 
     def _kinematics(self, q: jax.Array) -> Kinematics:
-        """Forward kinematics through MJX: tool pose and world-frame link capsules."""
+        """Forward kinematics: tool pose and world-frame link capsules.
+
+        `_tree_kinematics`, unless `EnvConfig.kinematics` is ``"mjx"`` or the model has joints
+        other than hinges and slides or mocap bodies: then `_mjx_kinematics`. The two agree to
+        float32 rounding.
+        """
+        if self._tree is not None:
+            return self._tree_kinematics(q)
+        return self._mjx_kinematics(q)
+
+    def _tree_kinematics(self, q: jax.Array) -> Kinematics:
+        """`mjx.kinematics`' recursion, for the bodies and frames the env reads only.
+
+        Body by body from the root, as `mjx.kinematics` does (its formulas, with MJX's (w, x, y, z)
+        quaternions): ``pos = pos_parent + rotate(body_pos, quat_parent)``, ``quat = quat_parent *
+        body_quat``, then each hinge turns ``quat`` about its axis through its anchor and each slide
+        shifts ``pos`` along its axis; geom and site frames as `mjx.kinematics` forms them. Only
+        the ancestors of the capsule geoms and the tool site are visited, and only those frames
+        are formed. Results agree with `_mjx_kinematics` to float32 rounding (at most 3e-7 m and
+        3e-7 in the quaternion on the bundled scenes). Each body's pose passes an optimization
+        barrier: without one, XLA:CPU fuses the whole chain into each consumer and re-evaluates it
+        per output element, which is what made `mjx.kinematics` about 0.75 ms per env on a CPU,
+        most of a kinematic step (see `benchmarks/profile_epoch.py`).
+        """
+        tree = self._tree
+        pos, quat = {0: tree.body_pos[0]}, {0: tree.body_quat[0]}
+        for body, parent, joints in tree.chain:
+            p = pos[parent] + _rotate(tree.body_pos[body], quat[parent])
+            r = _quat_mul(quat[parent], tree.body_quat[body])
+            for joint, index, hinge in joints:  # qpos - qpos0; 0 for joints the env leaves at qpos0
+                offset = q[index] - tree.qpos0[joint] if index >= 0 else jnp.float32(0.0)
+                if hinge:
+                    anchor = _rotate(tree.jnt_pos[joint], r) + p
+                    r = _quat_mul(r, _axis_angle_to_quat(tree.jnt_axis[joint], offset))
+                    p = anchor - _rotate(tree.jnt_pos[joint], r)
+                else:
+                    p = p + _rotate(tree.jnt_axis[joint], r) * offset
+            pos[body], quat[body] = jax.lax.optimization_barrier((p, r))
+
+        def frame(body_pos, body_quat, local_pos, local_quat):  # support.local_to_global
+            world = body_pos + _rotate(local_pos, body_quat)
+            return world, _quat_to_mat(_quat_mul(body_quat, local_quat))
+
+        site_pos, site_mat = frame(
+            pos[tree.site_body], quat[tree.site_body], tree.site_pos, tree.site_quat
+        )
+        at_geoms = [jnp.stack([x[int(b)] for b in tree.geom_body]) for x in (pos, quat)]
+        xpos, mats = jax.vmap(frame)(*at_geoms, tree.geom_pos, tree.geom_quat)
+        axis = mats[:, :, 2]
+        half = self._capsule_half[:, None] * axis
+        quat_tool = geometry.mat_to_quat_wxyz(site_mat)
+        return Kinematics(
+            tool_pos=site_pos,
+            tool_quat=geometry.quat_wxyz_to_xyzw(quat_tool),
+            capsules=geometry.Capsules(a=xpos - half, b=xpos + half, radius=self._capsule_radius),
+        )
+
+    def _mjx_kinematics(self, q: jax.Array) -> Kinematics:
+        """Forward kinematics through `mjx.kinematics` (every body, geom and site)."""
         data = mjx.make_data(self._mjx_model)
         data = data.replace(qpos=data.qpos.at[self.scene.qpos_adr].set(q))
         data = mjx.kinematics(self._mjx_model, data)
@@ -823,6 +902,129 @@ class ArmReachEnv(Env):
                 ).astype(f32),
             ),
         )
+
+
+@dataclasses.dataclass(frozen=True)
+class _JointTree:
+    """What `ArmReachEnv._tree_kinematics` reads of the model, as float32 constants.
+
+    Attributes:
+      chain: (body, parent, joints) for the ancestors of the capsule geoms and the tool site,
+        parents first; joints lists (joint id, index in the env's joint vector or -1 for a joint
+        left at qpos0, is hinge) in the body's order.
+      qpos0: each joint's default position (qpos0 at its address).
+      body_pos, body_quat, jnt_pos, jnt_axis: the model's body frames and joint anchors and axes.
+      geom_body, geom_pos, geom_quat: the capsule geoms' bodies and local frames.
+      site_body, site_pos, site_quat: the tool site's body and local frame.
+    """
+
+    chain: tuple[tuple[int, int, tuple[tuple[int, int, bool], ...]], ...]
+    qpos0: np.ndarray
+    body_pos: np.ndarray
+    body_quat: np.ndarray
+    jnt_pos: np.ndarray
+    jnt_axis: np.ndarray
+    geom_body: np.ndarray
+    geom_pos: np.ndarray
+    geom_quat: np.ndarray
+    site_body: int
+    site_pos: np.ndarray
+    site_quat: np.ndarray
+
+
+def _joint_tree(mjx_model: mjx.Model, model: mujoco.MjModel, scene: scenes.Scene):
+    """The `_JointTree` of a model with hinge and slide joints only and no mocap body, else None.
+
+    Constants come from the MJX model, so they are the float32 values `mjx.kinematics` uses.
+    """
+    supported = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    if model.nmocap or not all(int(t) in supported for t in model.jnt_type):
+        return None
+    f32 = functools.partial(np.asarray, dtype=np.float32)
+    geoms = np.asarray(scene.capsule_geoms)
+    site = int(scene.tcp_site)
+    driven = {int(adr): k for k, adr in enumerate(scene.qpos_adr)}
+    needed: set[int] = set()
+    for body in [*model.geom_bodyid[geoms], model.site_bodyid[site]]:
+        while body > 0 and int(body) not in needed:
+            needed.add(int(body))
+            body = model.body_parentid[body]
+    chain = tuple(
+        (
+            body,
+            int(model.body_parentid[body]),
+            tuple(
+                (
+                    int(j),
+                    driven.get(int(model.jnt_qposadr[j]), -1),
+                    int(model.jnt_type[j]) == supported[0],
+                )
+                for j in np.flatnonzero(model.jnt_bodyid == body)
+            ),
+        )
+        for body in sorted(needed)  # MuJoCo numbers a parent before its children
+    )
+    return _JointTree(
+        chain=chain,
+        qpos0=f32(mjx_model.qpos0)[model.jnt_qposadr],
+        body_pos=f32(mjx_model.body_pos),
+        body_quat=f32(mjx_model.body_quat),
+        jnt_pos=f32(mjx_model.jnt_pos),
+        jnt_axis=f32(mjx_model.jnt_axis),
+        geom_body=np.asarray(model.geom_bodyid[geoms]),
+        geom_pos=f32(mjx_model.geom_pos)[geoms],
+        geom_quat=f32(mjx_model.geom_quat)[geoms],
+        site_body=int(model.site_bodyid[site]),
+        site_pos=f32(mjx_model.site_pos)[site],
+        site_quat=f32(mjx_model.site_quat)[site],
+    )
+
+
+# Quaternion helpers after MJX's (mujoco.mjx._src.math): (w, x, y, z), one item each (vmap them).
+
+
+def _rotate(vec: jax.Array, quat: jax.Array) -> jax.Array:
+    """``vec`` rotated by the unit quaternion ``quat``."""
+    s, u = quat[0], quat[1:]
+    r = 2 * (jnp.dot(u, vec) * u) + (s * s - jnp.dot(u, u)) * vec
+    return r + 2 * s * jnp.cross(u, vec)
+
+
+def _quat_mul(u: jax.Array, v: jax.Array) -> jax.Array:
+    """The Hamilton product ``u * v``, in vector form (w_u w_v - u.v, w_u v + w_v u + u x v)."""
+    w = u[0] * v[0] - jnp.dot(u[1:], v[1:])
+    xyz = u[0] * v[1:] + v[0] * u[1:] + jnp.cross(u[1:], v[1:])
+    return jnp.concatenate([w[None], xyz])
+
+
+def _axis_angle_to_quat(axis: jax.Array, angle: jax.Array) -> jax.Array:
+    """The rotation by ``angle`` about the unit ``axis``."""
+    s, c = jnp.sin(angle * 0.5), jnp.cos(angle * 0.5)
+    return jnp.concatenate([c[None], axis * s])
+
+
+def _quat_to_mat(q: jax.Array) -> jax.Array:
+    """The 3x3 rotation matrix of a unit quaternion."""
+    q = jnp.outer(q, q)
+    return jnp.array(
+        [
+            [
+                q[0, 0] + q[1, 1] - q[2, 2] - q[3, 3],
+                2 * (q[1, 2] - q[0, 3]),
+                2 * (q[1, 3] + q[0, 2]),
+            ],
+            [
+                2 * (q[1, 2] + q[0, 3]),
+                q[0, 0] - q[1, 1] + q[2, 2] - q[3, 3],
+                2 * (q[2, 3] - q[0, 1]),
+            ],
+            [
+                2 * (q[1, 3] - q[0, 2]),
+                2 * (q[2, 3] + q[0, 1]),
+                q[0, 0] - q[1, 1] - q[2, 2] + q[3, 3],
+            ],
+        ]
+    )
 
 
 def damped_least_squares(jac: np.ndarray, error: np.ndarray, damping: float) -> np.ndarray:

@@ -155,3 +155,30 @@ def test_sweep_throughput_smoke_writes_a_population_row(tmp_path):
     assert math.isclose(row["env_steps_per_s"], 32 / row["run_s"], rel_tol=1e-3)
     assert skipped["population"] == 2 and "--budget-s" in skipped["skipped"]
     assert "run_s" not in skipped
+
+
+def test_profile_epoch_smoke_times_every_phase_and_passes_the_checks(tmp_path):
+    out = tmp_path / "profile.json"
+    importlib.import_module("profile_epoch").main(["--smoke", "--json", str(out)])
+    (row,) = _rows(out)
+    phases = ("env", "insert", "sample", "update")
+    expected = {
+        "impl", "scene", "num_envs", "batch_size", "updates_per_step", "kinematics",
+        "epoch_ms_per_step", "env_steps_per_s", "phases_sum_share", "recompiles", "retraces",
+        "donated", "donated_leaves", "state_64bit_leaves", "epoch_jaxpr_f64_eqns",
+        "epoch_jaxpr_i64_eqns", "epoch_jaxpr_host_callbacks",
+        *(f"{p}_{k}" for p in phases for k in ("ms_per_step", "ms_per_call", "share")),
+    }  # fmt: skip
+    assert expected <= set(row)
+    assert row["scene"] == "open" and row["kinematics"] == "tree"
+    assert all(row[f"{p}_ms_per_step"] > 0 for p in (*phases, "epoch"))
+    # UTD 2: the sample and update phases run twice per vectorized step.
+    assert math.isclose(
+        row["update_ms_per_step"], 2 * row["update_ms_per_call"], rel_tol=1e-2, abs_tol=2e-4
+    )
+    assert row["recompiles"] == 0 and row["retraces"] == 0 and row["epoch_cache_size"] == 1
+    assert row["donated"] is True and row["donated_largest_leaf"].startswith(".buffer.data")
+    done, total = map(int, row["donated_leaves"].split("/"))
+    assert done == total > 0
+    assert row["state_64bit_leaves"] == [] and row["epoch_jaxpr_f64_eqns"] == 0
+    assert row["epoch_jaxpr_host_callbacks"] == 0
