@@ -631,19 +631,7 @@ class ArmReachEnv(Env):
         most of a kinematic step (see `benchmarks/profile_epoch.py`).
         """
         tree = self._tree
-        pos, quat = {0: tree.body_pos[0]}, {0: tree.body_quat[0]}
-        for body, parent, joints in tree.chain:
-            p = pos[parent] + _rotate(tree.body_pos[body], quat[parent])
-            r = _quat_mul(quat[parent], tree.body_quat[body])
-            for joint, index, hinge in joints:  # qpos - qpos0; 0 for joints the env leaves at qpos0
-                offset = q[index] - tree.qpos0[joint] if index >= 0 else jnp.float32(0.0)
-                if hinge:
-                    anchor = _rotate(tree.jnt_pos[joint], r) + p
-                    r = _quat_mul(r, _axis_angle_to_quat(tree.jnt_axis[joint], offset))
-                    p = anchor - _rotate(tree.jnt_pos[joint], r)
-                else:
-                    p = p + _rotate(tree.jnt_axis[joint], r) * offset
-            pos[body], quat[body] = jax.lax.optimization_barrier((p, r))
+        pos, quat = self._tree_body_frames(q)
 
         def frame(body_pos, body_quat, local_pos, local_quat):  # support.local_to_global
             world = body_pos + _rotate(local_pos, body_quat)
@@ -662,6 +650,32 @@ class ArmReachEnv(Env):
             tool_quat=geometry.quat_wxyz_to_xyzw(quat_tool),
             capsules=geometry.Capsules(a=xpos - half, b=xpos + half, radius=self._capsule_radius),
         )
+
+    def _tree_body_frames(self, q: jax.Array) -> tuple[dict[int, jax.Array], dict[int, jax.Array]]:
+        """World positions and (w, x, y, z) quaternions of the world body and the tree's chain.
+
+        Args:
+          q: the env's joint angles, shape (n,).
+
+        Returns:
+          Body id -> position (3,) and body id -> quaternion (4,), as `mjx.kinematics` leaves them
+          in ``xpos`` and ``xquat``, for body 0 and every body of `_JointTree.chain`.
+        """
+        tree = self._tree
+        pos, quat = {0: tree.body_pos[0]}, {0: tree.body_quat[0]}
+        for body, parent, joints in tree.chain:
+            p = pos[parent] + _rotate(tree.body_pos[body], quat[parent])
+            r = _quat_mul(quat[parent], tree.body_quat[body])
+            for joint, index, hinge in joints:  # qpos - qpos0; 0 for joints the env leaves at qpos0
+                offset = q[index] - tree.qpos0[joint] if index >= 0 else jnp.float32(0.0)
+                if hinge:
+                    anchor = _rotate(tree.jnt_pos[joint], r) + p
+                    r = _quat_mul(r, _axis_angle_to_quat(tree.jnt_axis[joint], offset))
+                    p = anchor - _rotate(tree.jnt_pos[joint], r)
+                else:
+                    p = p + _rotate(tree.jnt_axis[joint], r) * offset
+            pos[body], quat[body] = jax.lax.optimization_barrier((p, r))
+        return pos, quat
 
     def _mjx_kinematics(self, q: jax.Array) -> Kinematics:
         """Forward kinematics through `mjx.kinematics` (every body, geom and site)."""

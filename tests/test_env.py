@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs.wrappers import training as brax_training
+from mujoco import mjx
 
 import td3x
 from td3x import env as env_lib
@@ -364,3 +365,76 @@ def test_observed_filter_state_follows_eq1_scaled_by_the_full_increment():
     expected = (z / np.asarray(env._max_increment)).reshape(2, -1)
     np.testing.assert_allclose(state.obs[:, env_lib.OBS_SIZE :], expected, rtol=1e-6)
     assert np.abs(expected).max() > 0.1
+
+
+def random_configurations(env, n: int, seed: int = 0) -> np.ndarray:
+    """n joint configurations drawn uniformly within the joint limits, float32 (n, 6)."""
+    low, high = np.asarray(env.limits.q_min), np.asarray(env.limits.q_max)
+    return np.random.default_rng(seed).uniform(low, high, (n, low.size)).astype(np.float32)
+
+
+def frames_and_distances(env, q):
+    """Body frames (xpos, xquat), `env._kinematics` and d_o, d_self at joint angles q.
+
+    The body frames are the tree's (`_tree_body_frames`) where the env runs the tree, else those
+    of `mjx.kinematics` over the whole model (``data.xpos``, ``data.xquat``).
+    """
+    if env._tree is not None:
+        pos, quat = env._tree_body_frames(q)
+    else:
+        data = mjx.make_data(env._mjx_model)
+        data = data.replace(qpos=data.qpos.at[env.scene.qpos_adr].set(q))
+        data = mjx.kinematics(env._mjx_model, data)
+        pos, quat = dict(enumerate(data.xpos)), dict(enumerate(data.xquat))
+    kin = env._kinematics(q)
+    return pos, quat, kin, env._distances(kin.capsules, env._obstacles)
+
+
+KINEMATICS_TOL = 2e-6
+"""float32 rounding (the tree's and MJX's chains round differently): measured at most ~5e-7."""
+
+
+@pytest.mark.parametrize("scene", td3x.list_scenes())
+def test_tree_kinematics_equals_mjx_kinematics_on_random_configurations(scene):
+    tree_env, mjx_env = small_env(scene), small_env(scene, kinematics="mjx")
+    assert tree_env.config.kinematics == "tree" and tree_env._tree is not None  # the default
+    assert mjx_env._tree is None
+    q = random_configurations(tree_env, 64)
+    (pos, quat, kin, dist), (ref_pos, ref_quat, ref_kin, ref_dist) = (
+        jax.jit(jax.vmap(functools.partial(frames_and_distances, env)))(q)
+        for env in (tree_env, mjx_env)
+    )
+    # Every body frame of the chain; the tool site's pose and the capsules the env reads of them;
+    # the distances d_o and d_self over those capsules.
+    assert len(pos) > 6  # the world, the base and at least one body per joint
+    for body in pos:
+        np.testing.assert_allclose(pos[body], ref_pos[body], atol=KINEMATICS_TOL)
+        np.testing.assert_allclose(quat[body], ref_quat[body], atol=KINEMATICS_TOL)
+    for ours, theirs in zip(
+        jax.tree.leaves((kin, dist)), jax.tree.leaves((ref_kin, ref_dist)), strict=True
+    ):
+        np.testing.assert_allclose(ours, theirs, atol=KINEMATICS_TOL)
+
+
+def test_tree_and_mjx_kinematics_give_the_same_rollout():
+    # The step's rewards, distances and terminations on both paths, through collisions and resets.
+    keys = jax.random.split(jax.random.PRNGKey(5), N_ENVS)
+    actions = jax.random.uniform(jax.random.PRNGKey(6), (200, N_ENVS, 6), minval=-1, maxval=1)
+    tree, ref = (
+        rollout(venv, jax.jit(venv.reset)(keys), actions)[1]
+        for venv in (autoreset(small_env("pillars", kinematics=k)) for k in ("tree", "mjx"))
+    )
+    assert np.asarray(ref.metrics["collision"]).sum() > 0  # the comparison passes collisions
+    np.testing.assert_array_equal(tree.done, ref.done)
+    for key in ("collision", "success", "position_reached"):
+        np.testing.assert_array_equal(tree.metrics[key], ref.metrics[key])
+    np.testing.assert_array_equal(tree.pipeline_state.q, ref.pipeline_state.q)
+    for key in ("d_t", "angle", "d_o", "d_self", "R_s", "R_t", "R_l", "R_o"):
+        np.testing.assert_allclose(tree.metrics[key], ref.metrics[key], atol=KINEMATICS_TOL * 10)
+    np.testing.assert_allclose(tree.obs, ref.obs, atol=KINEMATICS_TOL)
+    # R_a is w_a (600) times a difference of d_t and of the angle: their rounding, times 600.
+    w_a = reward.RewardConfig().w_a
+    np.testing.assert_allclose(
+        tree.metrics["R_a"], ref.metrics["R_a"], atol=2 * w_a * KINEMATICS_TOL
+    )
+    np.testing.assert_allclose(tree.reward, ref.reward, atol=2 * w_a * KINEMATICS_TOL)
