@@ -52,6 +52,7 @@ _ENV_FLAGS = (
     "pool_size",
     "pool_seed",
     "start_curriculum",
+    "kinematics",
 )
 _HPARAM_CLASSES = (td3.TD3Hparams, train.Hparams)
 

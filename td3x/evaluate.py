@@ -9,10 +9,11 @@ by the very tests the MDP uses. It returns every metric of DOMAIN.md's "Trajecto
 (vmap over ``env.reset_to_problem``, ``lax.scan`` over ``env.step``), and `evaluate_policy` scores
 them and cross-checks the scores against the env's own step metrics.
 
-Replay accuracy: the env's step runs forward kinematics in MJX (float32), the replay in native
-MuJoCo (float64, rounded to float32); they agree to float32 rounding (measured on pillars: d_o and
-d_t within 3e-7 m, the velocities of `trajectory` within 3e-6 rad/s of the env's qd), so only a sample
-that close to r_T, theta_T or r_D could be judged differently.
+Replay accuracy: the env's step runs forward kinematics in float32 (`td3x.env.EnvConfig.kinematics`:
+its joint-tree recursion or MJX), the replay in native MuJoCo (float64, rounded to float32); they
+agree to float32 rounding (measured on pillars: d_o and d_t within 3e-7 m, the velocities of
+`trajectory` within 3e-6 rad/s of the env's qd), so only a sample that close to r_T, theta_T or r_D
+could be judged differently.
 """
 
 from __future__ import annotations

@@ -83,6 +83,22 @@ def test_bad_settings_are_refused_before_anything_is_written(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_kinematics_from_a_yaml_config_or_a_flag_and_a_bad_value_is_a_clear_error(tmp_path, capsys):
+    config = tmp_path / "c.yaml"
+    config.write_text("scene: open\nenv:\n  kinematics: mjx\n  pool_size: 16\n")
+    spec = cli._settings(cli.build_parser().parse_args(["train", "--config", str(config)]))[0]
+    assert spec.env["kinematics"] == "mjx"
+    env = runner.build_env(spec)
+    assert env.config.kinematics == "mjx" and env._tree is None  # the former MJX path
+    assert tiny_spec(tmp_path, "--kinematics", "mjx").env["kinematics"] == "mjx"
+    assert "kinematics" not in tiny_spec(tmp_path).env  # EnvConfig's default, "tree"
+    config.write_text("env:\n  kinematics: fast\n")
+    out = tmp_path / "run"
+    assert cli.main(["train", *TINY, "--config", str(config), "--out", str(out)]) == 2
+    assert "kinematics must be one of ('tree', 'mjx'), got 'fast'" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def run_cli(args, cache=None, **kwargs):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     if cache is not None:  # reuse the parent's compiled programs instead of compiling them again
