@@ -43,7 +43,6 @@ import contextlib
 import dataclasses
 import itertools
 import json
-import platform
 import statistics
 import time
 from collections.abc import Callable, Iterator
@@ -52,9 +51,8 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
-from train_throughput import peak_bytes
+from train_throughput import environment, peak_bytes, write_rows
 
 from td3x import noise, replay, runner, td3, train
 from td3x.networks import normalize
@@ -471,11 +469,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         args.actor_hidden, args.critic_hidden, args.pool_size = [16], [16], 64
     settings = load_settings(args.config)
     base = runner.resolve_settings(settings).train
-    device = jax.devices()[0]
-    header = (
-        f"jax {jax.__version__}, mujoco {mujoco.__version__}, python {platform.python_version()}, "
-        f"device {device.platform}:{device.device_kind} x{jax.device_count()}"
-    )
+    header, device = environment()
     print(header)
     rows = []
     sizes = itertools.product(
@@ -491,12 +485,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         if key not in envs:
             envs[key] = runner.build_env(spec)
         row = profile(spec, args.repeats, args.trace, envs[key])
-        row["device"] = f"{device.platform}:{device.device_kind}"
+        row["device"] = device
         rows.append(row)
         print_row(row)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"environment": header, "args": vars(args), "rows": rows}, f, indent=2)
+    write_rows(args.json, header, args, rows)
     return rows
 
 

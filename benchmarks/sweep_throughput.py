@@ -40,8 +40,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -50,10 +48,9 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 import yaml
-from train_throughput import peak_bytes
+from train_throughput import environment, peak_bytes, write_rows
 
 from td3x import population, runner, train
 from td3x.env import MODES
@@ -280,12 +277,6 @@ def table_line(row: dict[str, Any] | None) -> str:
     return " ".join(cells)
 
 
-def _write(path: str | None, header: str, args: argparse.Namespace, rows: list) -> None:
-    if path:  # rewritten after every P, so a run cut off keeps what finished
-        data = {"environment": header, "args": vars(args), "rows": rows}
-        Path(path).write_text(json.dumps(data, indent=2, default=str))
-
-
 def _budget_reason(p: int, last: dict[str, Any] | None, left_s: float | None) -> str | None:
     """Why P = `p` is skipped under the time budget, or None (no budget or it fits)."""
     if left_s is None or last is None:
@@ -339,11 +330,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         vars(args).update(
             {k: v for k, v in SMOKE.items() if getattr(args, k) == parser.get_default(k)}
         )
-    device = jax.devices()[0]
-    header = (
-        f"jax {jax.__version__}, mujoco {mujoco.__version__}, python {platform.python_version()}, "
-        f"device {device.platform}:{device.device_kind} x{jax.device_count()}"
-    )
+    header, device = environment()
     print(header)
     started = time.perf_counter()
     space = make_space(args)
@@ -365,7 +352,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     baseline_s, compiled_one, last = None, None, None
     for p in pops:
-        row = {**common, "population": p, "device": f"{device.platform}:{device.device_kind}"}
+        row = {**common, "population": p, "device": device}
         left = None if args.budget_s is None else args.budget_s - (time.perf_counter() - started)
         try:
             plan = population.plan_memory(space, p, seeds, args.memory_budget_gb)
@@ -377,7 +364,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             row["skipped"] = reason
             rows.append(row)
             print(table_line(row), flush=True)
-            _write(args.json, header, args, rows)
+            write_rows(args.json, header, args, rows)
             continue
         measured, compiled = measure(p, group, specs, args)
         row.update(measured)
@@ -391,7 +378,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         rows.append(row)
         last = row
         print(table_line(row), flush=True)
-        _write(args.json, header, args, rows)
+        write_rows(args.json, header, args, rows)
     print("\n" + table_line(None))
     for row in rows:
         print(table_line(row))

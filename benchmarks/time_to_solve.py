@@ -25,16 +25,14 @@ pool is shared work) and includes every compile and evaluation.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import platform
 import time
 from pathlib import Path
 from typing import Any
 
 import jax
-import mujoco
 import yaml
+from train_throughput import environment, write_rows
 
 from td3x import brax_baselines, runner, train
 
@@ -248,17 +246,13 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         args.env_overrides = {"pool_size": 64, **args.env_overrides}
         args.reward_overrides = {"max_steps_one_episode": 10, **args.reward_overrides}
         args.ppo_batch_size, args.ppo_minibatches, args.ppo_unroll = 4, 2, 4
-    device = jax.devices()[0]
-    header = (
-        f"jax {jax.__version__}, mujoco {mujoco.__version__}, python {platform.python_version()}, "
-        f"device {device.platform}:{device.device_kind} x{jax.device_count()}"
-    )
+    header, device = environment()
     print(header)
     rows = []
     for method in args.methods:
         for seed in range(args.seeds):
             row = run(method, make_spec(args, seed), seed, args)
-            row["device"] = f"{device.platform}:{device.device_kind}"
+            row["device"] = device
             rows.append(row)
             print(
                 f"{method:5s} seed {seed}  solved {row['solved']}  time {row['time_to_target_s']} s  "
@@ -266,10 +260,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                 f"wall {row['wall_s']} s",
                 flush=True,
             )
-            if args.json:  # rewritten after every run, so a run cut off keeps what finished
-                Path(args.json).write_text(
-                    json.dumps({"environment": header, "rows": rows}, indent=2, default=str)
-                )
+            write_rows(args.json, header, args, rows)  # after every run
     return rows
 
 

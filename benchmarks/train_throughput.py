@@ -28,6 +28,7 @@ import json
 import platform
 import statistics
 import time
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -38,6 +39,33 @@ from td3x import brax_baselines, runner, train
 
 def _bytes(tree: Any) -> int:
     return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
+
+
+def environment() -> tuple[str, str]:
+    """What a benchmark prints above its table and writes with its rows, and the device's name.
+
+    Returns:
+      The versions and devices (``"jax ..., mujoco ..., python ..., device cpu:cpu x1"``), and
+      the first device as each row names it (``"cpu:cpu"``).
+    """
+    device = jax.devices()[0]
+    name = f"{device.platform}:{device.device_kind}"
+    header = (
+        f"jax {jax.__version__}, mujoco {mujoco.__version__}, python {platform.python_version()}, "
+        f"device {name} x{jax.device_count()}"
+    )
+    return header, name
+
+
+def write_rows(path: str | None, header: str, args: argparse.Namespace, rows: list) -> None:
+    """Writes ``{"environment": header, "args": vars(args), "rows": rows}`` to ``path`` as JSON.
+
+    Nothing where ``path`` is None. The scripts call it after every row where a run is long, so a
+    run cut off keeps what finished.
+    """
+    if path:
+        data = {"environment": header, "args": vars(args), "rows": rows}
+        Path(path).write_text(json.dumps(data, indent=2, default=str))
 
 
 def peak_bytes() -> int | None:
@@ -193,11 +221,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         args.scene, args.num_envs, args.batch_sizes, args.utd = "open", [4], [16], [1]
         args.steps_per_epoch, args.epochs, args.prefill, args.buffer_capacity = 2, 1, 16, 256
         args.actor_hidden, args.critic_hidden, args.pool_size = [16], [16], 64
-    device = jax.devices()[0]
-    header = (
-        f"jax {jax.__version__}, mujoco {mujoco.__version__}, python {platform.python_version()}, "
-        f"device {device.platform}:{device.device_kind} x{jax.device_count()}"
-    )
+    header, device = environment()
     print(header)
     rows = []
     for impl, n, batch, utd in itertools.product(
@@ -205,7 +229,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ):
         spec = make_spec(args, n, batch, utd)
         row = MEASURES[impl](spec, args.epochs)
-        row["device"] = f"{device.platform}:{device.device_kind}"
+        row["device"] = device
         rows.append(row)
         print(
             f"{impl:9s} envs {n:6d} batch {batch:6d} utd {utd:2d}  compile {row['compile_s']} s  "
@@ -213,9 +237,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             f"peak bytes {row['peak_bytes_in_use']}",
             flush=True,
         )
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"environment": header, "args": vars(args), "rows": rows}, f, indent=2)
+    write_rows(args.json, header, args, rows)
     return rows
 
 
