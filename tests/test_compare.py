@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from test_train import PointMass
 
 from td3x import compare
 
@@ -154,9 +155,12 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
 
 
 def test_a_training_time_limit_stops_after_the_first_epoch_past_it():
+    # The limit is the trainer's loop, not the env's: test_train's 1-D probe compiles in a few
+    # seconds where the arm's vmapped init and epoch take half a minute on a CPU. (The comparison
+    # above trains on the arm.)
     config = compare.config_from_mapping(TINY)
     spec = compare.run_spec(config, "td3")
-    env = compare.runner.build_env(spec)
+    env = PointMass()
     policies, info = compare.train_td3_seeds(spec, env, [0, 1], time_limit_s=0.0)
     # Prefill of ceil(64 / 8) = 8 vectorized steps, then one epoch of 8: (8 + 8) * 8 env steps.
     assert info["epochs"] == 1 and info["env_steps"] == 128 and info["setup_s"] > 0

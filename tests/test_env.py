@@ -23,27 +23,59 @@ def small_env(scene: str, mode: str = "kinematic", **overrides) -> env_lib.ArmRe
 
 
 @functools.cache
+def step_traces(env) -> list:
+    """One entry per trace of `batched(env)`'s step: a trace is a compile."""
+    return []
+
+
+@functools.cache
 def batched(env):
-    """Jitted, vmapped reset and step, compiled once per env and shared by the tests."""
-    return jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    """Jitted, vmapped reset and step, compiled once per env and shared by the tests.
+
+    Each compile of the arm's step costs ~10 s on CPU, so the tests call these with one batch
+    shape (N_ENVS) wherever they can. The step records its traces in `step_traces(env)`.
+    """
+    traces = step_traces(env)
+
+    def step(state, action):
+        traces.append(action.shape)
+        return jax.vmap(env.step)(state, action)
+
+    return jax.jit(jax.vmap(env.reset)), jax.jit(step)
 
 
-def add_batch(state):
-    return jax.tree.map(lambda x: x[None], state)
+def tile(state, n: int = N_ENVS):
+    """A batch of n copies of one unbatched state."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))), state)
 
 
+@functools.cache
 def autoreset(env):
     return wrappers.AutoResetWrapper(brax_training.VmapWrapper(env))
 
 
-def rollout(venv, state, actions):
-    """Steps through `actions` (T, N, 6); returns the stacked per-step states."""
+@functools.cache
+def autoreset_fns(env):
+    """Jitted reset and step of `autoreset(env)`, shared by the tests."""
+    venv = autoreset(env)
+    return jax.jit(venv.reset), jax.jit(venv.step)
 
+
+@functools.cache
+def _scan(venv):
     def body(s, a):
         s = venv.step(s, a)
         return s, s
 
-    return jax.jit(lambda s, a: jax.lax.scan(body, s, a))(state, actions)
+    return jax.jit(lambda s, a: jax.lax.scan(body, s, a))
+
+
+def rollout(venv, state, actions):
+    """Steps through `actions` (T, N, 6); returns the stacked per-step states.
+
+    The jitted scan is cached per venv, so rollouts of one shape share a compile.
+    """
+    return _scan(venv)(state, actions)
 
 
 def check_limits(env, q, q_prev, qd, qd_prev):
@@ -62,19 +94,23 @@ def test_list_scenes_has_open_and_three_confined():
     assert len([n for n in names if n != "open"]) >= 3
 
 
+CONTRACT_STEPS = 200
+"""Steps of the contract rollouts (the collision test reuses the pillars rollout's compile)."""
+
+
 @pytest.mark.parametrize("scene", td3x.list_scenes())
 def test_scene_contract_and_limits(scene):
     env = small_env(scene)
     venv = autoreset(env)
-    state = jax.jit(venv.reset)(jax.random.split(jax.random.PRNGKey(0), N_ENVS))
+    state = autoreset_fns(env)[0](jax.random.split(jax.random.PRNGKey(0), N_ENVS))
     assert state.obs.shape == (N_ENVS, env_lib.OBS_SIZE) and state.obs.dtype == jnp.float32
     assert env.action_size == 6
-    steps = 200
+    steps = CONTRACT_STEPS
     random_actions = jax.random.uniform(
         jax.random.PRNGKey(1), (steps, N_ENVS, 6), minval=-1, maxval=1
     )
-    sign = jnp.where(jnp.arange(steps) % 2 == 0, 1.0, -1.0)
-    extreme_actions = jnp.broadcast_to(sign[:, None, None], (steps, N_ENVS, 6))
+    sign = jnp.where(jnp.arange(steps) % 2 == 0, 1.0, -1.0).astype(jnp.float32)  # not weak:
+    extreme_actions = jnp.broadcast_to(sign[:, None, None], (steps, N_ENVS, 6))  # one compile
     for actions in (random_actions, extreme_actions):
         assert actions.shape[1:] == (N_ENVS, env.action_size)
         _, states = rollout(venv, state, actions)
@@ -94,7 +130,7 @@ def test_scene_contract_and_limits(scene):
 def test_observation_layout_matches_eq1():
     env = small_env("open")
     reset, _ = batched(env)
-    state = jax.tree.map(lambda x: x[0], reset(jax.random.split(jax.random.PRNGKey(3), 2)))
+    state = jax.tree.map(lambda x: x[0], reset(jax.random.split(jax.random.PRNGKey(3), N_ENVS)))
     arm = state.pipeline_state
     obs = np.asarray(state.obs)
     np.testing.assert_allclose(obs[:6], arm.q)
@@ -123,9 +159,9 @@ def test_success_terminates_with_success_reward():
     env = small_env("open")
     start = np.asarray(env.scene.home, np.float32)
     kin = jax.tree.map(lambda x: x[0], env._native_kinematics(start[None]))
-    state = add_batch(env.reset_to(start, kin.tool_pos, kin.tool_quat))
+    state = tile(env.reset_to(start, kin.tool_pos, kin.tool_quat))
     _, step = batched(env)
-    new = jax.tree.map(lambda x: x[0], step(state, jnp.zeros((1, 6))))
+    new = jax.tree.map(lambda x: x[0], step(state, jnp.zeros((N_ENVS, 6))))
     assert float(new.metrics["success"]) == 1.0
     assert float(new.info["termination"]) == 1.0 and float(new.info["truncation"]) == 0.0
     assert float(new.done) == 1.0
@@ -137,32 +173,33 @@ SHORT = reward.RewardConfig(max_steps_one_episode=3)
 
 
 def test_step_limit_truncates_not_terminates():
-    env = small_env("open", reward=SHORT)
-    _, step = batched(env)
-    state = jax.tree.map(
-        lambda x: x[:1], jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
-    )
+    # Through the auto-reset wrapper (its compile is shared with the auto-reset test below): the
+    # wrapper passes the env's done, termination and truncation through unchanged.
+    reset, step = autoreset_fns(small_env("open", reward=SHORT))
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 4))
     for t in range(3):
-        state = step(state, jnp.zeros((1, 6)))
+        state = step(state, jnp.zeros((4, 6)))
         expected = 1.0 if t == 2 else 0.0
-        assert float(state.info["truncation"][0]) == expected
-        assert float(state.info["termination"][0]) == 0.0
-    assert float(state.done[0]) == 1.0
+        np.testing.assert_array_equal(state.info["truncation"], expected)
+        np.testing.assert_array_equal(state.info["termination"], 0.0)
+        np.testing.assert_array_equal(state.metrics["success"], 0.0)
+        np.testing.assert_array_equal(state.metrics["collision"], 0.0)
+    np.testing.assert_array_equal(state.done, 1.0)
 
 
 def test_collision_with_obstacle_terminates():
     env = small_env("pillars")
-    reset, step = batched(env)
-    state = reset(jax.random.split(jax.random.PRNGKey(0), N_ENVS))
-    # Sweep joint 1 (and lift the arm) until the first env hits a pillar or itself.
-    hit = False
-    for _ in range(300):
-        state = step(state, jnp.tile(jnp.array([1.0, 0.3, 0.3, 0.0, 0.0, 0.0]), (N_ENVS, 1)))
-        if float(state.done[0]):
-            hit = float(state.metrics["collision"][0]) == 1.0
-            break
+    state = autoreset_fns(env)[0](jax.random.split(jax.random.PRNGKey(0), N_ENVS))
+    # Sweep joint 1 (and lift the arm) until the first env hits a pillar or itself. (The contract
+    # test's rollout, compiled once; done, metrics and info at a done step are the env's own.)
+    sweep = jnp.array([1.0, 0.3, 0.3, 0.0, 0.0, 0.0])
+    _, states = rollout(autoreset(env), state, jnp.tile(sweep, (CONTRACT_STEPS, N_ENVS, 1)))
+    ended = np.flatnonzero(np.asarray(states.done[:, 0]))
+    assert ended.size, "the first env's episode never ended"
+    first = int(ended[0])
+    hit = float(states.metrics["collision"][first, 0]) == 1.0
     assert hit, "sweeping the arm around the pillars cell never collided"
-    state = jax.tree.map(lambda x: x[0], state)
+    state = jax.tree.map(lambda x: x[first, 0], states)
     assert float(state.info["termination"]) == 1.0
     assert float(state.metrics["R_o"]) == -100.0
     assert (
@@ -171,41 +208,37 @@ def test_collision_with_obstacle_terminates():
 
 
 def test_step_compiles_once():
+    # The shared step: its first call with this shape may have been made by an earlier test.
     env = small_env("open")
-    traces = []
-
-    def counted(state, action):
-        traces.append(1)
-        return env.step(state, action)
-
-    step = jax.jit(jax.vmap(counted))
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
-    for i in range(5):
-        state = step(state, jnp.full((4, 6), 0.1 * i))
-    assert len(traces) == 1
+    reset, step = batched(env)
+    state = step(reset(jax.random.split(jax.random.PRNGKey(0), N_ENVS)), jnp.zeros((N_ENVS, 6)))
+    traces = len(step_traces(env))
+    assert traces >= 1
+    for i in range(1, 5):  # new action values, and the stepped state fed back in
+        state = step(state, jnp.full((N_ENVS, 6), 0.1 * i, jnp.float32))
+    assert len(step_traces(env)) == traces
 
 
 def test_nan_in_one_env_is_contained():
     env = small_env("open")
     reset, step = batched(env)
-    state = reset(jax.random.split(jax.random.PRNGKey(0), 4))
+    state = reset(jax.random.split(jax.random.PRNGKey(0), N_ENVS))
     arm = state.pipeline_state
     poisoned = state.replace(pipeline_state=arm.replace(q_cmd=arm.q_cmd.at[2, 0].set(jnp.nan)))
-    action = jnp.full((4, 6), 0.5)
+    action = jnp.full((N_ENVS, 6), 0.5, jnp.float32)  # float32 as elsewhere: no second compile
     clean = step(state, action)
     out = step(poisoned, action)
     assert np.all(np.isfinite(np.asarray(out.obs)))
     assert float(out.reward[2]) == 0.0 and float(out.done[2]) == 1.0
     assert float(out.metrics["nan"][2]) == 1.0
     np.testing.assert_array_equal(np.asarray(out.obs[2]), np.asarray(state.obs[2]))
-    others = np.array([0, 1, 3])
+    others = np.delete(np.arange(N_ENVS), 2)
     np.testing.assert_array_equal(np.asarray(out.obs)[others], np.asarray(clean.obs)[others])
     np.testing.assert_array_equal(np.asarray(out.metrics["nan"])[others], 0.0)
 
 
 def test_autoreset_restarts_on_a_fresh_problem_with_fresh_keys():
-    env = autoreset(small_env("open", reward=SHORT))
-    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    reset, step = autoreset_fns(small_env("open", reward=SHORT))
     state = reset(jax.random.split(jax.random.PRNGKey(0), 4))
     first_problem = np.asarray(state.pipeline_state.problem.start_q)
     keys = [np.asarray(state.info["reset_rng"])]
@@ -290,9 +323,9 @@ def test_unknown_option_and_bad_mode():
 def test_wrong_action_shape_is_a_clear_error():
     env = small_env("open")
     reset, step = batched(env)
-    state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    state = reset(jax.random.split(jax.random.PRNGKey(0), N_ENVS))
     with pytest.raises(ValueError, match="trailing dimension of 6"):
-        step(state, jnp.zeros((2, 5)))
+        step(state, jnp.zeros((N_ENVS, 5)))
 
 
 def test_target_outside_workspace_is_a_clear_error():
@@ -356,13 +389,14 @@ def test_observed_filter_state_follows_eq1_scaled_by_the_full_increment():
     extra = 2 * env.filter.sos.shape[0] * env.action_size
     assert extra > 0 and env.observation_size == env_lib.OBS_SIZE + extra
     assert small_env("open", filter_order=0, observe_filter=True).observation_size == 20
-    keys = jax.random.split(jax.random.PRNGKey(3), 2)
-    state, reference = jax.jit(jax.vmap(env.reset))(keys), jax.jit(jax.vmap(plain.reset))(keys)
+    keys = jax.random.split(jax.random.PRNGKey(3), N_ENVS)
+    (reset, step), (plain_reset, _) = batched(env), batched(plain)
+    state, reference = reset(keys), plain_reset(keys)
     np.testing.assert_array_equal(state.obs[:, : env_lib.OBS_SIZE], reference.obs)
     np.testing.assert_array_equal(state.obs[:, env_lib.OBS_SIZE :], 0.0)
-    state = jax.jit(jax.vmap(env.step))(state, jnp.full((2, env.action_size), 0.5))
+    state = step(state, jnp.full((N_ENVS, env.action_size), 0.5))
     z = np.asarray(state.pipeline_state.filter_state.z)
-    expected = (z / np.asarray(env._max_increment)).reshape(2, -1)
+    expected = (z / np.asarray(env._max_increment)).reshape(N_ENVS, -1)
     np.testing.assert_allclose(state.obs[:, env_lib.OBS_SIZE :], expected, rtol=1e-6)
     assert np.abs(expected).max() > 0.1
 

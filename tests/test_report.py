@@ -3,26 +3,33 @@
 import csv
 import json
 
+import jax
 import numpy as np
 import pytest
+import test_runner
 
 from td3x import cli, problems, trajectory
 
-TINY = [
-    "--scene", "open", "--num-envs", "4", "--total-env-steps", "300", "--steps-per-epoch", "4",
-    "--prefill-env-steps", "64", "--batch-size", "32", "--buffer-capacity", "512",
-    "--updates-per-step", "1", "--actor-hidden", "16", "16", "--critic-hidden", "16", "16",
-    "--eval-every", "3", "--eval-envs", "4", "--pool-size", "32", "--filter-order", "0",
-    "--reward-max-steps-one-episode", "12", "--quiet",
-]  # fmt: skip
+TINY = [*test_runner.TINY, "--checkpoint-every", "12"]
+"""test_runner's tiny run (the same compiled programs: both files run on one worker and share its
+XLA cache, tests/conftest.py), with one checkpoint at the end."""
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    """One tiny trained run shared by the tests (training and its compile dominate their time)."""
+def run(tmp_path_factory, xla_cache):
+    """One tiny trained run shared by the tests (training and its compile dominate their time).
+
+    Every compile of the module goes into the cache: the run's, which test_runner's identical run
+    loads instead of compiling (or the other way round), and the rollout that each `td3x eval`
+    below would compile again for its freshly loaded policy.
+    """
+    name = "jax_persistent_cache_min_compile_time_secs"
+    before = getattr(jax.config, name)
+    jax.config.update(name, 0.0)
     out = tmp_path_factory.mktemp("report") / "run"
     assert cli.main(["train", *TINY, "--out", str(out)]) == 0
-    return out
+    yield out
+    jax.config.update(name, before)
 
 
 def test_eval_report_files_and_reproducible_problem_set(run, tmp_path, capsys):

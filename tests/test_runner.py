@@ -16,12 +16,14 @@ from td3x import checkpoint, cli, reward, runner
 from td3x import env as env_lib
 
 TINY = [
-    "--scene", "open", "--num-envs", "4", "--total-env-steps", "420", "--steps-per-epoch", "4",
+    "--scene", "open", "--num-envs", "4", "--total-env-steps", "256", "--steps-per-epoch", "4",
     "--prefill-env-steps", "64", "--batch-size", "32", "--buffer-capacity", "512",
     "--updates-per-step", "1", "--actor-hidden", "16", "16", "--critic-hidden", "16", "16",
     "--eval-every", "3", "--eval-envs", "4", "--checkpoint-every", "1", "--pool-size", "32",
     "--reward-max-steps-one-episode", "12", "--quiet",
 ]  # fmt: skip
+"""12 epochs of 16 env steps after a 64-step prefill, a checkpoint after each: the kill after the
+second leaves ten to resume (each epoch saves, ~0.3 s, so the kill cannot miss the end)."""
 
 
 def tiny_spec(tmp_path, *extra):
@@ -113,16 +115,14 @@ def committed(directory: Path, step: int) -> bool:
 
 
 @pytest.fixture
-def compile_cache(tmp_path):
-    """A persistent XLA cache shared with the subprocesses, off again after the test."""
-    cache = tmp_path / "xla-cache"
-    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
-    before = [getattr(jax.config, n) for n in names]
-    jax.config.update(names[0], str(cache))
-    jax.config.update(names[1], 0.0)
-    yield cache
-    for name, value in zip(names, before, strict=True):
-        jax.config.update(name, value)
+def compile_cache(xla_cache):
+    """The persistent XLA cache (tests/conftest.py), shared with the subprocesses; every compile
+    of the test goes into it."""
+    name = "jax_persistent_cache_min_compile_time_secs"
+    before = getattr(jax.config, name)
+    jax.config.update(name, 0.0)
+    yield xla_cache
+    jax.config.update(name, before)
 
 
 def test_kill_and_resume_equals_uninterrupted_run(tmp_path, compile_cache):

@@ -83,9 +83,13 @@ def _child(tmp: Path) -> None:
     assert np.isfinite(float(metrics["train/critic_loss"]))
 
     # A population (a vmapped train over 4 seeds) split along its member axis equals one device.
-    # (4 epochs: float differences of reordered sums grow with the length of the run.)
+    # (4 epochs: float differences of reordered sums grow with the length of the run.) On
+    # test_train's 1-D probe, as the sweep's own population tests: the split is the trainer's, and
+    # the arm's whole-run compile, twice (one device, then four), would double this child's time.
+    from test_train import PointMass
+
     short = train_lib.make_train(
-        dataclasses.replace(config, total_env_steps=256, eval_every=4), env
+        dataclasses.replace(config, total_env_steps=256, eval_every=4), PointMass()
     )
     population = jax.jit(jax.vmap(short.train, in_axes=(0, None)))
     keys = jax.vmap(jax.random.PRNGKey)(jax.numpy.arange(DEVICES))
