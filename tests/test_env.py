@@ -217,6 +217,13 @@ def test_step_compiles_once():
     for i in range(1, 5):  # new action values, and the stepped state fed back in
         state = step(state, jnp.full((N_ENVS, 6), 0.1 * i, jnp.float32))
     assert len(step_traces(env)) == traces
+    # Whatever earlier tests compiled: a stepped state has the reset state's types (shapes, dtypes,
+    # weak types, static fields), so feeding it back can never compile again.
+    fresh = reset(jax.random.split(jax.random.PRNGKey(1), N_ENVS))
+    assert jax.tree.structure(state) == jax.tree.structure(fresh)
+    assert jax.tree.leaves(jax.tree.map(jax.typeof, state)) == jax.tree.leaves(
+        jax.tree.map(jax.typeof, fresh)
+    )
 
 
 def test_nan_in_one_env_is_contained():
@@ -452,11 +459,14 @@ def test_tree_kinematics_equals_mjx_kinematics_on_random_configurations(scene):
 
 def test_tree_and_mjx_kinematics_give_the_same_rollout():
     # The step's rewards, distances and terminations on both paths, through collisions and resets.
+    # (The tree side is the pillars contract rollout's compile.)
     keys = jax.random.split(jax.random.PRNGKey(5), N_ENVS)
-    actions = jax.random.uniform(jax.random.PRNGKey(6), (200, N_ENVS, 6), minval=-1, maxval=1)
+    actions = jax.random.uniform(
+        jax.random.PRNGKey(6), (CONTRACT_STEPS, N_ENVS, 6), minval=-1, maxval=1
+    )
     tree, ref = (
-        rollout(venv, jax.jit(venv.reset)(keys), actions)[1]
-        for venv in (autoreset(small_env("pillars", kinematics=k)) for k in ("tree", "mjx"))
+        rollout(autoreset(env), autoreset_fns(env)[0](keys), actions)[1]
+        for env in (small_env("pillars"), small_env("pillars", kinematics="mjx"))
     )
     assert np.asarray(ref.metrics["collision"]).sum() > 0  # the comparison passes collisions
     np.testing.assert_array_equal(tree.done, ref.done)
