@@ -435,8 +435,12 @@ KINEMATICS_TOL = 2e-6
 """float32 rounding (the tree's and MJX's chains round differently): measured at most ~5e-7."""
 
 
-@pytest.mark.parametrize("scene", td3x.list_scenes())
-def test_tree_kinematics_equals_mjx_kinematics_on_random_configurations(scene):
+def test_tree_kinematics_equals_mjx_kinematics_on_random_configurations():
+    # One scene: every bundled scene includes the same arm (mjcf/fr5.xml) and adds world geoms only,
+    # so the chain is the same; overhead has the most obstacle kinds (boxes, a capsule, the floor).
+    # The pillars rollout below compares the step on another scene.
+    scene = "overhead"
+    assert "overhead" in td3x.list_scenes()
     tree_env, mjx_env = small_env(scene), small_env(scene, kinematics="mjx")
     assert tree_env.config.kinematics == "tree" and tree_env._tree is not None  # the default
     assert mjx_env._tree is None
