@@ -21,7 +21,7 @@ import jax
 import pytest
 
 ARM_TEST = "tests/test_train.py::test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps"
-"""The arm learning test (~4 min on 2 cores): a group of its own, started first."""
+"""The arm learning test (~2 min on 2 cores): a group of its own, started first."""
 OWN_GROUPS = {
     ARM_TEST: "arm-learning",
     # One tiny CLI run each, with the same settings: on one worker they share `xla_cache`, so
