@@ -634,8 +634,8 @@ class ArmReachEnv(Env):
         pos, quat = self._tree_body_frames(q)
 
         def frame(body_pos, body_quat, local_pos, local_quat):  # support.local_to_global
-            world = body_pos + _rotate(local_pos, body_quat)
-            return world, _quat_to_mat(_quat_mul(body_quat, local_quat))
+            world = body_pos + geometry.quat_rotate_wxyz(local_pos, body_quat)
+            return world, geometry.quat_wxyz_to_mat(geometry.quat_mul_wxyz(body_quat, local_quat))
 
         site_pos, site_mat = frame(
             pos[tree.site_body], quat[tree.site_body], tree.site_pos, tree.site_quat
@@ -664,16 +664,18 @@ class ArmReachEnv(Env):
         tree = self._tree
         pos, quat = {0: tree.body_pos[0]}, {0: tree.body_quat[0]}
         for body, parent, joints in tree.chain:
-            p = pos[parent] + _rotate(tree.body_pos[body], quat[parent])
-            r = _quat_mul(quat[parent], tree.body_quat[body])
+            p = pos[parent] + geometry.quat_rotate_wxyz(tree.body_pos[body], quat[parent])
+            r = geometry.quat_mul_wxyz(quat[parent], tree.body_quat[body])
             for joint, index, hinge in joints:  # qpos - qpos0; 0 for joints the env leaves at qpos0
                 offset = q[index] - tree.qpos0[joint] if index >= 0 else jnp.float32(0.0)
                 if hinge:
-                    anchor = _rotate(tree.jnt_pos[joint], r) + p
-                    r = _quat_mul(r, _axis_angle_to_quat(tree.jnt_axis[joint], offset))
-                    p = anchor - _rotate(tree.jnt_pos[joint], r)
+                    anchor = geometry.quat_rotate_wxyz(tree.jnt_pos[joint], r) + p
+                    r = geometry.quat_mul_wxyz(
+                        r, geometry.axis_angle_to_quat_wxyz(tree.jnt_axis[joint], offset)
+                    )
+                    p = anchor - geometry.quat_rotate_wxyz(tree.jnt_pos[joint], r)
                 else:
-                    p = p + _rotate(tree.jnt_axis[joint], r) * offset
+                    p = p + geometry.quat_rotate_wxyz(tree.jnt_axis[joint], r) * offset
             pos[body], quat[body] = jax.lax.optimization_barrier((p, r))
         return pos, quat
 
@@ -991,53 +993,6 @@ def _joint_tree(mjx_model: mjx.Model, model: mujoco.MjModel, scene: scenes.Scene
         site_body=int(model.site_bodyid[site]),
         site_pos=f32(mjx_model.site_pos)[site],
         site_quat=f32(mjx_model.site_quat)[site],
-    )
-
-
-# Quaternion helpers after MJX's (mujoco.mjx._src.math): (w, x, y, z), one item each (vmap them).
-
-
-def _rotate(vec: jax.Array, quat: jax.Array) -> jax.Array:
-    """``vec`` rotated by the unit quaternion ``quat``."""
-    s, u = quat[0], quat[1:]
-    r = 2 * (jnp.dot(u, vec) * u) + (s * s - jnp.dot(u, u)) * vec
-    return r + 2 * s * jnp.cross(u, vec)
-
-
-def _quat_mul(u: jax.Array, v: jax.Array) -> jax.Array:
-    """The Hamilton product ``u * v``, in vector form (w_u w_v - u.v, w_u v + w_v u + u x v)."""
-    w = u[0] * v[0] - jnp.dot(u[1:], v[1:])
-    xyz = u[0] * v[1:] + v[0] * u[1:] + jnp.cross(u[1:], v[1:])
-    return jnp.concatenate([w[None], xyz])
-
-
-def _axis_angle_to_quat(axis: jax.Array, angle: jax.Array) -> jax.Array:
-    """The rotation by ``angle`` about the unit ``axis``."""
-    s, c = jnp.sin(angle * 0.5), jnp.cos(angle * 0.5)
-    return jnp.concatenate([c[None], axis * s])
-
-
-def _quat_to_mat(q: jax.Array) -> jax.Array:
-    """The 3x3 rotation matrix of a unit quaternion."""
-    q = jnp.outer(q, q)
-    return jnp.array(
-        [
-            [
-                q[0, 0] + q[1, 1] - q[2, 2] - q[3, 3],
-                2 * (q[1, 2] - q[0, 3]),
-                2 * (q[1, 3] + q[0, 2]),
-            ],
-            [
-                2 * (q[1, 2] + q[0, 3]),
-                q[0, 0] - q[1, 1] + q[2, 2] - q[3, 3],
-                2 * (q[2, 3] - q[0, 1]),
-            ],
-            [
-                2 * (q[1, 3] - q[0, 2]),
-                2 * (q[2, 3] + q[0, 1]),
-                q[0, 0] - q[1, 1] - q[2, 2] + q[3, 3],
-            ],
-        ]
     )
 
 

@@ -117,6 +117,83 @@ def quat_mul_xyzw(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.concatenate([v, w], axis=-1)
 
 
+def quat_mul_wxyz(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Hamilton product a * b in MuJoCo's (w, x, y, z) order (`quat_mul_xyzw` reordered).
+
+    Args:
+        a: Left quaternions (..., 4), (w, x, y, z).
+        b: Right quaternions (..., 4), (w, x, y, z); broadcasts against `a`.
+
+    Returns:
+        The products (..., 4) in (w, x, y, z) order.
+    """
+    return quat_xyzw_to_wxyz(quat_mul_xyzw(quat_wxyz_to_xyzw(a), quat_wxyz_to_xyzw(b)))
+
+
+def quat_rotate_wxyz(v: jax.Array, q: jax.Array) -> jax.Array:
+    """A vector rotated by a unit quaternion, as MJX's ``math.rotate``.
+
+    With q = (s, u): v' = 2 (u . v) u + (s^2 - u . u) v + 2 s (u x v).
+
+    Args:
+        v: Vectors (..., 3).
+        q: Unit quaternions (..., 4) in (w, x, y, z) order; broadcast against `v`.
+
+    Returns:
+        The rotated vectors (..., 3).
+    """
+    s, u = q[..., :1], q[..., 1:]
+    return (
+        2 * _dot(u, v)[..., None] * u
+        + (s * s - _dot(u, u)[..., None]) * v
+        + 2 * s * jnp.cross(u, v)
+    )
+
+
+def axis_angle_to_quat_wxyz(axis: jax.Array, angle: jax.Array) -> jax.Array:
+    """The rotation by `angle` about the unit `axis`: (cos(angle / 2), sin(angle / 2) axis).
+
+    Args:
+        axis: Unit axes (..., 3).
+        angle: Angles (...), rad.
+
+    Returns:
+        Unit quaternions (..., 4) in (w, x, y, z) order.
+    """
+    half = jnp.asarray(angle)[..., None] * 0.5
+    return jnp.concatenate([jnp.cos(half), axis * jnp.sin(half)], axis=-1)
+
+
+def quat_wxyz_to_mat(q: jax.Array) -> jax.Array:
+    """The rotation matrix of a unit quaternion (w, x, y, z), as MJX's ``math.quat_to_mat``.
+
+    Args:
+        q: Unit quaternions (..., 4) in (w, x, y, z) order.
+
+    Returns:
+        Rotation matrices (..., 3, 3), m[i, j] = row i, column j.
+    """
+    o = q[..., :, None] * q[..., None, :]
+    rows = [
+        [
+            o[..., 0, 0] + o[..., 1, 1] - o[..., 2, 2] - o[..., 3, 3],
+            2 * (o[..., 1, 2] - o[..., 0, 3]),
+            2 * (o[..., 1, 3] + o[..., 0, 2]),
+        ],
+        [
+            2 * (o[..., 1, 2] + o[..., 0, 3]),
+            o[..., 0, 0] - o[..., 1, 1] + o[..., 2, 2] - o[..., 3, 3],
+            2 * (o[..., 2, 3] - o[..., 0, 1]),
+        ],
+        [
+            2 * (o[..., 1, 3] - o[..., 0, 2]),
+            2 * (o[..., 2, 3] + o[..., 0, 1]),
+            o[..., 0, 0] - o[..., 1, 1] - o[..., 2, 2] + o[..., 3, 3],
+        ],
+    ]
+    return jnp.stack([jnp.stack(row, axis=-1) for row in rows], axis=-2)
+
+
 def mat_to_quat_wxyz(m: jax.Array) -> jax.Array:
     """Rotation matrix to unit quaternion (w, x, y, z), Shepperd's method without branches.
 

@@ -110,6 +110,28 @@ def test_quat_mul_hand_values_and_scipy():
     np.testing.assert_allclose(np.abs(np.sum(ours * ref, axis=-1)), 1.0, atol=1e-6)
 
 
+def test_wxyz_rotation_helpers_hand_values_and_scipy():
+    quarter_z = g.axis_angle_to_quat_wxyz(jnp.array([0.0, 0.0, 1.0]), jnp.pi / 2)
+    c = np.sqrt(0.5)
+    np.testing.assert_allclose(quarter_z, [c, 0.0, 0.0, c], atol=1e-7)
+    # 90 degrees about z takes x to y; the matrix's columns are the images of the axes.
+    np.testing.assert_allclose(
+        g.quat_rotate_wxyz(jnp.array([1.0, 0.0, 0.0]), quarter_z), [0, 1, 0], atol=1e-6
+    )
+    np.testing.assert_allclose(
+        g.quat_wxyz_to_mat(quarter_z), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-6
+    )
+    # Two quarter turns make a half turn, (0, 0, 0, 1) in (w, x, y, z).
+    np.testing.assert_allclose(g.quat_mul_wxyz(quarter_z, quarter_z), [0, 0, 0, 1], atol=1e-6)
+    ra, rb = Rotation.random(100, random_state=4), Rotation.random(100, random_state=5)
+    qa, qb = (jnp.asarray(np.roll(r.as_quat(), 1, axis=-1), jnp.float32) for r in (ra, rb))
+    vec = jnp.asarray(np.random.default_rng(6).normal(size=(100, 3)), jnp.float32)
+    np.testing.assert_allclose(g.quat_rotate_wxyz(vec, qa), ra.apply(np.asarray(vec)), atol=1e-5)
+    np.testing.assert_allclose(g.quat_wxyz_to_mat(qa), ra.as_matrix(), atol=1e-6)
+    product = np.roll(np.asarray(g.quat_mul_wxyz(qa, qb)), -1, axis=-1)
+    np.testing.assert_allclose(np.abs(np.sum(product * (ra * rb).as_quat(), -1)), 1.0, atol=1e-6)
+
+
 def edge_rotations() -> Rotation:
     diag = np.ones(3) / np.sqrt(3.0)
     rotvecs = [
