@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -824,7 +825,7 @@ def run_rrt(
 ) -> PlannerRun:
     """RRT-Connect start_q -> target_q, retimed by TOPP-RA at env.dt, per seed and problem.
 
-    Planning time is RRT's (shortcutting included) plus the retiming's.
+    OMPL is seeded with `planner_seed`. Planning time is RRT's (shortcutting included) plus the retiming's.
 
     Args:
       config: the comparison settings (``rrt`` and ``toppra`` sections).
@@ -846,7 +847,7 @@ def run_rrt(
             task.start_q,
             task.target_q,
             obstacles=problems.problem_obstacles(ps, i),
-            seed=seed,
+            seed=planner_seed(seed, i),
             **config.rrt,
         )
         q, status, seconds = None, result.status, result.planning_time_s
@@ -862,13 +863,31 @@ def run_rrt(
     return _scored_run("rrt", env, ps, config.seed_list, plan, log)
 
 
+def planner_seed(seed: int, problem: int) -> int:
+    """The seed a sampling planner gets for one problem of one seed: its own random stream.
+
+    Reseeding every problem with the same number would give every problem the same sample
+    sequence, so a sequence that suits the scene badly would slow all of them at once (RRT-Connect
+    on the shelf took 6x the collision checks on every problem with seed 1 alone).
+
+    Args:
+      seed: the comparison's seed.
+      problem: the problem's index.
+
+    Returns:
+      A seed in [0, 2**32 - 1), fixed by (seed, problem).
+    """
+    return int(np.random.SeedSequence((seed, problem)).generate_state(1)[0]) % (2**32 - 1)
+
+
 def run_teaching(
     config: CompareConfig, env: env_lib.ArmReachEnv, ps: ProblemSet, log: Log
 ) -> PlannerRun:
     """The teach-pendant program (`teaching.plan_teaching`) per seed and problem.
 
     Args:
-      config: the comparison settings (``teaching`` section; the seed picks random via points).
+      config: the comparison settings (``teaching`` section; `planner_seed` picks the random via
+        points).
       env: the scoring env.
       ps: the problems.
       log: progress sink.
@@ -885,7 +904,7 @@ def run_teaching(
             task.start_q,
             task.target_q,
             obstacles=problems.problem_obstacles(ps, i),
-            seed=seed,
+            seed=planner_seed(seed, i),
             **config.teaching,
         )
         return (result.q if result.success else None), result.planning_time_s, result.status
@@ -974,6 +993,8 @@ class Comparison:
         out = {}
         for name, run in self.runs.items():
             note = _run_note(run)
+            if "device" in run.info:
+                note = (f"{note}; " if note else "") + f"on {run.info['device']}"
             if "reused_from" in run.info:
                 note = (f"{note}; " if note else "") + f"taken from {run.info['reused_from']}"
             if note:
@@ -1118,11 +1139,21 @@ def run_comparison(
             runs[planner] = run_teaching(config, env, ps, log)
         else:
             runs[planner] = run_path_retimed(config, env, ps, runs["td3x"], log)
+        if "reused_from" not in runs[planner].info:
+            runs[planner].info["device"] = _device_name()
         if after_each is not None:
             after_each(Comparison(config, ps, env, dict(runs), time.perf_counter() - began))
     wall = time.perf_counter() - began
     log(f"all planners done in {wall:.1f} s")
     return Comparison(config=config, problem_set=ps, env=env, runs=runs, wall_time_s=wall)
+
+
+def _device_name() -> str:
+    """Where a planner ran: the accelerator's kind, or the CPU and its core count."""
+    device = jax.devices()[0]
+    if device.platform == "cpu":
+        return f"cpu ({os.cpu_count()} cores)"
+    return device.device_kind
 
 
 def _reused(run: PlannerRun, ps: ProblemSet) -> PlannerRun:
@@ -1318,7 +1349,7 @@ def load_results(
                 [saved.get(_trajectory_key(name, k, i)) for i in range(len(seed))]
                 for k, seed in enumerate(scores)
             ]
-            info = dict(results[name]["info"], reused_from=str(out))
+            info = {"reused_from": str(out), **results[name]["info"]}  # the first origin stays
             runs[name] = PlannerRun(name, scores, trajectories, info)
     return out / "problems.npz", runs
 

@@ -55,6 +55,12 @@ def test_reduction_without_a_common_solved_problem_is_nan():
     assert r.problems == () and math.isnan(r.percent) and r.paper_percent == -20.5
 
 
+def test_planner_seeds_are_fixed_and_differ_between_problems_and_seeds():
+    seeds = {compare.planner_seed(s, i) for s in range(3) for i in range(32)}
+    assert len(seeds) == 96 and all(0 <= x < 2**32 - 1 for x in seeds)
+    assert compare.planner_seed(1, 4) == compare.planner_seed(1, 4)
+
+
 def test_tables_print_the_numbers():
     text = compare.report_markdown({"td3x": OURS, "rrt": RRT})
     ours_row = next(line for line in text.splitlines() if line.startswith("| td3x |"))
@@ -146,6 +152,11 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
                 for key in ("success", "execution_time_s", "joint_path_length_rad", "jerk_max"):
                     np.testing.assert_equal(a[key], b[key], err_msg=f"{name} {key}")
     assert "taken from" in again.notes()["td3x"] and "env steps per seed" in again.notes()["td3x"]
+    # Where each planner ran stays with it: td3x was reused (its first origin is kept), the
+    # retiming ran here.
+    assert again.runs["td3x"].info["device"] == results["planners"]["td3x"]["info"]["device"]
+    assert again.runs["td3x_toppra"].info["device"].startswith("cpu")
+    assert "on cpu" in again.notes()["td3x_toppra"]
     with pytest.raises(ValueError, match="holds no results of"):
         compare.load_results(tmp_path, ["sac"])
     # Several folders: each planner from the first holding it; --rerun's planners are left out.
