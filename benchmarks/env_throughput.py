@@ -31,9 +31,11 @@ from td3x import env as env_lib
 from td3x import rollout
 
 
-def measure(scene: str, mode: str, num_envs: int, steps: int, repeats: int) -> dict:
+def measure(
+    scene: str, mode: str, num_envs: int, steps: int, repeats: int, kinematics: str = "tree"
+) -> dict:
     """Times one configuration; returns its row of the results table."""
-    env = env_lib.make_env(scene, mode=mode, pool_size=1024)
+    env = env_lib.make_env(scene, mode=mode, pool_size=1024, kinematics=kinematics)
     run = rollout.make_rollout(env, rollout.random_policy(env.action_size), num_envs, steps)
     key = jax.random.PRNGKey(0)
     t0 = time.perf_counter()
@@ -49,6 +51,7 @@ def measure(scene: str, mode: str, num_envs: int, steps: int, repeats: int) -> d
         "impl": "td3x",
         "scene": scene,
         "mode": mode,
+        "kinematics": kinematics,
         "num_envs": num_envs,
         "steps": steps,
         "compile_s": round(compile_s, 2),
@@ -65,6 +68,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--num-envs", nargs="+", type=int, default=[1, 8, 64, 256])
     parser.add_argument("--steps", type=int, default=50, help="control steps per timed rollout")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--kinematics",
+        nargs="+",
+        default=["tree"],
+        choices=env_lib.KINEMATICS,
+        help="forward kinematics paths to time side by side (EnvConfig.kinematics)",
+    )
     parser.add_argument(
         "--native",
         nargs="*",
@@ -110,13 +120,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     rows = []
     for mode in args.modes:
         for n in args.num_envs:
-            row = measure(args.scene, mode, n, args.steps, args.repeats)
-            rows.append(row)
-            print(
-                f"{'td3x':16s} {mode:10s} {n:7d} {row['compile_s']:10.2f} {row['median_s']:10.4f} "
-                f"{row['env_steps_per_s']:14,.0f}",
-                flush=True,
-            )
+            for kinematics in args.kinematics:
+                row = measure(args.scene, mode, n, args.steps, args.repeats, kinematics)
+                rows.append(row)
+                print(
+                    f"{'td3x-' + kinematics:16s} {mode:10s} {n:7d} {row['compile_s']:10.2f} "
+                    f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",
+                    flush=True,
+                )
     if args.native:
         pool = 64 if args.smoke else 1024
         task = native_baselines.task_from_env(

@@ -90,10 +90,21 @@ def _rows(path: Path) -> list[dict]:
 def test_env_throughput_smoke_writes_td3x_and_native_rows(tmp_path):
     out = tmp_path / "env.json"
     importlib.import_module("env_throughput").main(
-        ["--smoke", "--native", "mujoco", "pybullet", "--json", str(out)]
+        [
+            "--smoke",
+            "--kinematics",
+            "tree",
+            "mjx",
+            "--native",
+            "mujoco",
+            "pybullet",
+            "--json",
+            str(out),
+        ]
     )
     rows = _rows(out)
-    assert [r["impl"] for r in rows] == ["td3x", "native-mujoco", "native-pybullet"]
+    assert [r["impl"] for r in rows] == ["td3x", "td3x", "native-mujoco", "native-pybullet"]
+    assert [r["kinematics"] for r in rows[:2]] == ["tree", "mjx"]
     for row in rows:
         assert {"scene", "mode", "num_envs", "steps", "median_s", "env_steps_per_s"} <= set(row)
         assert row["scene"] == "open" and row["env_steps_per_s"] > 0
