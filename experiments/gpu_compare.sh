@@ -9,8 +9,10 @@
 #     --reuse <returned>/shelf --out experiments/results/compare_shelf
 # Measured on one H100 (shelf, 32 problems, 3 seeds vmapped, 2026-12-16): about 4 min per scene go
 # to everything but TD3 training (env 10 s; per TD3 variant 25 s of compile and prefill and 17 s
-# of rollouts; SAC and PPO at compare_gpu.yaml's step counts about 65 s each), so each TD3 variant
-# trains for (MINUTES / scenes - 4) / 2 minutes after its compile, at least 0.25. The outputs are
+# of rollouts; SAC and PPO about 80 s each at the earlier budgets of 0.5M and 3M env steps; the
+# present 8M each are estimated at about as long for SAC and 2 min for PPO, not yet measured), so
+# each TD3 variant trains for (MINUTES / scenes - 4) / 2 minutes after its compile, at least 0.25.
+# MINUTES=6.5 took 441 s for the shelf at the earlier budgets. The outputs are
 # rewritten after every planner, so a call cut off keeps the planners that finished.
 set -uo pipefail
 OUT=${OUT:-gpu_out}; MINUTES=${MINUTES:-9}; SCENES=${SCENES:-shelf}

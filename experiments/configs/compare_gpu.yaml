@@ -42,19 +42,25 @@ reward:
   collision_penalty: 100
 # Seconds of training per TD3 variant after its compile; gpu_compare.sh sets it from MINUTES.
 train_time_limit_s: 120
+# SAC and PPO get about td3x's env steps in 75 s (8.5M on an H100). SAC with td3x's envs, batch,
+# updates per step, prefill and buffer: brax SAC ran about 195k env steps/s at these sizes on an
+# H100 (benchmarks/RESULTS.md), so about 45 s plus its compile. The shelf table in
+# experiments/README.md was made with the earlier budgets (SAC 500k steps at 512 envs, UTD 4,
+# batch 1024; PPO 3M), under which neither learned the shelf; SAC learns `open` on a CPU
+# (experiments/tools/sac_open_probe.py: 0.89 at 120k steps).
 sac:
-  num_timesteps: 500000
-  num_envs: 512
-  batch_size: 1024
-  grad_updates_per_step: 4
+  num_timesteps: 8000000
+  num_envs: 2048
+  batch_size: 8192
+  grad_updates_per_step: 8
   hidden_layer_sizes: [256, 256]
-  min_replay_size: 16384
+  min_replay_size: 200000
   max_replay_size: 1000000
   discounting: 0.98
   num_evals: 5
   num_eval_envs: 256
 ppo:
-  num_timesteps: 3000000
+  num_timesteps: 8000000
   num_envs: 1024
   batch_size: 256
   num_minibatches: 16
