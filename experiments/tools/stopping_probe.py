@@ -1,0 +1,70 @@
+"""Scores a comparison's learned trajectories as if the arm had to stop: each gets a braking tail.
+
+    python experiments/tools/stopping_probe.py experiments/results/compare_shelf [PLANNER ...]
+
+An episode of td3x (the paper's criterion) succeeds when the tool enters the tolerance, often at
+full joint speed, while RRT, teaching and TOPP-RA trajectories come to rest on the target. Here
+every successful trajectory of the given planners (default td3x and td3) is extended by the
+fastest stop within the joint limits: each joint brakes from its final velocity (the last finite
+difference) at its acceleration limit, qd <- qd - clip(qd, -qdd_max dt, qdd_max dt), until all are
+at rest. The extended trajectory is scored by `evaluate.score_trajectory` on the same problem (so
+success needs the tool still within the tolerance at rest, no collision and no limit violation
+along the tail) and the table prints, per planner, success at speed and at rest and the mean
+execution time of the trajectories that succeed both ways.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from td3x import compare, evaluate, problems
+
+
+def braking_tail(q: np.ndarray, qdd_max: np.ndarray, dt: float) -> np.ndarray:
+    """The samples after q[-1] of the fastest per-joint stop from the final velocity."""
+    qd = (q[-1] - q[-2]) / dt
+    tail, pos = [], q[-1].copy()
+    while np.any(qd != 0.0):
+        qd = qd - np.clip(qd, -qdd_max * dt, qdd_max * dt)
+        pos = pos + qd * dt
+        tail.append(pos.copy())
+    return np.asarray(tail).reshape(-1, q.shape[1])
+
+
+def main(folder: str, planners: list[str]) -> None:
+    """Prints the table for the planners of one comparison folder."""
+    out = Path(folder)
+    config = compare.config_from_mapping(json.loads((out / "results.json").read_text())["config"])
+    env = compare.runner.build_env(compare.run_spec(config, "td3x"))  # the scoring env
+    ps = problems.load_problem_set(out / "problems.npz", scene=config.scene)
+    _, runs = compare.load_results(out, planners)
+    qdd_max, dt = np.asarray(env.limits.qdd_max, np.float64), ps.dt
+    print("planner  success at speed  success at rest  exec. time s (both)  at rest  tail s")
+    for name, run in runs.items():
+        moving, stopped, times, tails = [], [], [], []
+        for seed_scores, seed_q in zip(run.scores, run.trajectories, strict=True):
+            for score, q in zip(seed_scores, seed_q, strict=True):
+                moving.append(bool(score["success"]))
+                if not score["success"]:
+                    stopped.append(False)
+                    continue
+                tail = braking_tail(np.asarray(q, np.float64), qdd_max, dt)
+                at_rest = evaluate.score_trajectory(
+                    env, ps, score["problem"], np.concatenate([q, tail])
+                )
+                stopped.append(bool(at_rest["success"]))
+                tails.append(len(tail) * dt)
+                if at_rest["success"]:
+                    times.append((score["execution_time_s"], at_rest["execution_time_s"]))
+        t = np.asarray(times).reshape(-1, 2)
+        print(
+            f"{name:8s} {np.mean(moving):16.3f} {np.mean(stopped):16.3f} "
+            f"{t[:, 0].mean() if len(t) else float('nan'):20.3f} "
+            f"{t[:, 1].mean() if len(t) else float('nan'):8.3f} {np.mean(tails):7.3f}"
+        )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2:] or ["td3x", "td3"])
