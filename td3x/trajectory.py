@@ -130,6 +130,34 @@ def execution_time(steps: int, dt: float) -> float:
     return float(steps) * _check_dt(dt)
 
 
+def braking_tail(q: np.ndarray, qdd_max: np.ndarray, dt: float) -> np.ndarray:
+    """The samples after q[-1] of the fastest stop from the trajectory's final velocity.
+
+    Each joint brakes on its own at its acceleration limit from the last finite-difference
+    velocity, qd <- qd - clip(qd, -qdd_max dt, qdd_max dt), q <- q + qd dt, until every joint is
+    at rest; the finite-difference acceleration never exceeds qdd_max. For a trajectory that ends
+    moving (a policy that reaches the tolerance at speed) it says where the arm would come to rest.
+
+    Args:
+      q: joint positions (T+1, n), T >= 1, sampled every dt.
+      qdd_max: acceleration limits, scalar or (n,), rad/s^2, > 0.
+      dt: control period, s.
+
+    Returns:
+      The tail (K, n): the last row repeats the one before it (at rest); (0, n) if q ends at rest.
+    """
+    q = _positions(q)
+    dt = _check_dt(dt)
+    step = np.broadcast_to(np.asarray(qdd_max, np.float64), q.shape[1:]) * dt
+    qd = (q[-1] - q[-2]) / dt
+    tail, pos = [], q[-1].copy()
+    while np.any(qd != 0.0):
+        qd = qd - np.clip(qd, -step, step)
+        pos = pos + qd * dt
+        tail.append(pos)
+    return np.asarray(tail, np.float64).reshape(-1, q.shape[1])
+
+
 @dataclasses.dataclass(frozen=True)
 class JerkStats:
     """Jerk of a trajectory; NaN everywhere when it has fewer than 4 samples.

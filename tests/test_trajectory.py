@@ -54,6 +54,18 @@ def test_cubic_has_constant_jerk_6a_and_known_integral():
     assert one.integrated_sq == pytest.approx(36 * 0.8**2 * duration, rel=1e-6)
 
 
+def test_braking_tail_stops_each_joint_at_its_limit():
+    # Final velocities 1 and -0.25 rad/s; 10 rad/s^2 at dt 0.05 removes 0.5 rad/s a step: joint 0
+    # moves 0.5 * 0.05 = 0.025 then stops, joint 1 stops at once; the last row repeats (at rest).
+    q = np.array([[0.0, 0.0], [0.05, -0.0125]])
+    tail = trajectory.braking_tail(q, np.array([10.0, 10.0]), 0.05)
+    np.testing.assert_allclose(tail, [[0.075, -0.0125], [0.075, -0.0125]])
+    # The braking samples (from q[-1] on; q's own start from rest is not the tail's) keep the limit.
+    braking = trajectory.accelerations(np.concatenate([q, tail]), 0.05)[len(q) :]
+    np.testing.assert_allclose(braking, [[-10.0, 5.0], [-10.0, 0.0]])
+    assert trajectory.braking_tail(np.zeros((3, 2)), 10.0, 0.05).shape == (0, 2)
+
+
 def test_too_short_for_jerk_is_nan_not_zero():
     stats = trajectory.jerk_stats(straight_line(steps=2), DT)
     assert np.isnan(stats.mean) and np.isnan(stats.max) and np.isnan(stats.integrated_sq)

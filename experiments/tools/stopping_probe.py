@@ -5,9 +5,8 @@
 An episode of td3x (the paper's criterion) succeeds when the tool enters the tolerance, often at
 full joint speed, while RRT, teaching and TOPP-RA trajectories come to rest on the target. Here
 every successful trajectory of the given planners (default td3x and td3) is extended by the
-fastest stop within the joint limits: each joint brakes from its final velocity (the last finite
-difference) at its acceleration limit, qd <- qd - clip(qd, -qdd_max dt, qdd_max dt), until all are
-at rest. The extended trajectory is scored by `evaluate.score_trajectory` on the same problem (so
+fastest stop within the joint limits (`trajectory.braking_tail`: each joint brakes from its final
+velocity at its acceleration limit until all are at rest). The extended trajectory is scored by `evaluate.score_trajectory` on the same problem (so
 success needs the tool still within the tolerance at rest, no collision and no limit violation
 along the tail) and the table prints, per planner, success at speed and at rest and the mean
 execution time of the trajectories that succeed both ways.
@@ -19,18 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from td3x import compare, evaluate, problems
-
-
-def braking_tail(q: np.ndarray, qdd_max: np.ndarray, dt: float) -> np.ndarray:
-    """The samples after q[-1] of the fastest per-joint stop from the final velocity."""
-    qd = (q[-1] - q[-2]) / dt
-    tail, pos = [], q[-1].copy()
-    while np.any(qd != 0.0):
-        qd = qd - np.clip(qd, -qdd_max * dt, qdd_max * dt)
-        pos = pos + qd * dt
-        tail.append(pos.copy())
-    return np.asarray(tail).reshape(-1, q.shape[1])
+from td3x import compare, evaluate, problems, trajectory
 
 
 def main(folder: str, planners: list[str]) -> None:
@@ -50,7 +38,7 @@ def main(folder: str, planners: list[str]) -> None:
                 if not score["success"]:
                     stopped.append(False)
                     continue
-                tail = braking_tail(np.asarray(q, np.float64), qdd_max, dt)
+                tail = trajectory.braking_tail(np.asarray(q, np.float64), qdd_max, dt)
                 at_rest = evaluate.score_trajectory(
                     env, ps, score["problem"], np.concatenate([q, tail])
                 )
