@@ -525,7 +525,7 @@ class ArmReachEnv(Env):
         pos_ok, pose_ok = reward.reached_flags(cfg, arm.d_t, arm.angle)
         obs = self._observation(arm, collision, pos_ok, pose_ok)
         finite = _all_finite((obs, total, q, qd, d_eff))
-        success = pos_ok & pose_ok & ~collision
+        success = pos_ok & pose_ok & reward.arrived_flag(cfg, qd) & ~collision
         terminated = success | collision | ~finite
         truncated = (arm.step >= self.max_steps) & ~terminated
         metrics = dict(terms)

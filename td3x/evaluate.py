@@ -128,7 +128,8 @@ def score_trajectory(
 ) -> dict[str, bool | int | float]:
     """Scores one joint trajectory on problem i with the env's own checks.
 
-    Success: the final sample has d_t <= r_T and theta <= theta_T, no sample is in collision
+    Success: the final sample has d_t <= r_T and theta <= theta_T (and, for a finite arrival speed
+    tolerance v_T, every joint's finite-difference speed <= v_T), no sample is in collision
     (d_o <= r_D, or self-distance <= the env's margin), no joint breaks a position, velocity or
     acceleration limit (`trajectory.limit_violations` with ``limit_tol``), q[0] is the problem's
     start and every value is finite.
@@ -185,7 +186,9 @@ def score_trajectory(
     checks = _sample_checks(
         env.config.reward, env.config.self_collision_margin, task, tool_pos, tool_quat, d_o, d_self
     )
-    reached = checks.position_reached & checks.pose_reached
+    # The env's success also asks every joint's speed to be within v_T (inf, the paper: no ask).
+    arrived = np.abs(traj.qd).max(axis=-1) <= float(env.config.reward.v_T)
+    reached = checks.position_reached & checks.pose_reached & arrived
     collision = bool(checks.collision.any())
     success = bool(reached[-1]) and not collision and not limit_violation and starts
     # First sample from which the tool stays inside both tolerances to the end.

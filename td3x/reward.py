@@ -21,6 +21,7 @@ length travelled so far in the episode (m).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import flax.struct
@@ -100,6 +101,11 @@ class RewardConfig:
     r_W: float = 0.15
     """r_W, warning-zone radius (m), >= r_D (eq. 16). Unpublished. 0.15 m = 3 r_D leaves a 10 cm
     warning band outside the danger zone, several joint-increment steps deep."""
+    v_T: float = math.inf
+    """v_T (rad/s), arrival speed tolerance, > 0: the target counts as reached only while every
+    joint's speed |theta_dot_k| <= v_T (`arrived_flag`), for success, termination and R_suc alike.
+    Not in the paper, whose eq. 17 lets the arm pass through the target at full speed: inf (off).
+    A finite v_T asks for a trajectory that ends (nearly) at rest, as a controller's would."""
     max_steps_one_episode: int = flax.struct.field(pytree_node=False, default=200)
     """max_steps_one_episode, steps per episode (eq. 14), >= 1; the env's truncation limit too.
     Static (shape-defining: rollout and evaluation scan lengths). Unpublished. 200 steps gives R_t a
@@ -145,6 +151,7 @@ class RewardConfig:
         _check_scalar("r_D", self.r_D, lambda v: v >= 0, ">= 0")
         _check_scalar("r_T", self.r_T, lambda v: v >= 0, ">= 0")
         _check_scalar("theta_T", self.theta_T, lambda v: v >= 0, ">= 0")
+        _check_scalar("v_T", self.v_T, lambda v: v > 0, "> 0 (inf: no speed condition)")
         if _is_python_number(self.r_W) and _is_python_number(self.r_D) and self.r_W < self.r_D:
             raise ValueError(f"RewardConfig.r_W must be >= r_D ({self.r_D}), got {self.r_W}")
 
@@ -197,6 +204,19 @@ def reached_flags(
         (position_reached, pose_reached), boolean arrays.
     """
     return _f32(d_t) <= cfg.r_T, _f32(angle_t) <= cfg.theta_T
+
+
+def arrived_flag(cfg: RewardConfig, qdot: jax.typing.ArrayLike) -> jax.Array:
+    """Arrival flag: every joint's speed max_k |theta_dot_k| <= v_T (always true for v_T = inf).
+
+    Args:
+        cfg: reward constants (v_T).
+        qdot: joint velocities theta_dot_k (rad/s), shape (..., n_joints).
+
+    Returns:
+        Boolean array of the batch shape (...).
+    """
+    return jnp.max(jnp.abs(_f32(qdot)), axis=-1) <= cfg.v_T
 
 
 # --- the six terms ---
@@ -349,23 +369,29 @@ def obstacle_reward(cfg: RewardConfig, d_o: jax.typing.ArrayLike) -> jax.Array:
 
 
 def success_reward_term(
-    cfg: RewardConfig, d_t: jax.typing.ArrayLike, angle_t: jax.typing.ArrayLike
+    cfg: RewardConfig,
+    d_t: jax.typing.ArrayLike,
+    angle_t: jax.typing.ArrayLike,
+    qdot: jax.typing.ArrayLike,
 ) -> jax.Array:
     """Success reward R_suc (eq. 17).
 
-    R_suc = success_reward if d_t <= r_T and theta <= theta_T (both inclusive, `reached_flags`),
+    R_suc = success_reward if d_t <= r_T and theta <= theta_T (both inclusive, `reached_flags`)
+    and every joint's speed is within v_T (`arrived_flag`; always, as printed, for v_T = inf),
     else 0. As printed, it does not look at collisions; R_o does.
 
     Args:
-        cfg: reward constants (success_reward, r_T, theta_T).
+        cfg: reward constants (success_reward, r_T, theta_T, v_T).
         d_t: end-effector-to-target distance (m).
         angle_t: axis-angle orientation error theta (rad), broadcastable with d_t.
+        qdot: joint velocities (rad/s), shape (..., n_joints), its batch shape broadcastable too.
 
     Returns:
         R_suc, float32 array of the broadcast shape.
     """
     position_reached, pose_reached = reached_flags(cfg, d_t, angle_t)
-    return jnp.where(position_reached & pose_reached, _f32(cfg.success_reward), 0.0)
+    reached = position_reached & pose_reached & arrived_flag(cfg, qdot)
+    return jnp.where(reached, _f32(cfg.success_reward), 0.0)
 
 
 # Ten keyword-only inputs, one per paper symbol (the agreed interface); the noqa keeps PLR0913 on
@@ -410,7 +436,7 @@ def composite_reward(  # noqa: PLR0913
         "R_t": time_reward(cfg, step),
         "R_l": path_length_reward(cfg, path_length),
         "R_o": obstacle_reward(cfg, d_o),
-        "R_suc": success_reward_term(cfg, d_t, angle_t),
+        "R_suc": success_reward_term(cfg, d_t, angle_t, qdot),
     }
     batch_shape = jnp.broadcast_shapes(*(term.shape for term in terms.values()))
     terms = {name: jnp.broadcast_to(term, batch_shape) for name, term in terms.items()}

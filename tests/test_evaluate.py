@@ -108,6 +108,32 @@ def test_policy_that_reaches_its_target_is_a_success_for_both():
     assert summary["num_success"] >= 1 and summary["execution_time_s_mean"] <= k * env.dt + 1e-9
 
 
+def test_an_arrival_speed_tolerance_asks_env_and_scorer_alike_for_a_stop():
+    env, ps = pillars_env(), pool_set()
+    stop = td3x.make_env(
+        "pillars", pool_size=64, reward=reward.RewardConfig(max_steps_one_episode=STEPS, v_T=0.05)
+    )
+    per_problem, _ = random_run()
+    q, _, _ = evaluate.rollout_policy(env, ps, mixing_policy)
+    k = 4
+    i = next(s["problem"] for s in per_problem if s["steps"] > k)
+    assert np.abs(q[i, k] - q[i, k - 1]).max() / env.dt > 0.05  # it passes the target moving
+    moved = with_target(ps, i, q[i, k])
+    results, summary = evaluate.evaluate_policy(stop, moved, mixing_policy)
+    assert not results[i]["env_success"] and not results[i]["success"], results[i]
+    assert summary["env_agreement_rate"] == 1.0
+    # A collision-free move that ends at rest on its goal still succeeds.
+    delta = np.array([0.15, 0.0, 0.0, 0.0, 0.0, 0.1], np.float32)
+    j, goal, rest = next(
+        (j, start + sign * delta, minimum_jerk_move(start, start + sign * delta))
+        for j, start in enumerate(ps.problems.start_q)
+        for sign in (1.0, -1.0)
+        if env.configurations_free(minimum_jerk_move(start, start + sign * delta)).all()
+    )
+    s = evaluate.score_trajectory(stop, with_target(ps, j, goal), j, rest)
+    assert s["success"] and s["final_joint_speed"] == 0.0, s
+
+
 def test_trajectory_into_an_obstacle_is_a_collision():
     env, ps = pillars_env(), pool_set()
     start = ps.problems.start_q[0]

@@ -8,6 +8,7 @@ import pytest
 from td3x.reward import (
     RewardConfig,
     alpha_dis,
+    arrived_flag,
     composite_reward,
     in_collision,
     obstacle_reward,
@@ -24,6 +25,7 @@ RTOL = 1e-5
 ATOL = 1e-5
 
 CFG = RewardConfig()
+STILL = jnp.zeros(6)  # joint velocities at rest
 
 # Joint state used by the smoothness tests (6 joints).
 Q = jnp.array([0.5, -1.0, 2.0, 0.0, 0.0, 0.1])
@@ -196,15 +198,15 @@ def test_collision_flag_matches_obstacle_penalty():
 
 def test_success_exactly_at_tolerance():
     # d_t == r_T and angle == theta_T, both inclusive -> 2000
-    close(success_reward_term(CFG, 0.01, 0.01), 2000.0)
-    close(success_reward_term(CFG, 0.0, 0.0), 2000.0)
+    close(success_reward_term(CFG, 0.01, 0.01, STILL), 2000.0)
+    close(success_reward_term(CFG, 0.0, 0.0, STILL), 2000.0)
 
 
 def test_success_slightly_above_either_tolerance():
     above = np.nextafter(np.float32(0.01), np.float32(1))  # one float32 ulp above 0.01
-    close(success_reward_term(CFG, above, 0.01), 0.0)
-    close(success_reward_term(CFG, 0.01, above), 0.0)
-    close(success_reward_term(CFG, 0.0101, 0.0), 0.0)
+    close(success_reward_term(CFG, above, 0.01, STILL), 0.0)
+    close(success_reward_term(CFG, 0.01, above, STILL), 0.0)
+    close(success_reward_term(CFG, 0.0101, 0.0, STILL), 0.0)
 
 
 def test_reached_flags_match_success():
@@ -214,8 +216,24 @@ def test_reached_flags_match_success():
     pos, pose = reached_flags(CFG, d_t, angle)
     np.testing.assert_array_equal(np.asarray(pos), [True, True, False, True, False])
     np.testing.assert_array_equal(np.asarray(pose), [True, True, True, False, True])
-    success = success_reward_term(CFG, d_t, angle) == 2000.0
+    success = success_reward_term(CFG, d_t, angle, jnp.zeros((5, 6))) == 2000.0
     np.testing.assert_array_equal(np.asarray(success), np.asarray(pos & pose))
+
+
+def test_arrival_speed_tolerance_gates_success_only_when_finite():
+    fast = jnp.array([0.0, 0.0, 3.0, 0.0, 0.0, 0.0])  # one joint at 3 rad/s
+    # The paper's eq. 17 (v_T = inf): reaching at full speed counts.
+    assert bool(arrived_flag(CFG, fast)) and arrived_flag(CFG, jnp.zeros((4, 6))).shape == (4,)
+    close(success_reward_term(CFG, 0.0, 0.0, fast), 2000.0)
+    stop = RewardConfig(v_T=0.1)
+    slow = jnp.array([0.1, -0.1, 0.0, 0.05, 0.0, 0.0])  # at v_T exactly: inclusive
+    np.testing.assert_array_equal(
+        np.asarray(arrived_flag(stop, jnp.stack([fast, slow]))), [False, True]
+    )
+    close(success_reward_term(stop, 0.0, 0.0, fast), 0.0)
+    close(success_reward_term(stop, 0.0, 0.0, slow), 2000.0)
+    with pytest.raises(ValueError, match="v_T must be > 0"):
+        RewardConfig(v_T=0.0)
 
 
 # --- composite (eq. 9) ----------------------------------------------------------------------
@@ -324,7 +342,7 @@ def test_config_is_a_pytree_that_round_trips():
     assert same == CFG
     literal = CFG.replace(obstacle_form="literal", smoothness_joints="paper")
     leaves, treedef = jax.tree_util.tree_flatten(literal)
-    assert len(leaves) == 16  # float fields only; the three static fields live in the treedef
+    assert len(leaves) == 17  # float fields only; the three static fields live in the treedef
     rebuilt = jax.tree_util.tree_unflatten(treedef, [object()] * len(leaves))
     assert rebuilt.obstacle_form == "literal" and rebuilt.smoothness_joints == "paper"
 
