@@ -77,6 +77,7 @@ BAR_METRICS: tuple[str, ...] = (
 """Metrics drawn by the comparison bar chart."""
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("success_rate", "success"),
+    ("success_at_rest_rate", "success at rest"),
     ("collision_rate", "collision"),
     ("execution_time_s", "exec. time s (n)"),
     ("joint_path_length_rad", "joint path rad"),
@@ -484,7 +485,9 @@ def report_markdown(
         "Each cell: mean over seeds of the per-seed mean over the problem set ± the standard "
         "deviation over seeds. Execution time and jerk are over successful problems only; n is "
         "the number of successful (problem, seed) pairs. A planner that found no trajectory is "
-        "scored as a failure (success 0, its measured values left out).",
+        "scored as a failure (success 0, its measured values left out). Success at rest: the "
+        "trajectory still succeeds after the fastest stop at the joint limits is appended (a "
+        "policy may reach the tolerance at full speed; the planners end at rest).",
         "",
         metrics_table(results),
         "",
@@ -567,8 +570,26 @@ def _score(
         score = failure_score(env, ps, i, planning_time_s)
     else:
         score = evaluate.score_trajectory(env, ps, i, q, planning_time_s=planning_time_s)
-    score.update(problem=i, seed=seed, planned=q is not None, status=status)
+    score.update(
+        problem=i,
+        seed=seed,
+        planned=q is not None,
+        status=status,
+        success_at_rest=bool(score["success"]) and _succeeds_at_rest(env, ps, i, q),
+    )
     return score
+
+
+def _succeeds_at_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, q: np.ndarray) -> bool:
+    """Whether a successful trajectory still succeeds once braked to rest at the joint limits.
+
+    A learned policy may enter the tolerance at full speed (the paper's eq. 17 allows it); the
+    planners end at rest. `trajectory.braking_tail` appends the fastest stop, scored again.
+    """
+    tail = trajectory.braking_tail(q, np.asarray(env.limits.qdd_max), ps.dt)
+    if not len(tail):
+        return True
+    return bool(evaluate.score_trajectory(env, ps, i, np.concatenate([q, tail]))["success"])
 
 
 Plan = Callable[[int, int, int], tuple[np.ndarray | None, float, str]]

@@ -66,7 +66,7 @@ def test_tables_print_the_numbers():
     ours_row = next(line for line in text.splitlines() if line.startswith("| td3x |"))
     assert "| 2 | 3 | 0.5 ± 0.167 |" in ours_row and "2.25 ± 0.75 (n=3)" in ours_row
     metric_row, reduction_row = [line for line in text.splitlines() if line.startswith("| RRT")]
-    assert "| 1 | 3 | 0.667 ± 0 | 0 ± 0 | 4.5 ± 0 (n=2) |" in metric_row
+    assert "| 1 | 3 | 0.667 ± 0 | n/a | 0 ± 0 | 4.5 ± 0 (n=2) |" in metric_row  # no success_at_rest
     assert "| 1/3 | 2 | 4 | -50.00% | -57.03% |" in reduction_row
 
 
@@ -125,6 +125,11 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     assert len(results["planners"]["td3x"]["info"]["final_eval_success_rate"]) == 2
     # RRT-Connect has no obstacle to avoid in the open scene and lands on target_q exactly.
     assert results["planners"]["rrt"]["summary"]["success_rate"]["mean"] == 1.0
+    # It ends at rest, so braking changes nothing; a learned trajectory may fail once braked.
+    assert results["planners"]["rrt"]["summary"]["success_at_rest_rate"]["mean"] == 1.0
+    for name, planner in results["planners"].items():
+        for seed in planner["scores"]:
+            assert all(s["success"] or not s["success_at_rest"] for s in seed), name
     report = (tmp_path / "report.md").read_text()
     for name in ("td3x", "RRT-Connect + TOPP-RA", "Manual teaching", "td3x path + TOPP-RA"):
         assert f"| {name} | 2 | 4 |" in report
