@@ -105,7 +105,10 @@ class RewardConfig:
     """v_T (rad/s), arrival speed tolerance, > 0: the target counts as reached only while every
     joint's speed |theta_dot_k| <= v_T (`arrived_flag`), for success, termination and R_suc alike.
     Not in the paper, whose eq. 17 lets the arm pass through the target at full speed: inf (off).
-    A finite v_T asks for a trajectory that ends (nearly) at rest, as a controller's would."""
+    A finite v_T asks for a trajectory that ends (nearly) at rest, as a controller's would. Speeds
+    are per control period (the env's commanded velocity, the scorer's finite differences), and a
+    rest-to-rest move sampled at dt still shows up to about qdd_max dt / 2 at its last sample
+    (0.25 rad/s for the FR5 at 50 ms), so keep v_T above that or hold the final sample."""
     max_steps_one_episode: int = flax.struct.field(pytree_node=False, default=200)
     """max_steps_one_episode, steps per episode (eq. 14), >= 1; the env's truncation limit too.
     Static (shape-defining: rollout and evaluation scan lengths). Unpublished. 200 steps gives R_t a
