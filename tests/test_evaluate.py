@@ -123,13 +123,7 @@ def test_an_arrival_speed_tolerance_asks_env_and_scorer_alike_for_a_stop():
     assert not results[i]["env_success"] and not results[i]["success"], results[i]
     assert summary["env_agreement_rate"] == 1.0
     # A collision-free move that ends at rest on its goal still succeeds.
-    delta = np.array([0.15, 0.0, 0.0, 0.0, 0.0, 0.1], np.float32)
-    j, goal, rest = next(
-        (j, start + sign * delta, minimum_jerk_move(start, start + sign * delta))
-        for j, start in enumerate(ps.problems.start_q)
-        for sign in (1.0, -1.0)
-        if env.configurations_free(minimum_jerk_move(start, start + sign * delta)).all()
-    )
+    j, goal, rest = free_small_move(env, ps)
     s = evaluate.score_trajectory(stop, with_target(ps, j, goal), j, rest)
     assert s["success"] and s["final_joint_speed"] == 0.0, s
 
@@ -163,16 +157,20 @@ def minimum_jerk_move(start: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return np.concatenate([start + ramp[:, None] * (goal - start), np.repeat(goal[None], 10, 0)])
 
 
-def test_limits_start_and_settling_decide_success():
-    env, ps = pillars_env(), pool_set()
+def free_small_move(env: td3x.ArmReachEnv, ps: problems.ProblemSet):
+    """(problem i, goal, q): the first problem and direction whose small minimum-jerk move is free."""
     delta = np.array([0.15, 0.0, 0.0, 0.0, 0.0, 0.1], np.float32)
-    # The first problem (and direction) whose small move is collision-free.
-    i, goal, q = next(
+    return next(
         (i, start + sign * delta, minimum_jerk_move(start, start + sign * delta))
         for i, start in enumerate(ps.problems.start_q)
         for sign in (1.0, -1.0)
         if env.configurations_free(minimum_jerk_move(start, start + sign * delta)).all()
     )
+
+
+def test_limits_start_and_settling_decide_success():
+    env, ps = pillars_env(), pool_set()
+    i, goal, q = free_small_move(env, ps)
     moved = with_target(ps, i, goal)
     s = evaluate.score_trajectory(env, moved, i, q, planning_time_s=0.25)
     assert s["success"] and not s["collision"] and not s["limit_violation"], s
