@@ -580,16 +580,20 @@ def _score(
     return score
 
 
-def _succeeds_at_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, q: np.ndarray) -> bool:
-    """Whether a successful trajectory still succeeds once braked to rest at the joint limits.
+def braked_to_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, q: np.ndarray) -> np.ndarray:
+    """The trajectory followed by its fastest stop at the acceleration limits (`braking_tail`).
 
     A learned policy may enter the tolerance at full speed (the paper's eq. 17 allows it); the
-    planners end at rest. `trajectory.braking_tail` appends the fastest stop, scored again.
+    planners end at rest. Scoring the braked trajectory says where the arm would really stop.
     """
-    tail = trajectory.braking_tail(q, np.asarray(env.limits.qdd_max), ps.dt)
-    if not len(tail):
-        return True
-    return bool(evaluate.score_trajectory(env, ps, i, np.concatenate([q, tail]))["success"])
+    q = np.asarray(q, np.float64)
+    return np.concatenate([q, trajectory.braking_tail(q, np.asarray(env.limits.qdd_max), ps.dt)])
+
+
+def _succeeds_at_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, q: np.ndarray) -> bool:
+    """Whether a successful trajectory still succeeds once braked to rest (`braked_to_rest`)."""
+    braked = braked_to_rest(env, ps, q)
+    return len(braked) == len(q) or bool(evaluate.score_trajectory(env, ps, i, braked)["success"])
 
 
 Plan = Callable[[int, int, int], tuple[np.ndarray | None, float, str]]

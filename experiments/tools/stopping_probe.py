@@ -5,7 +5,7 @@
 An episode of td3x (the paper's criterion) succeeds when the tool enters the tolerance, often at
 full joint speed, while RRT, teaching and TOPP-RA trajectories come to rest on the target. Here
 every successful trajectory of the given planners (default td3x and td3) is extended by the
-fastest stop within the joint limits (`trajectory.braking_tail`: each joint brakes from its final
+fastest stop within the joint limits (`compare.braked_to_rest`: each joint brakes from its final
 velocity at its acceleration limit until all are at rest). The extended trajectory is scored by `evaluate.score_trajectory` on the same problem (so
 success needs the tool still within the tolerance at rest, no collision and no limit violation
 along the tail) and the table prints, per planner, success at speed and at rest and the mean
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from td3x import compare, evaluate, problems, trajectory
+from td3x import compare, evaluate, problems
 
 
 def main(folder: str, planners: list[str]) -> None:
@@ -28,7 +28,6 @@ def main(folder: str, planners: list[str]) -> None:
     env = compare.runner.build_env(compare.run_spec(config, "td3x"))  # the scoring env
     ps = problems.load_problem_set(out / "problems.npz", scene=config.scene)
     _, runs = compare.load_results(out, planners)
-    qdd_max, dt = np.asarray(env.limits.qdd_max, np.float64), ps.dt
     print("planner  success at speed  success at rest  exec. time s (both)  at rest  tail s")
     for name, run in runs.items():
         moving, stopped, times, tails = [], [], [], []
@@ -38,12 +37,10 @@ def main(folder: str, planners: list[str]) -> None:
                 if not score["success"]:
                     stopped.append(False)
                     continue
-                tail = trajectory.braking_tail(np.asarray(q, np.float64), qdd_max, dt)
-                at_rest = evaluate.score_trajectory(
-                    env, ps, score["problem"], np.concatenate([q, tail])
-                )
+                braked = compare.braked_to_rest(env, ps, q)
+                at_rest = evaluate.score_trajectory(env, ps, score["problem"], braked)
                 stopped.append(bool(at_rest["success"]))
-                tails.append(len(tail) * dt)
+                tails.append((len(braked) - len(q)) * ps.dt)
                 if at_rest["success"]:
                     times.append((score["execution_time_s"], at_rest["execution_time_s"]))
         t = np.asarray(times).reshape(-1, 2)
