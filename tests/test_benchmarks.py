@@ -108,6 +108,27 @@ def test_env_throughput_smoke_writes_td3x_and_native_rows(tmp_path):
     for row in rows:
         assert {"scene", "mode", "num_envs", "steps", "median_s", "env_steps_per_s"} <= set(row)
         assert row["scene"] == "open" and row["env_steps_per_s"] > 0
+    # The plot script draws one line per td3x path and one dashed line per baseline.
+    plot = importlib.import_module("plot_throughput")
+    png = plot.main([str(out), "--out", str(tmp_path / "env.png")])
+    assert png.stat().st_size > 0
+    lines = plot.figure([plot.load(out)]).axes[0].get_lines()
+    labels = [line.get_label().split(",")[0] for line in lines]
+    assert labels == [
+        "td3x open kinematic (tree)",
+        "td3x open kinematic (mjx)",
+        "native-mujoco open x1",
+        "native-pybullet open x1",
+    ]
+    assert [line.get_linestyle() for line in lines] == ["-", "-", "--", "--"]
+    assert lines[0].get_ydata()[0] == rows[0]["env_steps_per_s"]
+
+
+def test_plot_throughput_rejects_a_file_without_rows(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"environment": "x"}')
+    with pytest.raises(ValueError, match="bad.json: not an env_throughput.py JSON file"):
+        importlib.import_module("plot_throughput").main([str(bad)])
 
 
 def test_train_throughput_smoke_writes_a_td3x_row(tmp_path):

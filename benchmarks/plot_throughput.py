@@ -1,0 +1,106 @@
+r"""Env steps per second against the number of envs, from `env_throughput.py`'s JSON files.
+
+One line per td3x configuration (mode and forward-kinematics path) and file, on log-log axes;
+the native baselines of a file (native MuJoCo, PyBullet: one simulation per process) are
+horizontal dashed lines at their all-process rate, labelled with their process count and the
+host's cores. Each line names its device and file, so files from different machines can share one
+picture without being mistaken for one run.
+
+    python benchmarks/plot_throughput.py benchmarks/results/env_h200_kinematic.json \
+        benchmarks/results/env_h200_same_run_native.json --out benchmarks/results/env_h200.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+
+def load(path: str | Path) -> tuple[str, list[dict[str, Any]]]:
+    """The ``environment`` header (with the file's name) and the rows of one JSON file.
+
+    Raises:
+        ValueError: naming the file, where it holds no ``rows`` list.
+    """
+    data = json.loads(Path(path).read_text())
+    rows = data.get("rows") if isinstance(data, dict) else None
+    if not isinstance(rows, list):
+        raise ValueError(f"{path}: not an env_throughput.py JSON file (no 'rows' list)")
+    return f"{data.get('environment', '')}, file {Path(path).stem}", rows
+
+
+def header_field(header: str, name: str, default: str = "?") -> str:
+    """One ``name value`` part of an environment header: ``header_field(h, "device")``."""
+    for part in header.split(", "):
+        if part.startswith(name + " "):
+            return part.removeprefix(name + " ")
+    return default
+
+
+def series(rows: list[dict[str, Any]]) -> dict[str, list[tuple[int, float]]]:
+    """td3x rows grouped into lines: label -> [(num_envs, env steps/s)], sorted by num_envs."""
+    lines: dict[str, list[tuple[int, float]]] = {}
+    for row in rows:
+        if row.get("impl", "td3x") != "td3x":
+            continue
+        label = f"td3x {row['scene']} {row['mode']}" + (
+            f" ({row['kinematics']})" if "kinematics" in row else ""
+        )
+        lines.setdefault(label, []).append((int(row["num_envs"]), float(row["env_steps_per_s"])))
+    return {label: sorted(points) for label, points in lines.items()}
+
+
+def baselines(rows: list[dict[str, Any]]) -> list[tuple[str, float]]:
+    """Native rows as (label, env steps/s), e.g. ("native-mujoco shelf x16", 206017.3)."""
+    return [
+        (f"{row['impl']} {row['scene']} x{row.get('workers', 1)}", float(row["env_steps_per_s"]))
+        for row in rows
+        if row.get("impl", "td3x") != "td3x"
+    ]
+
+
+def figure(files: list[tuple[str, list[dict[str, Any]]]]):
+    """The log-log throughput figure of (header, rows) pairs; a `matplotlib.figure.Figure`."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.5, 4.8), layout="constrained")
+    ax = fig.add_subplot()
+    colors = iter(f"C{i}" for i in range(100))
+    for header, rows in files:
+        device, file = header_field(header, "device"), header_field(header, "file")
+        host = f"host of {device}, {header_field(header, 'cpus')} CPU cores"
+        for label, points in series(rows).items():
+            envs, sps = zip(*points, strict=True)
+            ax.plot(envs, sps, marker="o", color=next(colors), label=f"{label}, {device} [{file}]")
+        for label, sps in baselines(rows):
+            ax.axhline(sps, linestyle="--", color=next(colors), label=f"{label}, {host} [{file}]")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("parallel envs")
+    ax.set_ylabel("env steps / s")
+    ax.set_title("Env throughput")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    return fig
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """CLI: writes the figure of the given files to ``--out``; returns its path."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("files", nargs="+", help="env_throughput.py --json outputs")
+    parser.add_argument("--out", default="env_throughput.png", help="PNG to write")
+    args = parser.parse_args(argv)
+    files = [load(path) for path in args.files]
+    if not any(series(rows) or baselines(rows) for _, rows in files):
+        parser.error("no rows to plot in " + ", ".join(args.files))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure(files).savefig(out, dpi=120)
+    print(f"wrote {out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
