@@ -60,7 +60,7 @@ _JACOBIAN_EPS = 1e-3
 MODES = ("kinematic", "dynamic")
 KINEMATICS = ("tree", "mjx")
 METRIC_KEYS = (
-    "R_a", "R_s", "R_t", "R_l", "R_o", "R_suc",
+    *reward.TERMS,
     "d_t", "angle", "d_o", "d_self", "collision", "position_reached", "pose_reached",
     "success", "nan", "path_length",
 )  # fmt: skip

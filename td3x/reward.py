@@ -1,6 +1,7 @@
 """The composite time-distance reward of the paper (eqs. 9-17), as pure jnp functions.
 
-R = R_a + R_s + R_t + R_l + R_o + R_suc (eq. 9). Each term is its own small function of arrays,
+R = R_a + R_s + R_t + R_l + R_o + R_suc (eq. 9), plus td3x's arrival-speed term R_v (off by
+default, so the sum is the paper's). Each term is its own small function of arrays,
 so it can be tested alone and logged as a metric; `composite_reward` adds them up. Every function
 is jittable, broadcasts over leading batch dimensions and takes a `RewardConfig`, whose float
 fields are pytree leaves: a stacked population of configs can be vmapped (reward weights as GA
@@ -30,6 +31,9 @@ import jax.numpy as jnp
 
 SMOOTHNESS_JOINTS_FORMS: tuple[str, ...] = ("all", "paper")
 """Allowed values of `RewardConfig.smoothness_joints` (eq. 13)."""
+
+TERMS: tuple[str, ...] = ("R_a", "R_s", "R_t", "R_l", "R_o", "R_suc", "R_v")
+"""Names of the reward terms `composite_reward` returns (eq. 9's six, then td3x's R_v)."""
 
 OBSTACLE_FORMS: tuple[str, ...] = ("proximity", "literal")
 """Allowed values of `RewardConfig.obstacle_form` (eq. 16)."""
@@ -109,6 +113,16 @@ class RewardConfig:
     are per control period (the env's commanded velocity, the scorer's finite differences), and a
     rest-to-rest move sampled at dt still shows up to about qdd_max dt / 2 at its last sample
     (0.25 rad/s for the FR5 at 50 ms), so keep v_T above that or hold the final sample."""
+    w_v: float = 0.0
+    """omega_v, weight of the arrival-speed reward R_v (`arrival_speed_reward`); >= 0. Not in the
+    paper: 0 (off). R_v = -w_v * max(1 - d_t / d_v, 0) * sum_k theta_dot_k^2 charges joint speed
+    only on the last d_v metres of the approach, the dense signal that a finite v_T's sparse
+    success needs: at w_v = 1 six joints at 2.4 rad/s at the target cost about 35 per step, of the
+    order of R_a's gain for a step at that speed."""
+    d_v: float = 0.2
+    """d_v (m), radius around the target within which R_v acts, rising linearly from 0 at d_v to
+    its full weight at the target; > 0. 0.2 m, the same last approach as d_threshold: a joint at
+    3 rad/s needs about 0.3 rad (some 0.2 m at the tool) to brake at the FR5's 10-15 rad/s^2."""
     max_steps_one_episode: int = flax.struct.field(pytree_node=False, default=200)
     """max_steps_one_episode, steps per episode (eq. 14), >= 1; the env's truncation limit too.
     Static (shape-defining: rollout and evaluation scan lengths). Unpublished. 200 steps gives R_t a
@@ -155,6 +169,8 @@ class RewardConfig:
         _check_scalar("r_T", self.r_T, lambda v: v >= 0, ">= 0")
         _check_scalar("theta_T", self.theta_T, lambda v: v >= 0, ">= 0")
         _check_scalar("v_T", self.v_T, lambda v: v > 0, "> 0 (inf: no speed condition)")
+        _check_scalar("w_v", self.w_v, lambda v: v >= 0, ">= 0")
+        _check_scalar("d_v", self.d_v, lambda v: v > 0, "> 0")
         if _is_python_number(self.r_W) and _is_python_number(self.r_D) and self.r_W < self.r_D:
             raise ValueError(f"RewardConfig.r_W must be >= r_D ({self.r_D}), got {self.r_W}")
 
@@ -397,6 +413,28 @@ def success_reward_term(
     return jnp.where(reached, _f32(cfg.success_reward), 0.0)
 
 
+def arrival_speed_reward(
+    cfg: RewardConfig, d_t: jax.typing.ArrayLike, qdot: jax.typing.ArrayLike
+) -> jax.Array:
+    """Arrival-speed reward R_v (td3x's; not in the paper, off at w_v = 0).
+
+    R_v = -w_v * max(1 - d_t / d_v, 0) * sum_k theta_dot_k^2: zero beyond d_v from the target,
+    growing linearly to -w_v * sum_k theta_dot_k^2 at the target, so the policy learns to brake on
+    its last approach instead of flying through (pair it with a finite v_T).
+
+    Args:
+        cfg: reward constants (w_v, d_v).
+        d_t: end-effector-to-target distance (m).
+        qdot: joint velocities (rad/s), shape (..., n_joints), its batch shape broadcastable with
+            d_t's.
+
+    Returns:
+        R_v, float32 array of the broadcast batch shape.
+    """
+    nearness = jnp.maximum(1.0 - _f32(d_t) / cfg.d_v, 0.0)
+    return -cfg.w_v * nearness * jnp.sum(_f32(qdot) ** 2, axis=-1)
+
+
 # Ten keyword-only inputs, one per paper symbol (the agreed interface); the noqa keeps PLR0913 on
 # everywhere else.
 def composite_reward(  # noqa: PLR0913
@@ -412,7 +450,7 @@ def composite_reward(  # noqa: PLR0913
     path_length: jax.typing.ArrayLike,
     d_o: jax.typing.ArrayLike,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Composite reward R = R_a + R_s + R_t + R_l + R_o + R_suc (eq. 9).
+    """Composite reward R = R_a + R_s + R_t + R_l + R_o + R_suc (eq. 9) + td3x's R_v (0 by default).
 
     Every input may carry leading batch dimensions (q and qdot add a trailing joint axis); they
     broadcast together, and every term is broadcast to that batch shape.
@@ -430,8 +468,8 @@ def composite_reward(  # noqa: PLR0913
         d_o: min_i d_oi (m); +inf when there is no obstacle.
 
     Returns:
-        (total, terms): total R, and a dict with keys "R_a", "R_s", "R_t", "R_l", "R_o", "R_suc",
-        each a float32 array of the batch shape.
+        (total, terms): total R, and a dict keyed by `TERMS`, each a float32 array of the batch
+        shape.
     """
     terms = {
         "R_a": precision_reward(cfg, d_prev, d_t, angle_prev, angle_t),
@@ -440,6 +478,7 @@ def composite_reward(  # noqa: PLR0913
         "R_l": path_length_reward(cfg, path_length),
         "R_o": obstacle_reward(cfg, d_o),
         "R_suc": success_reward_term(cfg, d_t, angle_t, qdot),
+        "R_v": arrival_speed_reward(cfg, d_t, qdot),
     }
     batch_shape = jnp.broadcast_shapes(*(term.shape for term in terms.values()))
     terms = {name: jnp.broadcast_to(term, batch_shape) for name, term in terms.items()}

@@ -7,6 +7,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from td3x import reward
 from td3x.wrappers import AutoResetWrapper, Env, State, brax_training
 
 Policy = Callable[[jax.Array, jax.Array], jax.Array]
@@ -77,7 +78,7 @@ def episode_summary(metrics: dict[str, jax.Array]) -> dict[str, float]:
         "reward_per_step": float(metrics["reward"].mean()),
         "min_d_o": float(metrics["d_o"].min()),
     }
-    for term in ("R_a", "R_s", "R_t", "R_l", "R_o", "R_suc"):
+    for term in reward.TERMS:
         summary[term] = float(metrics[term].mean())
     return summary
 

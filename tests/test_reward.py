@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from td3x.reward import (
+    TERMS,
     RewardConfig,
     alpha_dis,
+    arrival_speed_reward,
     arrived_flag,
     composite_reward,
     in_collision,
@@ -51,6 +53,7 @@ def test_published_and_chosen_defaults():
     )
     assert (CFG.rho, CFG.mu, CFG.r_W, CFG.max_steps_one_episode) == (3.0, 50.0, 0.15, 200)
     assert (CFG.smoothness_joints, CFG.obstacle_form) == ("all", "proximity")
+    assert (CFG.v_T, CFG.w_v, CFG.d_v) == (float("inf"), 0.0, 0.2)  # td3x's, off by default
 
 
 # --- alpha_dis (eq. 11) ---------------------------------------------------------------------
@@ -236,6 +239,25 @@ def test_arrival_speed_tolerance_gates_success_only_when_finite():
         RewardConfig(v_T=0.0)
 
 
+# --- arrival speed (td3x's R_v) --------------------------------------------------------------
+
+
+def test_arrival_speed_reward_hand_values():
+    cfg = RewardConfig(w_v=2.0, d_v=0.2)
+    # sum QDOT^2 = 1 + 0.25 + 9 + 0 + 0.04 + 0 = 10.29
+    close(arrival_speed_reward(cfg, 0.0, QDOT), -2.0 * 10.29)  # at the target: full weight
+    close(arrival_speed_reward(cfg, 0.05, QDOT), -2.0 * 0.75 * 10.29)  # 1 - 0.05 / 0.2 = 0.75
+    close(arrival_speed_reward(cfg, 0.2, QDOT), 0.0)  # at d_v and beyond: nothing
+    close(arrival_speed_reward(cfg, 0.5, QDOT), 0.0)
+    close(arrival_speed_reward(cfg, 0.0, STILL), 0.0)  # at rest on the target: nothing
+    close(arrival_speed_reward(CFG, 0.0, QDOT), 0.0)  # the paper's reward: off
+    batch = arrival_speed_reward(cfg, jnp.array([0.0, 0.1]), jnp.stack([QDOT, QDOT]))
+    close(batch, [-20.58, -10.29])
+    for field, value in (("w_v", -1.0), ("d_v", 0.0)):
+        with pytest.raises(ValueError, match=f"RewardConfig.{field}"):
+            RewardConfig(**{field: value})
+
+
 # --- composite (eq. 9) ----------------------------------------------------------------------
 
 # One transition with every term known by hand:
@@ -264,13 +286,14 @@ EXPECTED_TERMS = {
     "R_l": 0.125,
     "R_o": -2.5,
     "R_suc": 0.0,
+    "R_v": 0.0,
 }
 EXPECTED_TOTAL = 34.5323
 
 
 def test_composite_hand_values():
     total, terms = composite_reward(CFG, **INPUTS)
-    assert set(terms) == {"R_a", "R_s", "R_t", "R_l", "R_o", "R_suc"}
+    assert tuple(terms) == TERMS == ("R_a", "R_s", "R_t", "R_l", "R_o", "R_suc", "R_v")
     for name, value in EXPECTED_TERMS.items():
         close(terms[name], value, atol=1e-3)
     close(total, EXPECTED_TOTAL, atol=1e-3)
@@ -299,6 +322,16 @@ def test_composite_success_step():
     close(terms["R_a"], 6.0, atol=1e-3)
     close(terms["R_suc"], 2000.0)
     close(total, 2006.722222, atol=1e-3)
+    # With R_v on (w_v = 1, d_v = 0.2) and one joint at 2 rad/s, 0.01 m out: nearness 0.95, so
+    # R_v = -1 * 0.95 * 4 = -3.8 and R_suc stays (v_T = inf).
+    moving = zeros.at[0].set(2.0)
+    cfg = CFG.replace(w_v=1.0)
+    _, fast = composite_reward(
+        cfg, d_prev=0.02, d_t=0.01, angle_prev=0.02, angle_t=0.01, q=zeros, qdot=moving,
+        step=100, path_length=1.0, d_o=jnp.inf,
+    )  # fmt: skip
+    close(fast["R_v"], -3.8)
+    close(fast["R_suc"], 2000.0)
 
 
 @pytest.mark.parametrize("form", ["proximity", "literal"])
@@ -342,7 +375,7 @@ def test_config_is_a_pytree_that_round_trips():
     assert same == CFG
     literal = CFG.replace(obstacle_form="literal", smoothness_joints="paper")
     leaves, treedef = jax.tree_util.tree_flatten(literal)
-    assert len(leaves) == 17  # float fields only; the three static fields live in the treedef
+    assert len(leaves) == 19  # float fields only; the three static fields live in the treedef
     rebuilt = jax.tree_util.tree_unflatten(treedef, [object()] * len(leaves))
     assert rebuilt.obstacle_form == "literal" and rebuilt.smoothness_joints == "paper"
 
