@@ -123,6 +123,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             for kinematics in args.kinematics:
                 row = measure(args.scene, mode, n, args.steps, args.repeats, kinematics)
                 rows.append(row)
+                write(args.json, header, rows)
                 print(
                     f"{'td3x-' + kinematics:16s} {mode:10s} {n:7d} {row['compile_s']:10.2f} "
                     f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",
@@ -138,17 +139,29 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 print(f"{backend} is not installed: skipped")
                 continue
             for workers in args.native_workers:
-                row = native_baselines.measure(task, backend, args.native_steps, workers)
+                try:
+                    row = native_baselines.measure(task, backend, args.native_steps, workers)
+                except RuntimeError as err:  # a broken backend costs its row, not the run's
+                    print(f"{backend} with {workers} workers failed: {err}", flush=True)
+                    continue
                 rows.append(row)
+                write(args.json, header, rows)
                 print(
                     f"{row['impl']:16s} {'kinematic':10s} {workers:7d} {'-':>10s} "
                     f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",
                     flush=True,
                 )
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"environment": header, "rows": rows}, f, indent=2)
     return rows
+
+
+def write(path: str | None, header: str, rows: list[dict]) -> None:
+    """Writes ``{"environment": header, "rows": rows}`` to ``path``; nothing where it is None.
+
+    Called after every row, so a run cut off keeps what finished.
+    """
+    if path:
+        with open(path, "w") as f:
+            json.dump({"environment": header, "rows": rows}, f, indent=2)
 
 
 if __name__ == "__main__":

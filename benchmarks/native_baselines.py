@@ -46,6 +46,7 @@ import math
 import multiprocessing
 import os
 import platform
+import queue as queue_module
 import tempfile
 import time
 import warnings
@@ -589,7 +590,9 @@ def _worker(task: NativeTask, backend_name: str, steps: int, seed: int, barrier,
     queue.put(time.perf_counter() - t0)
 
 
-def measure(task: NativeTask, backend_name: str, steps: int, workers: int = 1) -> dict[str, Any]:
+def measure(
+    task: NativeTask, backend_name: str, steps: int, workers: int = 1, timeout_s: float = 300.0
+) -> dict[str, Any]:
     """Env steps/s of one native backend: one process, or ``workers`` processes at once.
 
     With several workers each process builds its own simulator, all start together (a barrier)
@@ -600,9 +603,14 @@ def measure(task: NativeTask, backend_name: str, steps: int, workers: int = 1) -
       backend_name: one of `BACKENDS`.
       steps: env steps per worker.
       workers: processes (1 runs in this process).
+      timeout_s: how long the workers may take in all (start-up included).
 
     Returns:
       A results row: impl, scene, workers, steps, median_s (slowest worker), env_steps_per_s.
+
+    Raises:
+      RuntimeError: a worker died, or not all reported within ``timeout_s``; every worker is
+        stopped first, so a broken backend cannot hang the caller.
     """
     if workers == 1:
         seconds = time_steps(task, backend_name, steps)
@@ -615,10 +623,7 @@ def measure(task: NativeTask, backend_name: str, steps: int, workers: int = 1) -
         ]
         for proc in procs:
             proc.start()
-        times = [queue.get() for _ in procs]
-        for proc in procs:
-            proc.join()
-        seconds = max(times)
+        seconds = max(_collect(procs, queue, timeout_s, f"native {backend_name}"))
     return {
         "impl": f"native-{backend_name}",
         "scene": Path(task.scene).stem,
@@ -629,6 +634,30 @@ def measure(task: NativeTask, backend_name: str, steps: int, workers: int = 1) -
         "median_s": round(seconds, 4),
         "env_steps_per_s": round(workers * steps / seconds, 1),
     }
+
+
+def _collect(procs: list, results, timeout_s: float, what: str) -> list[float]:
+    """One result per worker from the ``results`` queue; joins the workers.
+
+    Raises:
+      RuntimeError: naming ``what``, when a worker exits without its result or time runs out.
+    """
+    deadline, times = time.monotonic() + timeout_s, []
+    while len(times) < len(procs):
+        try:
+            times.append(results.get(timeout=1.0))
+            continue
+        except queue_module.Empty:
+            pass
+        failed = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+        if failed or time.monotonic() > deadline:
+            for proc in procs:
+                proc.terminate()
+            why = f"worker exit codes {failed}" if failed else f"no result within {timeout_s:g} s"
+            raise RuntimeError(f"{what}: {len(times)} of {len(procs)} workers reported ({why})")
+    for proc in procs:
+        proc.join()
+    return times
 
 
 def versions() -> dict[str, str]:

@@ -214,3 +214,13 @@ def test_profile_epoch_smoke_times_every_phase_and_passes_the_checks(tmp_path):
     assert done == total > 0
     assert row["state_64bit_leaves"] == [] and row["epoch_jaxpr_f64_eqns"] == 0
     assert row["epoch_jaxpr_host_callbacks"] == 0
+
+
+def test_native_workers_that_die_raise_instead_of_hanging():
+    # An unknown backend makes every spawned worker fail before the start barrier: measure must
+    # stop the others and say so, not wait forever (a GPU host's 16 PyBullet workers once hung).
+    task = native_baselines.task_from_env(td3x.make_env("open", pool_size=8), "open")
+    with pytest.raises(
+        RuntimeError, match=r"native nowhere: 0 of 2 workers reported \(worker exit"
+    ):
+        native_baselines.measure(task, "nowhere", steps=5, workers=2, timeout_s=120)
