@@ -169,6 +169,27 @@ def test_success_terminates_with_success_reward():
     np.testing.assert_array_equal(np.asarray(new.obs[-3:]), [0, 1, 1])
 
 
+def test_arrival_speed_term_charges_the_step_speed_near_the_target():
+    # td3x's R_v (w_v > 0): a step that moves joint 1 away from a target at the home pose is
+    # charged -w_v * (1 - d_t / d_v) * sum(qd^2) with the step's own speed and distance.
+    env = small_env("open", filter_order=0, reward=reward.RewardConfig(w_v=1.0, v_T=0.3))
+    start = np.asarray(env.scene.home, np.float32)
+    kin = jax.tree.map(lambda x: x[0], env._native_kinematics(start[None]))
+    state = tile(env.reset_to(start, kin.tool_pos, kin.tool_quat))
+    _, step = batched(env)
+    action = jnp.zeros((N_ENVS, 6)).at[:, 0].set(0.4)
+    new = jax.tree.map(lambda x: x[0], step(state, action))
+    qd = np.asarray(new.pipeline_state.qd)
+    # From rest the acceleration limit allows 10 rad/s^2 * 0.05 s = 0.5 rad/s: above v_T.
+    assert qd[0] > 0.3 and np.allclose(qd[1:], 0.0)
+    d_t = float(new.metrics["d_t"])
+    assert 0.0 < d_t < 0.2
+    np.testing.assert_allclose(
+        float(new.metrics["R_v"]), -(1.0 - d_t / 0.2) * float(qd @ qd), rtol=1e-5
+    )
+    assert float(new.metrics["success"]) == 0.0 and float(new.metrics["R_suc"]) == 0.0
+
+
 SHORT = reward.RewardConfig(max_steps_one_episode=3)
 
 
