@@ -218,7 +218,7 @@ def test_profile_epoch_smoke_times_every_phase_and_passes_the_checks(tmp_path):
 
 def test_native_workers_that_die_raise_instead_of_hanging():
     # An unknown backend makes every spawned worker fail before the start barrier: measure must
-    # stop the others and say so, not wait forever (a GPU host's 16 PyBullet workers once hung).
+    # stop the others and say so, not wait forever (a GPU host's 16 PyBullet workers once never reported).
     task = native_baselines.task_from_env(td3x.make_env("open", pool_size=8), "open")
     with pytest.raises(
         RuntimeError, match=r"native nowhere: 0 of 2 workers reported \(worker exit"
