@@ -118,7 +118,9 @@ class RewardConfig:
     paper: 0 (off). R_v = -w_v * max(1 - d_t / d_v, 0) * sum_k theta_dot_k^2 charges joint speed
     only on the last d_v metres of the approach, the dense signal that a finite v_T's sparse
     success needs: at w_v = 1 six joints at 2.4 rad/s at the target cost about 35 per step, of the
-    order of R_a's gain for a step at that speed."""
+    order of R_a's gain for a step at that speed. On `open` (CPU probes, experiments/README.md)
+    w_v = 1 was too strong (the policy hovered about d_v from the target) and 0.1 beside v_T = 1
+    helped within the seed spread; v_T = 1 alone did most of the work."""
     d_v: float = 0.2
     """d_v (m), radius around the target within which R_v acts, rising linearly from 0 at d_v to
     its full weight at the target; > 0. 0.2 m, the same last approach as d_threshold: a joint at
