@@ -57,6 +57,7 @@ class SampleChecks:
       angle: orientation error theta, rad (eqs. 5-7).
       position_reached: d_t <= r_T.
       pose_reached: theta <= theta_T.
+      arrived: every joint's speed within v_T (`reward.arrived_flag`; always for v_T = inf).
       collision: d_o <= r_D, or the self-distance <= the env's self-collision margin.
     """
 
@@ -64,6 +65,7 @@ class SampleChecks:
     angle: np.ndarray
     position_reached: np.ndarray
     pose_reached: np.ndarray
+    arrived: np.ndarray
     collision: np.ndarray
 
 
@@ -71,20 +73,25 @@ class SampleChecks:
 def _judge(
     cfg: reward.RewardConfig,
     margin: jax.Array,
-    target_pos: jax.Array,
-    target_quat: jax.Array,
+    task: Problem,
     tool_pos: jax.Array,
     tool_quat: jax.Array,
+    qd: jax.Array,
     d_o: jax.Array,
     d_self: jax.Array,
 ) -> SampleChecks:
     """The step's comparisons (td3x.reward, td3x.geometry) on a batch of samples."""
-    d_t = jnp.linalg.norm(tool_pos - target_pos, axis=-1)
-    angle = geometry.orientation_error(tool_quat, target_quat)
+    d_t = jnp.linalg.norm(tool_pos - task.target_pos, axis=-1)
+    angle = geometry.orientation_error(tool_quat, task.target_quat)
     pos_ok, pose_ok = reward.reached_flags(cfg, d_t, angle)
     collision = reward.in_collision(cfg, jnp.where(d_self <= margin, 0.0, d_o))
     return SampleChecks(
-        d_t=d_t, angle=angle, position_reached=pos_ok, pose_reached=pose_ok, collision=collision
+        d_t=d_t,
+        angle=angle,
+        position_reached=pos_ok,
+        pose_reached=pose_ok,
+        arrived=reward.arrived_flag(cfg, qd),
+        collision=collision,
     )
 
 
@@ -94,6 +101,7 @@ def _sample_checks(
     task: Problem,
     tool_pos: np.ndarray,
     tool_quat: np.ndarray,
+    qd: np.ndarray,
     d_o: np.ndarray,
     d_self: np.ndarray,
 ) -> SampleChecks:
@@ -107,10 +115,10 @@ def _sample_checks(
     out = _judge(
         cfg,
         np.float32(margin),
-        task.target_pos,
-        task.target_quat,
+        task,
         pad(tool_pos),
         pad(tool_quat),
+        pad(qd),
         pad(d_o),
         pad(d_self),
     )
@@ -184,11 +192,16 @@ def score_trajectory(
     d_o, d_self = env.configuration_distances(q, layout)
     tool_pos, tool_quat = env.tool_poses(q)
     checks = _sample_checks(
-        env.config.reward, env.config.self_collision_margin, task, tool_pos, tool_quat, d_o, d_self
+        env.config.reward,
+        env.config.self_collision_margin,
+        task,
+        tool_pos,
+        tool_quat,
+        traj.qd,
+        d_o,
+        d_self,
     )
-    # The env's success also asks every joint's speed to be within v_T (inf, the paper: no ask).
-    arrived = np.abs(traj.qd).max(axis=-1) <= float(env.config.reward.v_T)
-    reached = checks.position_reached & checks.pose_reached & arrived
+    reached = checks.position_reached & checks.pose_reached & checks.arrived
     collision = bool(checks.collision.any())
     success = bool(reached[-1]) and not collision and not limit_violation and starts
     # First sample from which the tool stays inside both tolerances to the end.
