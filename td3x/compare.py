@@ -590,10 +590,14 @@ def braked_to_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, q: np.ndarray) -> n
     return np.concatenate([q, trajectory.braking_tail(q, np.asarray(env.limits.qdd_max), ps.dt)])
 
 
+def score_at_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, q: np.ndarray) -> dict:
+    """`evaluate.score_trajectory` of problem i's trajectory q braked to rest (`braked_to_rest`)."""
+    return evaluate.score_trajectory(env, ps, i, braked_to_rest(env, ps, q))
+
+
 def _succeeds_at_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, q: np.ndarray) -> bool:
-    """Whether a successful trajectory still succeeds once braked to rest (`braked_to_rest`)."""
-    braked = braked_to_rest(env, ps, q)
-    return len(braked) == len(q) or bool(evaluate.score_trajectory(env, ps, i, braked)["success"])
+    """Whether a successful trajectory still succeeds once braked to rest (`score_at_rest`)."""
+    return bool(score_at_rest(env, ps, i, q)["success"])
 
 
 Plan = Callable[[int, int, int], tuple[np.ndarray | None, float, str]]

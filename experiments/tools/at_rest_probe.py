@@ -4,7 +4,7 @@
 
 Each run's policy is rolled out on a fresh problem set of its own env (its scene, tolerances and
 v_T), scored by `evaluate.evaluate_policy`, and every successful trajectory is extended by the
-fastest stop within the joint limits (`compare.braked_to_rest`) and scored again: success "at
+fastest stop within the joint limits and scored again (`compare.score_at_rest`): success "at
 rest" needs the tool still within the tolerance once the arm has stopped. One line per run:
 its v_T and w_v, success, success at rest, execution time of the at-rest successes and the mean
 final joint speed (max over joints) of the successes.
@@ -31,7 +31,7 @@ def probe(run: str, num_problems: int, seed: int) -> str:
         i = score["problem"]
         q = record.q[i, : int(record.lengths[i]) + 1]
         speeds.append(np.abs(np.diff(q[-2:], axis=0) / ps.dt).max())
-        braked = evaluate.score_trajectory(env, ps, i, compare.braked_to_rest(env, ps, q))
+        braked = compare.score_at_rest(env, ps, i, q)
         if braked["success"]:
             at_rest += 1
             times.append(braked["execution_time_s"])
