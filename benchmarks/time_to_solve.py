@@ -204,7 +204,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("--config", default=str(ROOT / "experiments/configs/shelf_gpu.yaml"))
     parser.add_argument("--scene", help="override the config's scene")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--seeds", type=int, default=3, help="seeds per method")
+    parser.add_argument(
+        "--first-seed", type=int, default=0, help="runs seeds first-seed ... first-seed+seeds-1"
+    )
     parser.add_argument("--target", type=float, default=0.9, help="success rate to reach")
     parser.add_argument("--time-limit-s", type=float, default=600.0, help="per run")
     parser.add_argument("--max-env-steps", type=int, help="override train.total_env_steps")
@@ -250,7 +253,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     print(header)
     rows = []
     for method in args.methods:
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             row = run(method, make_spec(args, seed), seed, args)
             row["device"] = device
             rows.append(row)

@@ -151,10 +151,10 @@ def test_train_throughput_smoke_writes_a_td3x_row(tmp_path):
 def test_time_to_solve_smoke_writes_a_td3x_row(tmp_path):
     out = tmp_path / "tts.json"
     importlib.import_module("time_to_solve").main(
-        ["--smoke", "--methods", "td3x", "--json", str(out)]
+        ["--smoke", "--methods", "td3x", "--first-seed", "1", "--json", str(out)]
     )
     (row,) = _rows(out)
-    assert row["method"] == "td3x" and row["scene"] == "open" and row["seed"] == 0
+    assert row["method"] == "td3x" and row["scene"] == "open" and row["seed"] == 1
     assert {"solved", "time_to_target_s", "env_steps_to_target", "wall_s", "evals"} <= set(row)
     steps = [e[0] for e in row["evals"]]
     assert steps == sorted(steps) and len(steps) >= 1
