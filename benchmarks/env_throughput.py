@@ -91,6 +91,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     parser.add_argument("--native-steps", type=int, default=20_000, help="env steps per worker")
     parser.add_argument(
+        "--native-timeout-s",
+        type=float,
+        default=300.0,
+        help="a native row whose workers take longer than this (start-up included) is skipped",
+    )
+    parser.add_argument(
         "--smoke",
         action="store_true",
         help="tiny CPU run: open scene, kinematic, 4 envs x 5 steps, natives 200 steps x 1 worker",
@@ -140,7 +146,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 continue
             for workers in args.native_workers:
                 try:
-                    row = native_baselines.measure(task, backend, args.native_steps, workers)
+                    row = native_baselines.measure(
+                        task, backend, args.native_steps, workers, args.native_timeout_s
+                    )
                 except RuntimeError as err:  # a broken backend costs its row, not the run's
                     print(f"{backend} with {workers} workers failed: {err}", flush=True)
                     continue

@@ -610,7 +610,8 @@ def measure(
 
     Raises:
       RuntimeError: a worker died, or not all reported within ``timeout_s``; every worker is
-        stopped first, so a broken backend cannot hang the caller.
+        stopped first, so a broken backend cannot hang the caller. The message says how many
+        workers had built their env (were waiting at the start barrier).
     """
     if workers == 1:
         seconds = time_steps(task, backend_name, steps)
@@ -623,7 +624,10 @@ def measure(
         ]
         for proc in procs:
             proc.start()
-        seconds = max(_collect(procs, queue, timeout_s, f"native {backend_name}"))
+        try:
+            seconds = max(_collect(procs, queue, timeout_s, f"native {backend_name}"))
+        except RuntimeError as err:  # say whether they were stuck building or stepping
+            raise RuntimeError(f"{err}; {barrier.n_waiting} had built their env") from None
     return {
         "impl": f"native-{backend_name}",
         "scene": Path(task.scene).stem,

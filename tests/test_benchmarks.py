@@ -221,6 +221,7 @@ def test_native_workers_that_die_raise_instead_of_hanging():
     # stop the others and say so, not wait forever (a GPU host's 16 PyBullet workers once never reported).
     task = native_baselines.task_from_env(td3x.make_env("open", pool_size=8), "open")
     with pytest.raises(
-        RuntimeError, match=r"native nowhere: 0 of 2 workers reported \(worker exit"
+        RuntimeError,
+        match=r"native nowhere: 0 of 2 workers reported \(worker exit .*\); 0 had built their env",
     ):
         native_baselines.measure(task, "nowhere", steps=5, workers=2, timeout_s=120)
