@@ -1,7 +1,7 @@
 # Best of sweep '/root/out/sweep' (ga), first measured in gen_0002.json:
 # held-out success rate 0.9629, execution time 1.413 s (512 episodes, pool_seed 1).
 # base configuration: held-out success 0.8438, execution time 1.279 s; best beats it by +0.1191 success rate (execution time +0.134 s).
-# td3x train --config /root/out/sweep/best.yaml
+# td3x train --config experiments/results/sweep_shelf_h100/best.yaml   (the sweep ran in /root/out/sweep on the GPU host)
 scene: shelf
 mode: kinematic
 preset: paper
