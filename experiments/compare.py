@@ -3,7 +3,8 @@
 A thin wrapper over `td3x.compare`: reads a config, runs every planner, writes report.md (the
 tables), results.json, problems.npz, trajectories.npz, trajectory CSVs and plots into --out. The
 outputs are rewritten after every planner, so a run cut off keeps what finished, and
-``--reuse DIR`` takes the planners DIR holds (on DIR's problems) instead of running them again:
+``--reuse DIR`` takes the planners DIR holds (on DIR's problems) instead of running them again
+(their trajectories, scored again by this version, so every row is scored alike):
 resume a cut run into the same --out, or split one comparison over machines (``--rerun P``
 runs planner P again all the same).
 

@@ -1153,7 +1153,7 @@ def run_comparison(
     for planner in chosen:
         log(f"--- {PLANNERS[planner]}")
         if reuse and planner in reuse:
-            runs[planner] = _reused(reuse[planner], ps)
+            runs[planner] = _reused(reuse[planner], env, ps)
             log(
                 f"{PLANNERS[planner]}: {len(runs[planner].scores)} seeds taken from earlier results"
             )
@@ -1185,15 +1185,27 @@ def _device_name() -> str:
     return device.device_kind
 
 
-def _reused(run: PlannerRun, ps: ProblemSet) -> PlannerRun:
-    """A run from `load_results`, checked against the problem set it is to be reported with."""
+def _reused(run: PlannerRun, env: env_lib.ArmReachEnv, ps: ProblemSet) -> PlannerRun:
+    """A run from `load_results`, checked against the problem set and scored again here.
+
+    Its trajectories, planning times and statuses are kept; every score is recomputed by this
+    version's scoring code, so all rows of a report are scored alike even when the run was
+    scored by an older one (a column added since, such as ``success_at_rest``).
+    """
     sizes = {len(seed) for seed in run.scores}
     if sizes != {ps.num_problems}:
         raise ValueError(
             f"earlier results of {run.planner} hold {sorted(sizes)} problems per seed, the "
             f"problem set {ps.num_problems}: reuse them with the problems.npz they were scored on"
         )
-    return run
+    scores = [
+        [
+            _score(env, ps, i, score["seed"], q, score["planning_time_s"], score["status"])
+            for i, (score, q) in enumerate(zip(seed_scores, seed_q, strict=True))
+        ]
+        for seed_scores, seed_q in zip(run.scores, run.trajectories, strict=True)
+    ]
+    return dataclasses.replace(run, scores=scores)
 
 
 # --- files ---

@@ -140,8 +140,12 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     assert header.split(",")[:2] == ["t", "q1"]
     assert any("td3x seed 1" in line for line in lines)
     # Saved runs are taken up again on the same problems (a GPU's learners, a CPU's planners):
-    # td3x reused as scored, its paths retimed here as in the first comparison.
+    # td3x reused, its paths retimed here as in the first comparison...
     problems_path, saved = compare.load_results(tmp_path, ["td3x"])
+    # ... and scored again by this code: a score that is wrong or lacks a column is recomputed.
+    for score in saved["td3x"].scores[0]:
+        score["success"] = not score["success"]
+        del score["success_at_rest"]
     partials = []
     again = compare.run_comparison(
         compare.config_from_mapping({**TINY, "planners": ["td3x", "td3x_toppra"]}),
@@ -154,7 +158,14 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     for name in ("td3x", "td3x_toppra"):
         for ours, theirs in zip(again.runs[name].scores, comparison.runs[name].scores, strict=True):
             for a, b in zip(ours, theirs, strict=True):
-                for key in ("success", "execution_time_s", "joint_path_length_rad", "jerk_max"):
+                for key in (
+                    "success",
+                    "success_at_rest",
+                    "execution_time_s",
+                    "joint_path_length_rad",
+                    "jerk_max",
+                    *(["planning_time_s"] if name == "td3x" else []),  # reused: kept as measured
+                ):
                     np.testing.assert_equal(a[key], b[key], err_msg=f"{name} {key}")
     assert "taken from" in again.notes()["td3x"] and "env steps per seed" in again.notes()["td3x"]
     # Where each planner ran stays with it: td3x was reused (its first origin is kept), the
