@@ -1,7 +1,9 @@
 """td3x.compare: the tables and reductions on hand-made scores, and a tiny end-to-end comparison."""
 
+import importlib.util
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -194,3 +196,27 @@ def test_a_training_time_limit_stops_after_the_first_epoch_past_it():
     obs = np.zeros(env.observation_size, np.float32)
     actions = [np.asarray(p(obs)) for p in policies]
     assert actions[0].shape == (env.action_size,) and not np.allclose(actions[0], actions[1])
+
+
+def _compare_script():
+    path = Path(__file__).parents[1] / "experiments/compare.py"
+    spec = importlib.util.spec_from_file_location("compare_script", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_compare_script_reward_flag_changes_how_every_planner_is_scored(tmp_path, capsys):
+    script = _compare_script()
+    config = str(Path(__file__).parents[1] / "experiments/configs/compare_cpu.yaml")
+    args = ["--config", config, "--scene", "open", "--planners", "rrt", "--seeds", "1"]
+    args += ["--num-problems", "2", "--no-plots", "--out", str(tmp_path)]
+    assert script.main([*args, "--reward", "v_T=1.0"]) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["config"]["reward"]["v_T"] == 1.0
+    assert results["config"]["reward"]["r_T"] == 0.05  # the config's own overrides stay
+    # RRT + TOPP-RA ends at rest on the target: it succeeds under v_T = 1 as under the paper's.
+    assert results["planners"]["rrt"]["summary"]["success_rate"]["mean"] == 1.0
+    with pytest.raises(SystemExit):
+        script.main([*args, "--reward", "v_t=1.0"])  # a misspelt field: refused before any work
+    assert "want FIELD=VALUE with FIELD one of" in capsys.readouterr().err
