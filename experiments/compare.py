@@ -6,8 +6,8 @@ outputs are rewritten after every planner, so a run cut off keeps what finished,
 ``--reuse DIR`` takes the planners DIR holds (on DIR's problems) instead of running them again
 (their trajectories, scored again by this version, so every row is scored alike):
 resume a cut run into the same --out, or split one comparison over machines (``--rerun P``
-runs planner P again all the same). ``--reward v_T=1.0`` trains and scores every planner under
-a changed reward (here: success only on arrival at rest).
+runs planner P again all the same). The reward flags of ``td3x train`` (``--reward-v-T 1.0``:
+success only on arrival at rest) change the reward every planner is trained and scored under.
 
     python experiments/compare.py --config experiments/configs/compare_cpu.yaml --out /tmp/cmp
     # the learners on a GPU host, then the geometric planners here, on the same problems:
@@ -23,9 +23,7 @@ import argparse
 import dataclasses
 import sys
 
-import yaml
-
-from td3x import compare, reward
+from td3x import cli, compare, reward
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -69,25 +67,26 @@ def _parser() -> argparse.ArgumentParser:
         choices=list(compare.PLANNERS),
         help="planners to run again although a --reuse folder holds them",
     )
-    p.add_argument(
-        "--reward",
-        nargs="+",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="override the config's reward (every planner is scored under it), e.g. v_T=1.0",
-    )
     p.add_argument("--no-plots", action="store_true", help="write no pictures")
+    cli.add_dataclass_flags(
+        p.add_argument_group(
+            "reward overrides, as in td3x train (every planner is scored under them)"
+        ),
+        reward.RewardConfig,
+        "reward.",
+        flag_prefix="reward_",
+    )
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Runs the comparison the flags describe; prints the report."""
-    parser = _parser()
-    args = parser.parse_args(argv)
+    args = _parser().parse_args(argv)
     config = compare.load_config(args.config)
     changes = {}
-    if args.reward:
-        changes["reward"] = {**config.reward, **_reward_pairs(parser, args.reward)}
+    rewards = {k.partition(".")[2]: v for k, v in vars(args).items() if k.startswith("reward.")}
+    if rewards:
+        changes["reward"] = {**config.reward, **rewards}
     if args.scene:
         changes["scene"] = args.scene
     if args.seeds:
@@ -115,18 +114,6 @@ def main(argv: list[str] | None = None) -> int:
     print(files["report"].read_text())
     print("wrote", ", ".join(str(p) for p in files.values()))
     return 0
-
-
-def _reward_pairs(parser: argparse.ArgumentParser, items: list[str]) -> dict:
-    """``FIELD=VALUE`` items as reward overrides (values read as YAML); unknown fields are errors."""
-    fields = {f.name for f in dataclasses.fields(reward.RewardConfig)}
-    pairs = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or name not in fields:
-            parser.error(f"--reward {item!r}: want FIELD=VALUE with FIELD one of {sorted(fields)}")
-        pairs[name] = yaml.safe_load(value)
-    return pairs
 
 
 if __name__ == "__main__":

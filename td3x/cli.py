@@ -98,7 +98,7 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def _add_dataclass_flags(
+def add_dataclass_flags(
     group, cls: type, dest_prefix: str, names=None, flag_prefix: str = ""
 ) -> None:
     """One flag per field; only flags the user gives land in the namespace."""
@@ -194,12 +194,12 @@ def _add_train_parser(sub) -> None:
         metavar="X",
         help="stop (checkpointed, policy exported, resumable) after the first epoch past X minutes",
     )
-    _add_dataclass_flags(p.add_argument_group("training (static)"), train.TrainConfig, "train.")
+    add_dataclass_flags(p.add_argument_group("training (static)"), train.TrainConfig, "train.")
     hp = p.add_argument_group("hyperparameters (vmappable)")
     for cls in _HPARAM_CLASSES:
-        _add_dataclass_flags(hp, cls, "hparams.")
-    _add_dataclass_flags(p.add_argument_group("environment"), env_lib.EnvConfig, "env.", _ENV_FLAGS)
-    _add_dataclass_flags(
+        add_dataclass_flags(hp, cls, "hparams.")
+    add_dataclass_flags(p.add_argument_group("environment"), env_lib.EnvConfig, "env.", _ENV_FLAGS)
+    add_dataclass_flags(
         p.add_argument_group("reward (eqs. 9-17)"),
         reward.RewardConfig,
         "reward.",

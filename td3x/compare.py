@@ -575,7 +575,7 @@ def _score(
         seed=seed,
         planned=q is not None,
         status=status,
-        success_at_rest=bool(score["success"]) and _succeeds_at_rest(env, ps, i, q),
+        success_at_rest=bool(score["success"]) and bool(score_at_rest(env, ps, i, q)["success"]),
     )
     return score
 
@@ -593,11 +593,6 @@ def braked_to_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, q: np.ndarray) -> n
 def score_at_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, q: np.ndarray) -> dict:
     """`evaluate.score_trajectory` of problem i's trajectory q braked to rest (`braked_to_rest`)."""
     return evaluate.score_trajectory(env, ps, i, braked_to_rest(env, ps, q))
-
-
-def _succeeds_at_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, q: np.ndarray) -> bool:
-    """Whether a successful trajectory still succeeds once braked to rest (`score_at_rest`)."""
-    return bool(score_at_rest(env, ps, i, q)["success"])
 
 
 Plan = Callable[[int, int, int], tuple[np.ndarray | None, float, str]]

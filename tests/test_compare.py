@@ -211,12 +211,12 @@ def test_compare_script_reward_flag_changes_how_every_planner_is_scored(tmp_path
     config = str(Path(__file__).parents[1] / "experiments/configs/compare_cpu.yaml")
     args = ["--config", config, "--scene", "open", "--planners", "rrt", "--seeds", "1"]
     args += ["--num-problems", "2", "--no-plots", "--out", str(tmp_path)]
-    assert script.main([*args, "--reward", "v_T=1.0"]) == 0
+    assert script.main([*args, "--reward-v-T", "1.0"]) == 0
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["config"]["reward"]["v_T"] == 1.0
     assert results["config"]["reward"]["r_T"] == 0.05  # the config's own overrides stay
     # RRT + TOPP-RA ends at rest on the target: it succeeds under v_T = 1 as under the paper's.
     assert results["planners"]["rrt"]["summary"]["success_rate"]["mean"] == 1.0
     with pytest.raises(SystemExit):
-        script.main([*args, "--reward", "v_t=1.0"])  # a misspelt field: refused before any work
-    assert "want FIELD=VALUE with FIELD one of" in capsys.readouterr().err
+        script.main([*args, "--reward-v-t", "1.0"])  # a misspelt field: refused before any work
+    assert "--reward-v-t" in capsys.readouterr().err
