@@ -1021,6 +1021,9 @@ class Comparison:
                 note = (f"{note}; " if note else "") + f"on {run.info['device']}"
             if "reused_from" in run.info:
                 note = (f"{note}; " if note else "") + f"taken from {run.info['reused_from']}"
+            trained = run.info.get("trained_reward")
+            if trained is not None and trained != dict(self.config.reward):
+                note += f"; trained under reward overrides {trained}, scored under this report's"
             if note:
                 out[name] = note
         return out
@@ -1152,6 +1155,12 @@ def run_comparison(
             log(
                 f"{PLANNERS[planner]}: {len(runs[planner].scores)} seeds taken from earlier results"
             )
+            trained = reuse[planner].info.get("trained_reward")
+            if trained is not None and trained != dict(config.reward):
+                log(
+                    f"{PLANNERS[planner]}: trained under reward overrides {trained}, scored under "
+                    f"{dict(config.reward)}"
+                )
         elif planner in _TD3_PRESETS:
             dirs = td3x_runs if planner == "td3x" else vanilla_runs
             runs[planner] = run_td3(planner, config, ps, envs, dirs, log)
@@ -1361,7 +1370,8 @@ def load_results(
 
     Returns:
       ``(problems.npz path, {planner: PlannerRun})``: the scores as scored there (NaN restored
-      where JSON holds null), the trajectories, and the run's info plus ``reused_from``.
+      where JSON holds null), the trajectories, and the run's info plus ``reused_from`` and, for
+      the learners, ``trained_reward``: the reward overrides they were trained under.
 
     Raises:
       ValueError: a folder without results, or a planner it does not hold.
@@ -1369,7 +1379,8 @@ def load_results(
     out = Path(out_dir)
     if not (out / "results.json").exists() or not (out / TRAJECTORIES_FILE).exists():
         raise ValueError(f"'{out}' holds no comparison results (results.json, {TRAJECTORIES_FILE})")
-    results = json.loads((out / "results.json").read_text())["planners"]
+    saved_results = json.loads((out / "results.json").read_text())
+    results, config = saved_results["planners"], saved_results["config"]
     names = list(results) if planners is None else [p for p in PLANNERS if p in planners]
     missing = sorted(set(planners or ()) - set(results))
     if missing:
@@ -1385,7 +1396,10 @@ def load_results(
                 [saved.get(_trajectory_key(name, k, i)) for i in range(len(seed))]
                 for k, seed in enumerate(scores)
             ]
-            info = {"reused_from": str(out), **results[name]["info"]}  # the first origin stays
+            info = {"reused_from": str(out)}
+            if name in _TD3_PRESETS or name in _BRAX_TRAINERS:
+                info["trained_reward"] = config["reward"]
+            info |= results[name]["info"]  # the first origin stays
             runs[name] = PlannerRun(name, scores, trajectories, info)
     return out / "problems.npz", runs
 

@@ -1,5 +1,6 @@
 """td3x.compare: the tables and reductions on hand-made scores, and a tiny end-to-end comparison."""
 
+import dataclasses
 import importlib.util
 import json
 import math
@@ -170,6 +171,14 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
                 ):
                     np.testing.assert_equal(a[key], b[key], err_msg=f"{name} {key}")
     assert "taken from" in again.notes()["td3x"] and "env steps per seed" in again.notes()["td3x"]
+    # A learner scored under another reward than it was trained under says so in the report.
+    assert saved["td3x"].info["trained_reward"] == TINY["reward"]
+    assert "trained under" not in again.notes()["td3x"]
+    rescored = dataclasses.replace(
+        again, config=compare.config_from_mapping({**TINY, "reward": {"v_T": 1.0}})
+    )
+    assert "trained under reward overrides {'r_T': 0.05" in rescored.notes()["td3x"]
+    assert "trained under" not in rescored.notes()["td3x_toppra"]
     # Where each planner ran stays with it: td3x was reused (its first origin is kept), the
     # retiming ran here.
     assert again.runs["td3x"].info["device"] == results["planners"]["td3x"]["info"]["device"]
