@@ -11,9 +11,10 @@ Python. Each native env step does what a td3x kinematic step does, on the same s
 3. the tool pose gives d_t and the orientation error theta (eqs. 4-7); the arm capsules' signed
    distances to every scene obstacle give d_o (eq. 8 over link capsules, as `td3x.geometry`), and
    the listed self-collision capsule pairs give d_self;
-4. the composite reward R = R_a + R_s + R_t + R_l + R_o + R_suc (eqs. 9-17, `reward_scalar`, the
-   same constants as `td3x.reward.RewardConfig`), the 20-float observation of eq. 1, and the
-   success / collision / step-limit ends, after which a fresh problem is drawn from the pool.
+4. the composite reward R = R_a + R_s + R_t + R_l + R_o + R_suc + R_v (eqs. 9-17 and td3x's
+   arrival terms, `reward_scalar`, the same constants as `td3x.reward.RewardConfig`), the
+   20-float observation of eq. 1, and the success (v_T included) / collision / step-limit ends,
+   after which a fresh problem is drawn from the pool.
 
 Backends:
 
@@ -452,7 +453,7 @@ def reward_scalar(  # noqa: PLR0913
     path_length: float,
     d_o: float,
 ) -> float:
-    """The composite reward R (eqs. 9-17) of one step in plain Python, as `reward.composite_reward`.
+    """R (eqs. 9-17, plus td3x's R_v) of one step in plain Python, as `reward.composite_reward`.
 
     Args:
       cfg: reward constants (default forms: smoothness over all joints, "proximity" eq. 16).
@@ -487,8 +488,10 @@ def reward_scalar(  # noqa: PLR0913
         r_o = -cfg.mu * intrusion
     else:
         r_o = -cfg.mu + intrusion
-    r_suc = cfg.success_reward if d_t <= cfg.r_T and angle_t <= cfg.theta_T else 0.0
-    return r_a + r_s + r_t + r_l + r_o + r_suc
+    arrived = np.abs(qdot).max() <= cfg.v_T
+    r_suc = cfg.success_reward if d_t <= cfg.r_T and angle_t <= cfg.theta_T and arrived else 0.0
+    r_v = -cfg.w_v * max(1.0 - d_t / cfg.d_v, 0.0) * float(np.dot(qdot, qdot))
+    return r_a + r_s + r_t + r_l + r_o + r_suc + r_v
 
 
 class NativeEnv:
@@ -555,7 +558,8 @@ class NativeEnv:
         pos_ok, pose_ok = d_t <= cfg.r_T, angle <= cfg.theta_T
         self.q, self.qd, self.tool_pos, self.tool_quat = q, qd, tool_pos, tool_quat
         self.d_t, self.angle, self.step_count, self.path_length = d_t, angle, step, path_length
-        done = (pos_ok and pose_ok) or collision or step >= cfg.max_steps_one_episode
+        arrived = np.abs(qd).max() <= cfg.v_T
+        done = (pos_ok and pose_ok and arrived) or collision or step >= cfg.max_steps_one_episode
         self.obs = self.reset() if done else self._observation(collision, pos_ok, pose_ok)
         return self.obs, r, done
 

@@ -59,11 +59,16 @@ def test_urdf_has_one_link_per_capsule_and_the_joints():
 
 
 @pytest.mark.parametrize(
-    ("d_prev", "d_t", "d_o"),
-    [(0.30, 0.25, 1.0), (0.15, 0.10, 0.08), (0.05, 0.005, 0.02)],  # far, warning zone, collision
+    ("d_prev", "d_t", "d_o", "arrival"),
+    [
+        (0.30, 0.25, 1.0, {}),  # far
+        (0.15, 0.10, 0.08, {"w_v": 0.5}),  # warning zone, inside d_v: R_v charges the speed
+        (0.05, 0.005, 0.02, {}),  # collision, on target: R_suc
+        (0.05, 0.005, 0.5, {"v_T": 0.4, "w_v": 0.1}),  # on target, too fast: no R_suc
+    ],
 )
-def test_reward_scalar_matches_composite_reward(d_prev, d_t, d_o):
-    cfg = reward.RewardConfig(theta_T=0.5)
+def test_reward_scalar_matches_composite_reward(d_prev, d_t, d_o, arrival):
+    cfg = reward.RewardConfig(theta_T=0.5, **arrival)
     q, qd = np.linspace(-1.0, 1.0, 6), np.linspace(0.5, -0.5, 6)
     kwargs = dict(d_prev=d_prev, d_t=d_t, angle_prev=0.4, angle_t=0.3, step=7, path_length=0.6)
     expected, _ = reward.composite_reward(
