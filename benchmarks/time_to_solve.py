@@ -5,7 +5,7 @@ Every method trains on the same env (scene, reward, tolerances, problem pool: th
 at the same env-step spacing: every ``eval_every`` td3x epochs, i.e. every
 num_envs * steps_per_epoch * eval_every env steps (brax: ``num_evals`` set to match). A run stops
 at the first evaluation whose success rate reaches ``--target``, or at the first evaluation past
-``--time-limit-s``, or at ``--max-env-steps``. The clock starts once the env is built (the problem
+``--time-limit-s``, or at ``--total-env-steps``. The clock starts once the env is built (the problem
 pool is shared work) and includes every compile and evaluation.
 
 - td3x: the config file's preset and train/hparams sections (default
@@ -34,29 +34,41 @@ import jax
 import yaml
 from train_throughput import environment, write_rows
 
-from td3x import brax_baselines, runner, train
+from td3x import brax_baselines, cli, runner, train
 
 METHODS = ("td3x", "sac", "ppo")
+# --smoke's sizes, under the flags given.
+_SMOKE = {
+    "train": {
+        "total_env_steps": 1024,
+        "eval_every": 2,
+        "eval_envs": 4,
+        "num_envs": 4,
+        "steps_per_epoch": 8,
+        "prefill_env_steps": 64,
+        "batch_size": 32,
+        "updates_per_step": 1,
+        "buffer_capacity": 4096,
+        "actor_hidden": (16,),
+        "critic_hidden": (16,),
+    },
+    "hparams": {},
+    "env": {"pool_size": 64},
+    "reward": {"max_steps_one_episode": 10},
+}
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def make_spec(args: argparse.Namespace, seed: int) -> runner.RunSpec:
-    """The run settings: the config file, then this script's run length, evaluation and seed."""
+    """The run settings: the config file, then the flags (td3x train's), then the seed."""
     data = yaml.safe_load(Path(args.config).read_text()) or {}
     sections = {
         s: {k: tuple(v) if isinstance(v, list) else v for k, v in (data.get(s) or {}).items()}
         for s in ("train", "hparams", "env", "reward")
     }
+    for section, given in args.overrides.items():
+        sections[section].update(given)
     sections["train"].update(seed=seed)
-    if args.max_env_steps is not None:
-        sections["train"]["total_env_steps"] = args.max_env_steps
-    if args.eval_every is not None:
-        sections["train"]["eval_every"] = args.eval_every
-    if args.eval_envs is not None:
-        sections["train"]["eval_envs"] = args.eval_envs
-    sections["train"].update(args.train_overrides)
-    sections["env"].update(args.env_overrides)
-    sections["reward"].update(args.reward_overrides)
     return runner.resolve(
         data.get("preset", "paper"),
         scene=args.scene or data.get("scene", "shelf"),
@@ -190,14 +202,6 @@ def run(method: str, spec: runner.RunSpec, seed: int, args: argparse.Namespace) 
     return _brax_run(method, spec, seed, args)
 
 
-def _pairs(items: list[str]) -> dict[str, Any]:
-    out = {}
-    for item in items:
-        name, _, value = item.partition("=")
-        out[name] = yaml.safe_load(value)
-    return out
-
-
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     """CLI: one row per (method, seed); returns (and with --json writes) the rows."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -210,12 +214,6 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     )
     parser.add_argument("--target", type=float, default=0.9, help="success rate to reach")
     parser.add_argument("--time-limit-s", type=float, default=600.0, help="per run")
-    parser.add_argument("--max-env-steps", type=int, help="override train.total_env_steps")
-    parser.add_argument("--eval-every", type=int, help="epochs between evaluations")
-    parser.add_argument("--eval-envs", type=int, help="fresh episodes per evaluation")
-    parser.add_argument("--train", nargs="*", default=[], metavar="FIELD=VALUE")
-    parser.add_argument("--env", nargs="*", default=[], metavar="FIELD=VALUE")
-    parser.add_argument("--reward", nargs="*", default=[], metavar="FIELD=VALUE")
     parser.add_argument("--sac-lr", type=float, default=3e-4)
     parser.add_argument("--ppo-batch-size", type=int, default=1024)
     parser.add_argument("--ppo-minibatches", type=int, default=32)
@@ -227,27 +225,14 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         "--smoke", action="store_true", help="tiny CPU run: open scene, a few thousand steps"
     )
     parser.add_argument("--json", help="write the rows to this file")
+    cli.add_run_flags(parser, exclude=("seed",))
     args = parser.parse_args(argv)
-    args.train_overrides = _pairs(args.train)
-    args.env_overrides = _pairs(args.env)
-    args.reward_overrides = _pairs(args.reward)
+    args.overrides = cli.run_overrides(args)
     if args.smoke:
         args.config = str(ROOT / "experiments/configs/open_cpu.yaml")
-        args.seeds, args.max_env_steps, args.eval_every, args.eval_envs = 1, 1024, 2, 4
-        args.time_limit_s = min(args.time_limit_s, 120.0)
-        args.train_overrides = {
-            "num_envs": 4,
-            "steps_per_epoch": 8,
-            "prefill_env_steps": 64,
-            "batch_size": 32,
-            "updates_per_step": 1,
-            "buffer_capacity": 4096,
-            "actor_hidden": (16,),
-            "critic_hidden": (16,),
-            **args.train_overrides,
-        }
-        args.env_overrides = {"pool_size": 64, **args.env_overrides}
-        args.reward_overrides = {"max_steps_one_episode": 10, **args.reward_overrides}
+        args.seeds, args.time_limit_s = 1, min(args.time_limit_s, 120.0)
+        for section, smoke in _SMOKE.items():
+            args.overrides[section] = smoke | args.overrides[section]
         args.ppo_batch_size, args.ppo_minibatches, args.ppo_unroll = 4, 2, 4
     header, device = environment()
     print(header)

@@ -55,6 +55,8 @@ _ENV_FLAGS = (
     "kinematics",
 )
 _HPARAM_CLASSES = (td3.TD3Hparams, train.Hparams)
+_TOP_KEYS = ("scene", "mode", "preset", "out", "checkpoint_every")
+_SECTIONS = ("train", "hparams", "env", "reward")
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -194,18 +196,37 @@ def _add_train_parser(sub) -> None:
         metavar="X",
         help="stop (checkpointed, policy exported, resumable) after the first epoch past X minutes",
     )
-    add_dataclass_flags(p.add_argument_group("training (static)"), train.TrainConfig, "train.")
-    hp = p.add_argument_group("hyperparameters (vmappable)")
+    add_run_flags(p)
+    p.set_defaults(func=_train)
+
+
+def add_run_flags(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()) -> None:
+    """td3x train's flags of a run's settings: training, hyperparameters, env and reward groups.
+
+    Args:
+      parser: the parser to add them to.
+      exclude: training fields the caller sets itself (e.g. ``("seed",)``), left without a flag.
+    """
+    names = [f.name for f in dataclasses.fields(train.TrainConfig) if f.name not in exclude]
+    group = parser.add_argument_group("training (static)")
+    add_dataclass_flags(group, train.TrainConfig, "train.", names)
+    hp = parser.add_argument_group("hyperparameters (vmappable)")
     for cls in _HPARAM_CLASSES:
         add_dataclass_flags(hp, cls, "hparams.")
-    add_dataclass_flags(p.add_argument_group("environment"), env_lib.EnvConfig, "env.", _ENV_FLAGS)
-    add_dataclass_flags(
-        p.add_argument_group("reward (eqs. 9-17)"),
-        reward.RewardConfig,
-        "reward.",
-        flag_prefix="reward_",
-    )
-    p.set_defaults(func=_train)
+    group = parser.add_argument_group("environment")
+    add_dataclass_flags(group, env_lib.EnvConfig, "env.", _ENV_FLAGS)
+    group = parser.add_argument_group("reward (eqs. 9-17)")
+    add_dataclass_flags(group, reward.RewardConfig, "reward.", flag_prefix="reward_")
+
+
+def run_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """The settings the user gave through `add_run_flags`: ``{"train": {...}, "hparams": ...}``."""
+    sections: dict[str, dict[str, Any]] = {s: {} for s in _SECTIONS}
+    for key, value in vars(args).items():
+        section, _, name = key.partition(".")
+        if name and section in sections:
+            sections[section][name] = tuple(value) if isinstance(value, list) else value
+    return sections
 
 
 def _load_file(path: str) -> dict[str, Any]:
@@ -238,19 +259,14 @@ def _load_file(path: str) -> dict[str, Any]:
 
 
 def _settings(args: argparse.Namespace) -> tuple[runner.RunSpec, str]:
-    given = vars(args)
     data = _load_file(args.config) if args.config else {}
     sections = {
         s: {k: tuple(v) if isinstance(v, list) else v for k, v in dict(data.get(s) or {}).items()}
-        for s in ("train", "hparams", "env", "reward")
+        | given
+        for s, given in run_overrides(args).items()
     }
-    top = {k: data[k] for k in ("scene", "mode", "preset", "out", "checkpoint_every") if k in data}
-    for key, value in given.items():
-        section, _, name = key.partition(".")
-        if name and section in sections:
-            sections[section][name] = tuple(value) if isinstance(value, list) else value
-        elif key in ("scene", "mode", "preset", "out", "checkpoint_every"):
-            top[key] = value
+    top = {k: data[k] for k in _TOP_KEYS if k in data}
+    top |= {k: v for k, v in vars(args).items() if k in _TOP_KEYS}
     spec = runner.resolve_settings({**top, **sections})
     out = top.get("out") or f"runs/{Path(str(spec.scene)).stem}-{spec.preset}-{spec.train.seed}"
     return spec, out
@@ -270,11 +286,7 @@ def _train(args: argparse.Namespace) -> int:
         sharding.initialize_distributed()
     devices = _num_devices(args.devices)
     if args.resume:
-        extra = [
-            k
-            for k in vars(args)
-            if "." in k or k in ("scene", "mode", "preset", "out", "checkpoint_every")
-        ]
+        extra = [k for k in vars(args) if "." in k or k in _TOP_KEYS]
         if extra or args.config:
             raise ValueError(
                 "--resume takes no other settings: the run continues as recorded in its run.json"

@@ -157,12 +157,15 @@ def test_time_to_solve_smoke_writes_a_td3x_row(tmp_path):
     out = tmp_path / "tts.json"
     importlib.import_module("time_to_solve").main(
         ["--smoke", "--methods", "td3x", "--first-seed", "1", "--json", str(out)]
+        + ["--total-env-steps", "512", "--eval-every", "4"]  # td3x train's flags, over --smoke's
     )
     (row,) = _rows(out)
+    assert row["settings"]["total_env_steps"] == 512 and row["settings"]["num_envs"] == 4
     assert row["method"] == "td3x" and row["scene"] == "open" and row["seed"] == 1
     assert {"solved", "time_to_target_s", "env_steps_to_target", "wall_s", "evals"} <= set(row)
+    # Every 4 epochs of 4 envs x 8 steps: an evaluation each 128 env steps.
     steps = [e[0] for e in row["evals"]]
-    assert steps == sorted(steps) and len(steps) >= 1
+    assert len(steps) >= 2 and set(np.diff(steps)) == {128}
     assert all(0.0 <= e[2] <= 1.0 for e in row["evals"])
     assert row["solved"] == (row["time_to_target_s"] is not None)
 
