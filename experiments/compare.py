@@ -23,7 +23,7 @@ import argparse
 import dataclasses
 import sys
 
-from td3x import cli, compare, reward
+from td3x import cli, compare, problems, reward
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -101,6 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     changes["planners"] = tuple(p for p in planners if p not in args.skip)
     config = dataclasses.replace(config, **changes)
     reused_problems, reuse = compare.load_reused(args.reuse, args.rerun)
+    if args.problems and reuse and not problems.same_problem_sets(args.problems, reused_problems):
+        raise SystemExit(
+            f"--problems {args.problems} is not the problem set the --reuse folders were scored "
+            f"on ({reused_problems}); leave --problems out to use theirs"
+        )
     problems_path = args.problems or reused_problems
     comparison = compare.run_comparison(
         config,

@@ -1415,10 +1415,18 @@ def load_reused(
 
     Returns:
       ``(the first folder's problems.npz, or None without folders; {planner: PlannerRun})``.
+
+    Raises:
+      ValueError: folders scored on different problem sets.
     """
     problems_path, runs = None, {}
     for folder in folders:
         saved, held = load_results(folder)
+        if problems_path is not None and not problems.same_problem_sets(problems_path, saved):
+            raise ValueError(
+                f"'{folder}' was scored on other problems than '{folders[0]}': reuse only folders "
+                "of one problem set (each folder's problems.npz)"
+            )
         problems_path = problems_path or saved
         runs.update({n: run for n, run in held.items() if n not in runs and n not in rerun})
     return problems_path, runs

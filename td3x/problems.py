@@ -264,6 +264,14 @@ def save_problem_set(path: str | os.PathLike, ps: ProblemSet) -> Path:
     return path
 
 
+def same_problem_sets(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether two `save_problem_set` files hold the same set: every array and setting equal."""
+    with np.load(a, allow_pickle=False) as x, np.load(b, allow_pickle=False) as y:
+        return sorted(x.files) == sorted(y.files) and all(
+            np.array_equal(x[k], y[k]) for k in x.files
+        )
+
+
 def load_problem_set(path: str | os.PathLike, scene: str | None = None) -> ProblemSet:
     """Reads a set written by `save_problem_set`.
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from test_train import PointMass
 
-from td3x import compare
+from td3x import compare, problems
 
 
 def _score(success: bool, time_s: float = math.nan, collision: bool = False) -> dict:
@@ -229,3 +229,17 @@ def test_compare_script_reward_flag_changes_how_every_planner_is_scored(tmp_path
     with pytest.raises(SystemExit):
         script.main([*args, "--reward-v-t", "1.0"])  # a misspelt field: refused before any work
     assert "--reward-v-t" in capsys.readouterr().err
+    # Reusing the folder on another problem set than its own is refused before any work.
+    ps = problems.load_problem_set(tmp_path / "problems.npz")
+    other = problems.save_problem_set(tmp_path / "other.npz", dataclasses.replace(ps, seed=7))
+    with pytest.raises(SystemExit, match="is not the problem set"):
+        script.main([*args, "--reuse", str(tmp_path), "--problems", str(other)])
+    assert problems.same_problem_sets(tmp_path / "problems.npz", tmp_path / "problems.npz")
+    # ... and so are folders of different problem sets reused together.
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for name in ("results.json", compare.TRAJECTORIES_FILE):
+        (mixed / name).write_bytes((tmp_path / name).read_bytes())
+    (mixed / "problems.npz").write_bytes(other.read_bytes())
+    with pytest.raises(ValueError, match="scored on other problems"):
+        compare.load_reused([tmp_path, mixed])
