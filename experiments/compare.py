@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     config = compare.load_config(args.config)
     changes = {}
-    rewards = {k.partition(".")[2]: v for k, v in vars(args).items() if k.startswith("reward.")}
+    rewards = cli.run_overrides(args)["reward"]
     if rewards:
         changes["reward"] = {**config.reward, **rewards}
     if args.scene:
