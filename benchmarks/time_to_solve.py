@@ -62,12 +62,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def make_spec(args: argparse.Namespace, seed: int) -> runner.RunSpec:
     """The run settings: the config file, then the flags (td3x train's), then the seed."""
     data = yaml.safe_load(Path(args.config).read_text()) or {}
-    sections = {
-        s: {k: tuple(v) if isinstance(v, list) else v for k, v in (data.get(s) or {}).items()}
-        for s in ("train", "hparams", "env", "reward")
-    }
-    for section, given in args.overrides.items():
-        sections[section].update(given)
+    sections = cli.merge_settings(data, args.overrides)
     sections["train"].update(seed=seed)
     return runner.resolve(
         data.get("preset", "paper"),

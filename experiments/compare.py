@@ -23,7 +23,7 @@ import argparse
 import dataclasses
 import sys
 
-from td3x import cli, compare, problems, reward
+from td3x import cli, compare
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -68,13 +68,10 @@ def _parser() -> argparse.ArgumentParser:
         help="planners to run again although a --reuse folder holds them",
     )
     p.add_argument("--no-plots", action="store_true", help="write no pictures")
-    cli.add_dataclass_flags(
+    cli.add_reward_flags(
         p.add_argument_group(
             "reward overrides, as in td3x train (every planner is scored under them)"
-        ),
-        reward.RewardConfig,
-        "reward.",
-        flag_prefix="reward_",
+        )
     )
     return p
 
@@ -100,13 +97,10 @@ def main(argv: list[str] | None = None) -> int:
     planners = tuple(args.planners or config.planners)
     changes["planners"] = tuple(p for p in planners if p not in args.skip)
     config = dataclasses.replace(config, **changes)
-    reused_problems, reuse = compare.load_reused(args.reuse, args.rerun)
-    if args.problems and reuse and not problems.same_problem_sets(args.problems, reused_problems):
-        raise SystemExit(
-            f"--problems {args.problems} is not the problem set the --reuse folders were scored "
-            f"on ({reused_problems}); leave --problems out to use theirs"
-        )
-    problems_path = args.problems or reused_problems
+    try:
+        problems_path, reuse = compare.load_reused(args.reuse, args.rerun, args.problems)
+    except ValueError as err:  # before any work
+        raise SystemExit(f"compare.py: {err}") from None
     comparison = compare.run_comparison(
         config,
         problems_path=problems_path,

@@ -215,7 +215,11 @@ def add_run_flags(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()
         add_dataclass_flags(hp, cls, "hparams.")
     group = parser.add_argument_group("environment")
     add_dataclass_flags(group, env_lib.EnvConfig, "env.", _ENV_FLAGS)
-    group = parser.add_argument_group("reward (eqs. 9-17)")
+    add_reward_flags(parser.add_argument_group("reward (eqs. 9-17)"))
+
+
+def add_reward_flags(group) -> None:
+    """td3x train's reward flags (``--reward-v-T 1.0`` ...) on an argument group."""
     add_dataclass_flags(group, reward.RewardConfig, "reward.", flag_prefix="reward_")
 
 
@@ -227,6 +231,17 @@ def run_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
         if name and section in sections:
             sections[section][name] = tuple(value) if isinstance(value, list) else value
     return sections
+
+
+def merge_settings(
+    data: dict[str, Any], overrides: dict[str, dict[str, Any]]
+) -> dict[str, dict[str, Any]]:
+    """A config file's four sections (lists as tuples) with `run_overrides` on top."""
+    return {
+        s: {k: tuple(v) if isinstance(v, list) else v for k, v in dict(data.get(s) or {}).items()}
+        | overrides[s]
+        for s in _SECTIONS
+    }
 
 
 def _load_file(path: str) -> dict[str, Any]:
@@ -260,11 +275,7 @@ def _load_file(path: str) -> dict[str, Any]:
 
 def _settings(args: argparse.Namespace) -> tuple[runner.RunSpec, str]:
     data = _load_file(args.config) if args.config else {}
-    sections = {
-        s: {k: tuple(v) if isinstance(v, list) else v for k, v in dict(data.get(s) or {}).items()}
-        | given
-        for s, given in run_overrides(args).items()
-    }
+    sections = merge_settings(data, run_overrides(args))
     top = {k: data[k] for k in _TOP_KEYS if k in data}
     top |= {k: v for k, v in vars(args).items() if k in _TOP_KEYS}
     spec = runner.resolve_settings({**top, **sections})

@@ -725,8 +725,8 @@ class Comparison:
                 note = (f"{note}; " if note else "") + f"on {run.info['device']}"
             if "reused_from" in run.info:
                 note = (f"{note}; " if note else "") + f"taken from {run.info['reused_from']}"
-            trained = run.info.get("trained_reward")
-            if trained is not None and trained != dict(self.config.reward):
+            trained = _trained_under_other_reward(run, self.config)
+            if trained is not None:
                 note += f"; trained under reward overrides {trained}, scored under this report's"
             if note:
                 out[name] = note
@@ -752,6 +752,12 @@ def _run_note(run: PlannerRun) -> str | None:
         text += f", {steps[0]:,} env steps each" if steps else ""
         return text + (f"; {len(errors)} failed: {errors[0]}" if errors else "")
     return None
+
+
+def _trained_under_other_reward(run: PlannerRun, config: CompareConfig) -> dict | None:
+    """A reused learner's reward overrides when they are not ``config``'s (else None)."""
+    trained = run.info.get("trained_reward")
+    return None if trained is None or trained == dict(config.reward) else trained
 
 
 def _env_key(spec: runner.RunSpec) -> str:
@@ -859,8 +865,8 @@ def run_comparison(
             log(
                 f"{PLANNERS[planner]}: {len(runs[planner].scores)} seeds taken from earlier results"
             )
-            trained = reuse[planner].info.get("trained_reward")
-            if trained is not None and trained != dict(config.reward):
+            trained = _trained_under_other_reward(reuse[planner], config)
+            if trained is not None:
                 log(
                     f"{PLANNERS[planner]}: trained under reward overrides {trained}, scored under "
                     f"{dict(config.reward)}"
@@ -1109,28 +1115,32 @@ def load_results(
 
 
 def load_reused(
-    folders: Sequence[str | Path], rerun: Sequence[str] = ()
+    folders: Sequence[str | Path],
+    rerun: Sequence[str] = (),
+    problems_path: str | Path | None = None,
 ) -> tuple[Path | None, dict[str, PlannerRun]]:
     """The planner runs of several comparison folders, to reuse in one comparison.
 
     Args:
       folders: comparison folders (`write_outputs`); a planner is taken from the first that holds it.
       rerun: planners to leave out although a folder holds them (they run again).
+      problems_path: the problem set the comparison is to run on (None: the first folder's).
 
     Returns:
-      ``(the first folder's problems.npz, or None without folders; {planner: PlannerRun})``.
+      ``(problems_path, or the first folder's problems.npz, or None without either;
+      {planner: PlannerRun})``.
 
     Raises:
-      ValueError: folders scored on different problem sets.
+      ValueError: a folder scored on another problem set than the others or ``problems_path``.
     """
-    problems_path, runs = None, {}
+    runs: dict[str, PlannerRun] = {}
     for folder in folders:
         saved, held = load_results(folder)
         if problems_path is not None and not problems.same_problem_sets(problems_path, saved):
             raise ValueError(
-                f"'{folder}' was scored on other problems than '{folders[0]}': reuse only folders "
-                "of one problem set (each folder's problems.npz)"
+                f"'{folder}' was scored on other problems than {problems_path}: reuse only "
+                "folders of the problem set the comparison runs on (each folder's problems.npz)"
             )
         problems_path = problems_path or saved
         runs.update({n: run for n, run in held.items() if n not in runs and n not in rerun})
-    return problems_path, runs
+    return (None if problems_path is None else Path(problems_path)), runs

@@ -177,7 +177,7 @@ def test_compare_script_reward_flag_changes_how_every_planner_is_scored(tmp_path
     # Reusing the folder on another problem set than its own is refused before any work.
     ps = problems.load_problem_set(tmp_path / "problems.npz")
     other = problems.save_problem_set(tmp_path / "other.npz", dataclasses.replace(ps, seed=7))
-    with pytest.raises(SystemExit, match="is not the problem set"):
+    with pytest.raises(SystemExit, match="scored on other problems than"):
         script.main([*args, "--reuse", str(tmp_path), "--problems", str(other)])
     assert problems.same_problem_sets(tmp_path / "problems.npz", tmp_path / "problems.npz")
     # ... and so are folders of different problem sets reused together.

@@ -5,9 +5,9 @@
 Each run's policy is rolled out on a fresh problem set of its own env (its scene, tolerances and
 v_T) and scored (`evaluate.record_episodes`, `evaluate.score_record`); every successful
 trajectory is extended by the fastest stop within the joint limits and scored again
-(`compare.score_at_rest`): success "at rest" needs the tool still within the tolerance once the arm has stopped. One line per run:
-its v_T and w_v, success, success at rest, execution time of the at-rest successes and the mean
-final joint speed (max over joints) of the successes.
+(`compare.score_at_rest`): success "at rest" needs the tool still within the tolerance once the
+arm has stopped. One line per run: its v_T and w_v, success, success at rest, execution time of
+the at-rest successes and the mean final joint speed (max over joints) of the successes.
 """
 
 import argparse

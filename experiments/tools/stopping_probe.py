@@ -6,10 +6,11 @@ An episode of td3x (the paper's criterion) succeeds when the tool enters the tol
 full joint speed, while RRT, teaching and TOPP-RA trajectories come to rest on the target. Here
 every successful trajectory of the given planners (default td3x and td3) is extended by the
 fastest stop within the joint limits (`compare.braked_to_rest`: each joint brakes from its final
-velocity at its acceleration limit until all are at rest). The extended trajectory is scored by `evaluate.score_trajectory` on the same problem (so
-success needs the tool still within the tolerance at rest, no collision and no limit violation
-along the tail) and the table prints, per planner, success at speed and at rest and the mean
-execution time of the trajectories that succeed both ways.
+velocity at its acceleration limit until all are at rest). The extended trajectory is scored by
+`evaluate.score_trajectory` on the same problem (so success needs the tool still within the
+tolerance at rest, no collision and no limit violation along the tail) and the table prints, per
+planner, success at speed and at rest and the mean execution time of the trajectories that
+succeed both ways.
 """
 
 import json
