@@ -884,6 +884,7 @@ def run_comparison(
             runs[planner] = run_path_retimed(config, env, ps, runs["td3x"], log)
         if "reused_from" not in runs[planner].info:
             runs[planner].info["device"] = _device_name()
+            runs[planner].info["problem_set"] = problems.fingerprint(ps)
         if after_each is not None:
             after_each(Comparison(config, ps, env, dict(runs), time.perf_counter() - began))
     wall = time.perf_counter() - began
@@ -906,11 +907,11 @@ def _reused(run: PlannerRun, env: env_lib.ArmReachEnv, ps: ProblemSet) -> Planne
     version's scoring code, so all rows of a report are scored alike even when the run was
     scored by an older one (a column added since, such as ``success_at_rest``).
     """
-    sizes = {len(seed) for seed in run.scores}
-    if sizes != {ps.num_problems}:
+    if run.info.get("problem_set") != problems.fingerprint(ps):
         raise ValueError(
-            f"earlier results of {run.planner} hold {sorted(sizes)} problems per seed, the "
-            f"problem set {ps.num_problems}: reuse them with the problems.npz they were scored on"
+            f"earlier results of {run.planner} were scored on other problems than this "
+            f"comparison's ({run.info.get('problem_set')} vs {problems.fingerprint(ps)}): reuse "
+            "them with the problems.npz they were scored on (`load_results` returns it)"
         )
     scores = [
         [
@@ -1095,6 +1096,7 @@ def load_results(
     missing = sorted(set(planners or ()) - set(results))
     if missing:
         raise ValueError(f"'{out}' holds no results of {missing}; it has {sorted(results)}")
+    scored_on = _file_fingerprint(out / "problems.npz")
     runs = {}
     with np.load(out / TRAJECTORIES_FILE) as saved:
         for name in names:
@@ -1110,8 +1112,13 @@ def load_results(
             if name in _TD3_PRESETS or name in _BRAX_TRAINERS:
                 info["trained_reward"] = config["reward"]
             info |= results[name]["info"]  # the first origin stays
+            info["problem_set"] = scored_on  # this folder's trajectories belong to its set
             runs[name] = PlannerRun(name, scores, trajectories, info)
     return out / "problems.npz", runs
+
+
+def _file_fingerprint(path: str | Path) -> str:
+    return problems.fingerprint(problems.load_problem_set(path))
 
 
 def load_reused(
@@ -1134,13 +1141,15 @@ def load_reused(
       ValueError: a folder scored on another problem set than the others or ``problems_path``.
     """
     runs: dict[str, PlannerRun] = {}
+    wanted = None if problems_path is None else _file_fingerprint(problems_path)
     for folder in folders:
         saved, held = load_results(folder)
-        if problems_path is not None and not problems.same_problem_sets(problems_path, saved):
+        scored_on = _file_fingerprint(saved)
+        if wanted is not None and scored_on != wanted:
             raise ValueError(
                 f"'{folder}' was scored on other problems than {problems_path}: reuse only "
                 "folders of the problem set the comparison runs on (each folder's problems.npz)"
             )
-        problems_path = problems_path or saved
+        problems_path, wanted = problems_path or saved, wanted or scored_on
         runs.update({n: run for n, run in held.items() if n not in runs and n not in rerun})
     return (None if problems_path is None else Path(problems_path)), runs

@@ -12,6 +12,7 @@ pool seed ``HELD_OUT_SEED_OFFSET + seed``, so they are independent of the traini
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -264,12 +265,22 @@ def save_problem_set(path: str | os.PathLike, ps: ProblemSet) -> Path:
     return path
 
 
-def same_problem_sets(a: str | os.PathLike, b: str | os.PathLike) -> bool:
-    """Whether two `save_problem_set` files hold the same set: every array and setting equal."""
-    with np.load(a, allow_pickle=False) as x, np.load(b, allow_pickle=False) as y:
-        return sorted(x.files) == sorted(y.files) and all(
-            np.array_equal(x[k], y[k]) for k in x.files
-        )
+def fingerprint(ps: ProblemSet) -> str:
+    """A short digest of everything a set holds (arrays, scene, seed, settings).
+
+    Two sets share a fingerprint exactly when they are the same set, so a planner run that records
+    the fingerprint of the set it was scored on can be checked against another set without the
+    file (`compare` does, before it reuses a run).
+    """
+    digest = hashlib.sha256(
+        json.dumps({"scene": ps.scene, "seed": ps.seed, **ps.settings()}, sort_keys=True).encode()
+    )
+    for tree in (ps.problems, ps.obstacles):
+        for field in dataclasses.fields(tree):
+            array = np.ascontiguousarray(getattr(tree, field.name))
+            digest.update(f"{field.name}{array.dtype}{array.shape}".encode())
+            digest.update(array.tobytes())
+    return digest.hexdigest()[:16]
 
 
 def load_problem_set(path: str | os.PathLike, scene: str | None = None) -> ProblemSet:

@@ -116,6 +116,11 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
                 ):
                     np.testing.assert_equal(a[key], b[key], err_msg=f"{name} {key}")
     assert "taken from" in again.notes()["td3x"] and "env steps per seed" in again.notes()["td3x"]
+    # A run is reused only on the problem set it was scored on, even called from Python.
+    ps = problems.load_problem_set(problems_path)
+    other = problems.save_problem_set(tmp_path / "other.npz", dataclasses.replace(ps, seed=7))
+    with pytest.raises(ValueError, match="scored on other problems"):
+        compare.run_comparison(again.config, problems_path=other, reuse=saved, log=None)
     # A learner scored under another reward than it was trained under says so in the report.
     assert saved["td3x"].info["trained_reward"] == TINY["reward"]
     assert "trained under" not in again.notes()["td3x"]
@@ -179,7 +184,6 @@ def test_compare_script_reward_flag_changes_how_every_planner_is_scored(tmp_path
     other = problems.save_problem_set(tmp_path / "other.npz", dataclasses.replace(ps, seed=7))
     with pytest.raises(SystemExit, match="scored on other problems than"):
         script.main([*args, "--reuse", str(tmp_path), "--problems", str(other)])
-    assert problems.same_problem_sets(tmp_path / "problems.npz", tmp_path / "problems.npz")
     # ... and so are folders of different problem sets reused together.
     mixed = tmp_path / "mixed"
     mixed.mkdir()

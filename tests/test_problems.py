@@ -82,6 +82,18 @@ def test_save_load_round_trip(tmp_path):
         problems.problem(back, NUM)
 
 
+def test_fingerprint_survives_saving_and_tells_sets_apart(tmp_path):
+    ps = drawn(0)
+    back = problems.load_problem_set(problems.save_problem_set(tmp_path / "set.npz", ps))
+    assert problems.fingerprint(back) == problems.fingerprint(ps)
+    assert problems.fingerprint(drawn(1)) != problems.fingerprint(ps)
+    nudged = ps.problems.target_pos.copy()
+    nudged[3, 0] += 1e-6
+    moved = dataclasses.replace(ps, problems=ps.problems.replace(target_pos=nudged))
+    assert problems.fingerprint(moved) != problems.fingerprint(ps)  # one coordinate of one row
+    assert problems.fingerprint(dataclasses.replace(ps, r_T=0.02)) != problems.fingerprint(ps)
+
+
 def test_load_rejects_other_scene_format_and_foreign_files(tmp_path):
     path = problems.save_problem_set(tmp_path / "set.npz", drawn(0))
     with pytest.raises(ValueError, match="scene 'open', not 'shelf'"):
