@@ -58,9 +58,9 @@ def _replicate(value: Any, devices: Sequence[Any]) -> Any:
 def ensure_brax_compat() -> None:
     """Gives jax >= 0.10 back the ``jax.device_put_replicated`` that brax 0.14.2's trainers call.
 
-    Only adds the function where this jax lacks it (jax 0.9 keeps its own). The CPU suite pins
-    jax 0.9; with the shim, brax SAC and PPO trained and evaluated on the GPU host's jax 0.11.2
-    (`experiments/README.md`, the shelf comparison).
+    Only adds the function where this jax lacks it (jax 0.9 keeps its own). With the shim the
+    CPU suite passes on jax 0.10.2, and brax SAC and PPO trained and evaluated on the GPU host's
+    jax 0.11.2 (`experiments/README.md`, the shelf comparison).
     """
     if not hasattr(jax, "device_put_replicated"):
         jax.device_put_replicated = _replicate

@@ -64,13 +64,14 @@ def test_train_sac_returns_a_bounded_deterministic_policy():
     np.testing.assert_array_equal(policy(jnp.asarray(obs)), batch)
 
 
-def test_replicate_matches_jax_device_put_replicated():
+def test_replicate_stacks_the_value_once_per_device_and_shards_it_over_them():
+    # Checked against what jax.device_put_replicated did (jax <= 0.9), not against jax's own:
+    # from jax 0.10 on, that name is this very shim.
     tree = {"w": jnp.arange(6.0).reshape(2, 3), "step": jnp.asarray(3)}
     devices = jax.local_devices()
-    ours, theirs = (
-        brax_baselines._replicate(tree, devices),
-        jax.device_put_replicated(tree, devices),
-    )
-    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs), strict=True):
-        assert a.shape == b.shape == (len(devices), *b.shape[1:])
-        np.testing.assert_array_equal(a, b)
+    out = brax_baselines._replicate(tree, devices)
+    for leaf, value in zip(jax.tree.leaves(out), jax.tree.leaves(tree), strict=True):
+        np.testing.assert_array_equal(leaf, np.stack([np.asarray(value)] * len(devices)))
+        assert [s.device for s in leaf.addressable_shards] == devices
+        for shard in leaf.addressable_shards:
+            np.testing.assert_array_equal(shard.data, np.asarray(value)[None])
