@@ -6,7 +6,8 @@
 # folder that came back (it holds problems.npz, results.json and every trajectory):
 #   MINUTES=9 SCENES=shelf bash experiments/gpu_compare.sh          (one scene per device call)
 #   python experiments/compare.py --config experiments/configs/compare_gpu.yaml --scene shelf \
-#     --reuse <returned>/shelf --out experiments/results/compare_shelf
+#     --reuse <returned>/shelf [experiments/results/compare_shelf] --out /tmp/cmp_shelf
+# (the second --reuse folder brings the planners measured there; then copy /tmp/cmp_shelf over it)
 # Measured on one H100 (shelf, 32 problems, 3 seeds vmapped, 2026-12-16): about 4 min per scene go
 # to everything but TD3 training (env 10 s; per TD3 variant 25 s of compile and prefill and 17 s
 # of rollouts; SAC and PPO about 80 s each at the earlier budgets of 0.5M and 3M env steps; the
@@ -14,6 +15,10 @@
 # each TD3 variant trains for (MINUTES / scenes - 4) / 2 minutes after its compile, at least 0.25.
 # MINUTES=6.5 took 441 s for the shelf at the earlier budgets. The outputs are
 # rewritten after every planner, so a call cut off keeps the planners that finished.
+# Where experiments/results/compare_<scene>/problems.npz exists, the learners are scored on that
+# set (--problems), so their folder can be reused beside the planners already measured there: a
+# set drawn afresh on the GPU differs from the CPU's in the last bit of a few coordinates, and
+# reuse takes only runs of the very same set.
 set -uo pipefail
 OUT=${OUT:-gpu_out}; MINUTES=${MINUTES:-9}; SCENES=${SCENES:-shelf}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
@@ -24,8 +29,11 @@ train_min=$(python3 -c "print(round(max(0.25, ($MINUTES / $count - 4.0) / 2), 2)
 echo "budget: $MINUTES min for $SCENES; $train_min min of training per TD3 variant per scene"
 for scene in $SCENES; do
   mkdir -p "$OUT/$scene"
+  saved=experiments/results/compare_$scene/problems.npz
+  problems=(); [ -f "$saved" ] && problems=(--problems "$saved") && echo "scoring on $saved"
   python3 experiments/compare.py --config experiments/configs/compare_gpu.yaml --scene "$scene" \
-    --planners td3x td3 sac ppo --train-minutes "$train_min" --no-plots --out "$OUT/$scene" "$@" \
+    --planners td3x td3 sac ppo --train-minutes "$train_min" --no-plots --out "$OUT/$scene" \
+    "${problems[@]}" "$@" \
     2>&1 | grep -v "warp" > "$OUT/$scene/compare.log"
   grep -v "^\[compare" "$OUT/$scene/compare.log" | grep -v "^wrote" | head -40
   grep "^\[compare" "$OUT/$scene/compare.log" | grep -v "epoch" | tail -14
