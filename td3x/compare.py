@@ -856,12 +856,13 @@ def run_comparison(
     else:
         ps = problems.make_problem_set(env, config.num_problems, config.problem_seed)
         log(f"drew {ps.num_problems} problems (seed {config.problem_seed})")
+    scored_on = problems.fingerprint(ps)
     runs: dict[str, PlannerRun] = {}
     chosen = [p for p in PLANNERS if p in config.planners]
     for planner in chosen:
         log(f"--- {PLANNERS[planner]}")
         if reuse and planner in reuse:
-            runs[planner] = _reused(reuse[planner], env, ps)
+            runs[planner] = _reused(reuse[planner], env, ps, scored_on)
             log(
                 f"{PLANNERS[planner]}: {len(runs[planner].scores)} seeds taken from earlier results"
             )
@@ -884,7 +885,7 @@ def run_comparison(
             runs[planner] = run_path_retimed(config, env, ps, runs["td3x"], log)
         if "reused_from" not in runs[planner].info:
             runs[planner].info["device"] = _device_name()
-            runs[planner].info["problem_set"] = problems.fingerprint(ps)
+            runs[planner].info["problem_set"] = scored_on
         if after_each is not None:
             after_each(Comparison(config, ps, env, dict(runs), time.perf_counter() - began))
     wall = time.perf_counter() - began
@@ -900,17 +901,20 @@ def _device_name() -> str:
     return device.device_kind
 
 
-def _reused(run: PlannerRun, env: env_lib.ArmReachEnv, ps: ProblemSet) -> PlannerRun:
+def _reused(
+    run: PlannerRun, env: env_lib.ArmReachEnv, ps: ProblemSet, scored_on: str
+) -> PlannerRun:
     """A run from `load_results`, checked against the problem set and scored again here.
 
     Its trajectories, planning times and statuses are kept; every score is recomputed by this
     version's scoring code, so all rows of a report are scored alike even when the run was
-    scored by an older one (a column added since, such as ``success_at_rest``).
+    scored by an older one (a column added since, such as ``success_at_rest``). ``scored_on`` is
+    ``ps``'s `problems.fingerprint`; the run must carry the same.
     """
-    if run.info.get("problem_set") != problems.fingerprint(ps):
+    if run.info.get("problem_set") != scored_on:
         raise ValueError(
             f"earlier results of {run.planner} were scored on other problems than this "
-            f"comparison's ({run.info.get('problem_set')} vs {problems.fingerprint(ps)}): reuse "
+            f"comparison's ({run.info.get('problem_set')} vs {scored_on}): reuse "
             "them with the problems.npz they were scored on (`load_results` returns it)"
         )
     scores = [
