@@ -291,6 +291,12 @@ def report_markdown(
       Markdown text.
     """
     num_problems = len(next(iter(results.values()))[0]) if results else 0
+    rows = reductions(results)
+    reduction = (
+        reduction_table(rows, num_problems)
+        if rows
+        else "None here: the comparison has no td3x row, or no baseline beside it."
+    )
     parts = [
         f"# {title}",
         "",
@@ -308,7 +314,7 @@ def report_markdown(
         "On the problems both solved (each by at least one seed; per problem the mean over the "
         "seeds that solved it). Change = (td3x - baseline) / baseline; negative: td3x is faster.",
         "",
-        reduction_table(reductions(results), num_problems),
+        reduction,
     ]
     if notes:
         parts += ["", "## Notes", ""] + [

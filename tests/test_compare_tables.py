@@ -62,3 +62,8 @@ def test_tables_print_the_numbers():
     metric_row, reduction_row = [line for line in text.splitlines() if line.startswith("| RRT")]
     assert "| 1 | 3 | 0.667 ± 0 | n/a | 0 ± 0 | 4.5 ± 0 (n=2) |" in metric_row  # no success_at_rest
     assert "| 1/3 | 2 | 4 | -50.00% | -57.03% |" in reduction_row
+
+
+def test_report_without_td3x_says_so_instead_of_an_empty_table():
+    text = compare_tables.report_markdown({"rrt": RRT})
+    assert "| td3x vs |" not in text and "no td3x row" in text
