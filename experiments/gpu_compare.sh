@@ -10,9 +10,9 @@
 # (the second --reuse folder brings the planners measured there; then copy /tmp/cmp_shelf over it)
 # Measured on one H100 (shelf, 32 problems, 3 seeds vmapped, 2026-12-16): about 4 min per scene go
 # to everything but TD3 training (env 10 s; per TD3 variant 25 s of compile and prefill and 17 s
-# of rollouts; SAC and PPO about 80 s each at the earlier budgets of 0.5M and 3M env steps; the
-# present 8M each are estimated at about as long for SAC and 2 min for PPO, not yet measured), so
-# each TD3 variant trains for (MINUTES / scenes - 4) / 2 minutes after its compile, at least 0.25.
+# of rollouts; SAC and PPO about 80 s each at the earlier budgets of 0.5M and 3M env steps; at
+# the present 8M each, 71 s for SAC and 66 s for PPO on an H200, pillars, 2026-12-17), so each
+# TD3 variant trains for (MINUTES / scenes - 4) / 2 minutes after its compile, at least 0.25.
 # MINUTES=6.5 took 441 s for the shelf at the earlier budgets. The outputs are
 # rewritten after every planner, so a call cut off keeps the planners that finished.
 # Where experiments/results/compare_<scene>/problems.npz exists, the learners are scored on that
