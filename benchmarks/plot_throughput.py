@@ -65,7 +65,7 @@ def figure(files: list[tuple[str, list[dict[str, Any]]]]):
     """The log-log throughput figure of (header, rows) pairs; a `matplotlib.figure.Figure`."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7.5, 4.8), layout="constrained")
+    fig = Figure(figsize=(7.5, 6.0), layout="constrained")
     ax = fig.add_subplot()
     colors = iter(f"C{i}" for i in range(100))
     for header, rows in files:
@@ -82,7 +82,7 @@ def figure(files: list[tuple[str, list[dict[str, Any]]]]):
     ax.set_ylabel("env steps / s")
     ax.set_title("Env throughput")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    fig.legend(loc="outside lower center", fontsize=7)  # below the axes: no line hidden
     return fig
 
 
