@@ -260,8 +260,10 @@ def reduction_table(rows: Sequence[Reduction], num_problems: int) -> str:
       num_problems: P, for the "both solved" column.
 
     Returns:
-      Markdown, one row per baseline.
+      Markdown, one row per baseline; without rows, a sentence saying why there is no table.
     """
+    if not rows:
+        return "None here: the comparison has no td3x row, or no baseline beside it."
     header = (
         "| td3x vs | both solved | td3x exec. time s | baseline exec. time s | change | paper |"
     )
@@ -291,12 +293,6 @@ def report_markdown(
       Markdown text.
     """
     num_problems = len(next(iter(results.values()))[0]) if results else 0
-    rows = reductions(results)
-    reduction = (
-        reduction_table(rows, num_problems)
-        if rows
-        else "None here: the comparison has no td3x row, or no baseline beside it."
-    )
     parts = [
         f"# {title}",
         "",
@@ -314,7 +310,7 @@ def report_markdown(
         "On the problems both solved (each by at least one seed; per problem the mean over the "
         "seeds that solved it). Change = (td3x - baseline) / baseline; negative: td3x is faster.",
         "",
-        reduction,
+        reduction_table(reductions(results), num_problems),
     ]
     if notes:
         parts += ["", "## Notes", ""] + [
