@@ -18,16 +18,17 @@ from pathlib import Path
 from typing import Any
 
 
-def load(path: str | Path) -> tuple[str, list[dict[str, Any]]]:
-    """The ``environment`` header (with the file's name) and the rows of one JSON file.
+def load(path: str | Path, producer: str = "env_throughput.py") -> tuple[str, list[dict[str, Any]]]:
+    """The ``environment`` header (with the file's name) and the rows of one benchmark JSON file.
 
     Raises:
-        ValueError: naming the file, where it holds no ``rows`` list.
+        ValueError: naming the file and the script it should come from, where it holds no
+            ``rows`` list.
     """
     data = json.loads(Path(path).read_text())
     rows = data.get("rows") if isinstance(data, dict) else None
     if not isinstance(rows, list):
-        raise ValueError(f"{path}: not an env_throughput.py JSON file (no 'rows' list)")
+        raise ValueError(f"{path}: no 'rows' list; not a JSON file written by {producer}")
     return f"{data.get('environment', '')}, file {Path(path).stem}", rows
 
 

@@ -132,7 +132,7 @@ def test_env_throughput_smoke_writes_td3x_and_native_rows(tmp_path):
 def test_plot_throughput_rejects_a_file_without_rows(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text('{"environment": "x"}')
-    with pytest.raises(ValueError, match="bad.json: not an env_throughput.py JSON file"):
+    with pytest.raises(ValueError, match="bad.json: no 'rows' list; not a JSON file written by"):
         importlib.import_module("plot_throughput").main([str(bad)])
 
 
@@ -168,6 +168,28 @@ def test_time_to_solve_smoke_writes_a_td3x_row(tmp_path):
     assert len(steps) >= 2 and set(np.diff(steps)) == {128}
     assert all(0.0 <= e[2] <= 1.0 for e in row["evals"])
     assert row["solved"] == (row["time_to_target_s"] is not None)
+    # The plot script draws the run against seconds and against env steps, with the target.
+    plot = importlib.import_module("plot_time_to_solve")
+    assert plot.main([str(out), "--out", str(tmp_path / "tts.png")]).stat().st_size > 0
+    by_time, by_steps = plot.figure([plot.load(out)]).axes
+    run, target = by_time.get_lines()
+    assert run.get_label().startswith("td3x seed 1, cpu")
+    assert list(run.get_xdata()) == [e[1] for e in row["evals"]]
+    assert list(run.get_ydata()) == [e[2] for e in row["evals"]]
+    assert list(by_steps.get_lines()[0].get_xdata()) == [s / 1e6 for s in steps]
+    assert list(target.get_ydata()) == [0.9, 0.9]
+
+
+def test_plot_time_to_solve_refuses_files_without_evaluations(tmp_path, capsys):
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({"environment": "x", "rows": [{"method": "sac", "seed": 0}]}))
+    with pytest.raises(SystemExit):
+        importlib.import_module("plot_time_to_solve").main([str(empty)])
+    assert "no evaluations to plot in" in capsys.readouterr().err
+    no_rows = tmp_path / "no_rows.json"
+    no_rows.write_text('{"environment": "x"}')
+    with pytest.raises(ValueError, match="not a JSON file written by time_to_solve.py"):
+        importlib.import_module("plot_time_to_solve").main([str(no_rows)])
 
 
 def test_sweep_throughput_smoke_writes_a_population_row(tmp_path):
