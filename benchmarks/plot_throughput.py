@@ -87,20 +87,37 @@ def figure(files: list[tuple[str, list[dict[str, Any]]]]):
     return fig
 
 
-def main(argv: list[str] | None = None) -> Path:
-    """CLI: writes the figure of the given files to ``--out``; returns its path."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("files", nargs="+", help="env_throughput.py --json outputs")
-    parser.add_argument("--out", default="env_throughput.png", help="PNG to write")
+def plot_files(argv, *, description, producer, plottable, figure, what) -> Path:
+    """The command line of the plot scripts: JSON files written by ``producer`` to one PNG.
+
+    ``plottable(rows)`` says whether a file holds anything to draw; where none does, the command
+    stops with "no {what} to plot in ...". ``figure(files)`` draws the (header, rows) pairs.
+    """
+    stem = Path(producer).stem
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("files", nargs="+", help=f"{producer} --json outputs")
+    parser.add_argument("--out", default=f"{stem}.png", help="PNG to write")
     args = parser.parse_args(argv)
-    files = [load(path) for path in args.files]
-    if not any(series(rows) or baselines(rows) for _, rows in files):
-        parser.error("no rows to plot in " + ", ".join(args.files))
+    files = [load(path, producer=producer) for path in args.files]
+    if not any(plottable(rows) for _, rows in files):
+        parser.error(f"no {what} to plot in " + ", ".join(args.files))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     figure(files).savefig(out, dpi=120)
     print(f"wrote {out}")
     return out
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """CLI: writes the figure of the given files to ``--out``; returns its path."""
+    return plot_files(
+        argv,
+        description=__doc__.splitlines()[0],
+        producer="env_throughput.py",
+        plottable=lambda rows: series(rows) or baselines(rows),
+        figure=figure,
+        what="rows",
+    )
 
 
 if __name__ == "__main__":

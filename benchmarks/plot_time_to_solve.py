@@ -14,11 +14,10 @@ one run.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 from typing import Any
 
-from plot_throughput import header_field, load
+from plot_throughput import header_field, plot_files
 
 METHOD_COLORS = {"td3x": "C0", "sac": "C1", "ppo": "C2"}
 LINE_STYLES = ("-", "--", ":", "-.")
@@ -64,18 +63,14 @@ def figure(files: list[tuple[str, list[dict[str, Any]]]]):
 
 def main(argv: list[str] | None = None) -> Path:
     """CLI: writes the figure of the given files to ``--out``; returns its path."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("files", nargs="+", help="time_to_solve.py --json outputs")
-    parser.add_argument("--out", default="time_to_solve.png", help="PNG to write")
-    args = parser.parse_args(argv)
-    files = [load(path, producer="time_to_solve.py") for path in args.files]
-    if not any(curves(rows) for _, rows in files):
-        parser.error("no evaluations to plot in " + ", ".join(args.files))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    figure(files).savefig(out, dpi=120)
-    print(f"wrote {out}")
-    return out
+    return plot_files(
+        argv,
+        description=__doc__.splitlines()[0],
+        producer="time_to_solve.py",
+        plottable=curves,
+        figure=figure,
+        what="evaluations",
+    )
 
 
 if __name__ == "__main__":

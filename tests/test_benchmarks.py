@@ -171,7 +171,7 @@ def test_time_to_solve_smoke_writes_a_td3x_row(tmp_path):
     # The plot script draws the run against seconds and against env steps, with the target.
     plot = importlib.import_module("plot_time_to_solve")
     assert plot.main([str(out), "--out", str(tmp_path / "tts.png")]).stat().st_size > 0
-    by_time, by_steps = plot.figure([plot.load(out)]).axes
+    by_time, by_steps = plot.figure([importlib.import_module("plot_throughput").load(out)]).axes
     run, target = by_time.get_lines()
     assert run.get_label().startswith("td3x seed 1, cpu")
     assert list(run.get_xdata()) == [e[1] for e in row["evals"]]
