@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -87,7 +88,15 @@ def figure(files: list[tuple[str, list[dict[str, Any]]]]):
     return fig
 
 
-def plot_files(argv, *, description, producer, plottable, figure, what) -> Path:
+def plot_files(
+    argv: list[str] | None,
+    *,
+    description: str,
+    producer: str,
+    plottable: Callable[[list[dict[str, Any]]], Any],
+    figure: Callable[[list[tuple[str, list[dict[str, Any]]]]], Any],
+    what: str,
+) -> Path:
     """The command line of the plot scripts: JSON files written by ``producer`` to one PNG.
 
     ``plottable(rows)`` says whether a file holds anything to draw; where none does, the command

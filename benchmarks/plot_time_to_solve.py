@@ -37,7 +37,7 @@ def figure(files: list[tuple[str, list[dict[str, Any]]]]):
     targets = set()
     for header, rows in files:
         device, file = header_field(header, "device"), header_field(header, "file")
-        targets.update(float(row["target"]) for row in rows)
+        targets.update(float(row["target"]) for row in rows if row.get("evals"))
         for method, seed, evals in curves(rows):
             steps, seconds, success = zip(*evals, strict=True)
             style = {
