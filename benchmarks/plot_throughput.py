@@ -94,13 +94,14 @@ def plot_files(
     description: str,
     producer: str,
     plottable: Callable[[list[dict[str, Any]]], Any],
-    figure: Callable[[list[tuple[str, list[dict[str, Any]]]]], Any],
+    draw: Callable[[list[tuple[str, list[dict[str, Any]]]]], Any],
     what: str,
 ) -> Path:
     """The command line of the plot scripts: JSON files written by ``producer`` to one PNG.
 
     ``plottable(rows)`` says whether a file holds anything to draw; where none does, the command
-    stops with "no {what} to plot in ...". ``figure(files)`` draws the (header, rows) pairs.
+    stops with "no {what} to plot in ...". ``draw(files)`` makes the figure of the (header, rows)
+    pairs.
     """
     stem = Path(producer).stem
     parser = argparse.ArgumentParser(description=description)
@@ -112,7 +113,7 @@ def plot_files(
         parser.error(f"no {what} to plot in " + ", ".join(args.files))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    figure(files).savefig(out, dpi=120)
+    draw(files).savefig(out, dpi=120)
     print(f"wrote {out}")
     return out
 
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> Path:
         description=__doc__.splitlines()[0],
         producer="env_throughput.py",
         plottable=lambda rows: series(rows) or baselines(rows),
-        figure=figure,
+        draw=figure,
         what="rows",
     )
 

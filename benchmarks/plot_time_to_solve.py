@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> Path:
         description=__doc__.splitlines()[0],
         producer="time_to_solve.py",
         plottable=curves,
-        figure=figure,
+        draw=figure,
         what="evaluations",
     )
 
