@@ -31,10 +31,11 @@ run with XLA's defaults."""
 
 
 def _with_test_flags(flags: str) -> str:
+    given = {flag.partition("=")[0].lstrip("-") for flag in flags.split()}
     ours = [
         f"--{name}={str(value).lower()}"
         for name, value in TEST_XLA_OPTIONS.items()
-        if name not in flags
+        if name not in given
     ]
     return " ".join([*ours, flags]).strip()
 
