@@ -1123,8 +1123,7 @@ def load_reused(
     wanted = None if problems_path is None else _file_fingerprint(problems_path)
     for folder in folders:
         saved, held = load_results(folder)
-        scored_on = next((r.info["problem_set"] for r in held.values()), None)
-        scored_on = scored_on or _file_fingerprint(saved)  # a folder without planners
+        scored_on = _file_fingerprint(saved)
         if wanted is not None and scored_on != wanted:
             raise ValueError(
                 f"'{folder}' was scored on other problems than {problems_path}: reuse only "
