@@ -27,8 +27,8 @@ import jax
 import mujoco
 import native_baselines
 
-from td3x import env as env_lib
-from td3x import rollout
+from td3x.evaluation import rollout
+from td3x.sim import env as env_lib
 
 
 def measure(

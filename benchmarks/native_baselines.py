@@ -6,13 +6,13 @@ Python. Each native env step does what a td3x kinematic step does, on the same s
 
 1. the action a in [-1, 1]^6 becomes joint-angle increments a * max_increment (eq. 2), clipped to
    the joint speed, acceleration and position limits (eq. 3, as box clips: the same limits, a
-   simpler projection than `td3x.limits.constrain_velocity`; no Butterworth filter);
+   simpler projection than `td3x.sim.limits.constrain_velocity`; no Butterworth filter);
 2. the 6 joint angles are set and forward kinematics runs;
 3. the tool pose gives d_t and the orientation error theta (eqs. 4-7); the arm capsules' signed
-   distances to every scene obstacle give d_o (eq. 8 over link capsules, as `td3x.geometry`), and
+   distances to every scene obstacle give d_o (eq. 8 over link capsules, as `td3x.sim.geometry`), and
    the listed self-collision capsule pairs give d_self;
 4. the composite reward R = R_a + R_s + R_t + R_l + R_o + R_suc + R_v (eqs. 9-17 and td3x's
-   arrival terms, `reward_scalar`, the same constants as `td3x.reward.RewardConfig`), the
+   arrival terms, `reward_scalar`, the same constants as `td3x.sim.reward.RewardConfig`), the
    20-float observation of eq. 1, and the success (v_T included) / collision / step-limit ends,
    after which a fresh problem is drawn from the pool.
 
@@ -58,7 +58,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from td3x import reward, scenes
+from td3x.sim import reward, scenes
 
 BACKENDS = ("mujoco", "pybullet")
 PAIR_MARGIN = 5.0
@@ -106,7 +106,7 @@ def task_from_env(env: Any, scene: str) -> NativeTask:
     """The native task of a td3x env: its pool, limits, control period and reward constants.
 
     Args:
-      env: a `td3x.env.ArmReachEnv`.
+      env: a `td3x.sim.env.ArmReachEnv`.
       scene: the scene name or path the env was built from (for the workers to load).
 
     Returns:
@@ -141,7 +141,7 @@ class Backend(Protocol):
 
 
 def _obstacle_geoms(model: mujoco.MjModel) -> list[int]:
-    """Ids of the geoms td3x treats as obstacles (the rule of `td3x.scenes`)."""
+    """Ids of the geoms td3x treats as obstacles (the rule of `td3x.sim.scenes`)."""
     root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, scenes.ROBOT_ROOT_BODY)
     return [
         g
@@ -691,7 +691,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     args = parser.parse_args(argv)
     if args.smoke:
         args.scene, args.steps, args.pool_size, args.workers = "open", 200, 64, [1]
-    from td3x import env as env_lib
+    from td3x.sim import env as env_lib
 
     task = task_from_env(env_lib.make_env(args.scene, pool_size=args.pool_size), args.scene)
     header = ", ".join(f"{k} {v}" for k, v in versions().items())

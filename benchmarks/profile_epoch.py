@@ -54,9 +54,11 @@ import jax.numpy as jnp
 import numpy as np
 from train_throughput import environment, peak_bytes, write_rows
 
-from td3x import noise, replay, runner, td3, train
-from td3x.networks import normalize
-from td3x.wrappers import AutoResetWrapper, brax_training
+from td3x.agent import noise, replay, td3
+from td3x.agent.networks import normalize
+from td3x.sim.wrappers import AutoResetWrapper, brax_training
+from td3x.training import loop as train
+from td3x.training import runner
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "experiments" / "configs" / "shelf_gpu.yaml"
 PHASES = ("env", "insert", "sample", "update")

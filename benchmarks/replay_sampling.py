@@ -9,10 +9,10 @@ flashbax / td3x (> 1: td3x is faster). Both buffers start empty: the work of eve
 depends on the capacity, not on how full the buffer is.
 
 Implementations:
-    td3x-per      td3x.replay: insert (all rows valid) + sample_prioritized + update_priorities
+    td3x-per      td3x.agent.replay: insert (all rows valid) + sample_prioritized + update_priorities
     fbx-scan      flashbax.make_prioritised_item_buffer, device="cpu" (sum tree set by lax.scan)
     fbx-bincount  the same with device="gpu" (sum tree set by bincount, flashbax's GPU/TPU path)
-    td3x-uniform  td3x.replay: insert + sample_uniform, no priorities (reference)
+    td3x-uniform  td3x.agent.replay: insert + sample_uniform, no priorities (reference)
 
     PYTHONPATH=. python benchmarks/replay_sampling.py --capacities 10000 100000 1000000 \
         --batch-sizes 256 4096 --insert-size 1024 --repeats 10
@@ -32,7 +32,7 @@ from unittest import mock
 import jax
 import jax.numpy as jnp
 
-from td3x import replay
+from td3x.agent import replay
 
 EPS = 1e-6
 ALPHA = 0.6

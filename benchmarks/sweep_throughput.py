@@ -1,11 +1,11 @@
 r"""Sweep throughput: agents trained per hour by one vmapped population against P sequential runs.
 
-One compiled group of `td3x.population` (the code path of ``td3x sweep``): the base run of a search
+One compiled group of `td3x.search.population` (the code path of ``td3x sweep``): the base run of a search
 space (``--space``, default ``experiments/spaces/paper.yaml``), or of a ``td3x train`` config file
 (``--config``), with this script's size flags applied, and P members whose hyperparameters are
 sampled from the space's ``hparams`` dimensions (numpy seed ``--seed``; the space's ``train``,
 ``env`` and ``reward`` dimensions are left at the base values, so that every member falls in the
-one group). For each P of ``--populations``, after `td3x.population.plan_memory` admits it (a P
+one group). For each P of ``--populations``, after `td3x.search.population.plan_memory` admits it (a P
 that does not fit is skipped with the planner's reason), ``group.population`` (``jit(vmap(member))``:
 the whole training run, then the held-out fitness evaluation) is lowered and compiled ahead of
 time (``compile_s``, tracing included), then called and its results fetched (``run_s``, median of
@@ -52,9 +52,11 @@ import numpy as np
 import yaml
 from train_throughput import environment, peak_bytes, write_rows
 
-from td3x import population, runner, train
-from td3x.env import MODES
-from td3x.search_space import BASE_KEYS, SearchSpace, check_space, load_space, sample_member
+from td3x.search import population
+from td3x.search.space import BASE_KEYS, SearchSpace, check_space, load_space, sample_member
+from td3x.sim.env import MODES
+from td3x.training import loop as train
+from td3x.training import runner
 
 ROOT = Path(__file__).resolve().parents[1]
 _TRAIN_FLAGS = (
@@ -136,7 +138,7 @@ def make_space(args: argparse.Namespace) -> SearchSpace:
 
 @dataclasses.dataclass(frozen=True)
 class Members:
-    """The stacked inputs of P members, as `td3x.population.evaluate_population` builds them."""
+    """The stacked inputs of P members, as `td3x.search.population.evaluate_population` builds them."""
 
     keys: jax.Array
     """(P * seeds, 2) training keys: every member the same `population.member_keys`."""

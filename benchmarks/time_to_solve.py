@@ -11,10 +11,10 @@ pool is shared work) and includes every compile and evaluation.
 - td3x: the config file's preset and train/hparams sections (default
   ``experiments/configs/shelf_gpu.yaml``); `Trainer.init`, a jitted epoch (donated), and
   `Trainer.evaluate` on ``eval_envs`` episodes.
-- sac: `td3x.brax_baselines.train_sac` with td3x's num_envs, batch size, updates per env step,
+- sac: `td3x.baselines.brax_learners.train_sac` with td3x's num_envs, batch size, updates per env step,
   prefill, buffer capacity, gamma and tau; ``critic_hidden`` for its policy and Q networks;
   success = brax's ``eval/episode_success`` over ``eval_envs`` episodes.
-- ppo: `td3x.brax_baselines.train_ppo` with td3x's num_envs and gamma, the ``--ppo-*`` sizes,
+- ppo: `td3x.baselines.brax_learners.train_ppo` with td3x's num_envs and gamma, the ``--ppo-*`` sizes,
   ``actor_hidden`` / ``critic_hidden`` for its policy / value networks.
 
     python benchmarks/time_to_solve.py --smoke --json /tmp/tts.json                 # CPU, tiny
@@ -34,7 +34,10 @@ import jax
 import yaml
 from train_throughput import environment, write_rows
 
-from td3x import brax_baselines, cli, runner, train
+from td3x import cli
+from td3x.baselines import brax_learners as brax_baselines
+from td3x.training import loop as train
+from td3x.training import runner
 
 METHODS = ("td3x", "sac", "ppo")
 # --smoke's sizes, under the flags given.

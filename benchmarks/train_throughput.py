@@ -8,7 +8,7 @@ Memory: ``peak_bytes_in_use`` from ``device.memory_stats()`` (None where the bac
 statistics, as on CPU; process-wide, so run one size per process for per-size peaks), the epoch's
 XLA temporary bytes, and the state's bytes per replay transition and per env.
 
-``--impls brax-sac`` runs brax's SAC (`td3x.brax_baselines.train_sac`) on the same env with matched
+``--impls brax-sac`` runs brax's SAC (`td3x.baselines.brax_learners.train_sac`) on the same env with matched
 settings: num_envs, batch size, gradient updates per env step, prefill, buffer capacity, hidden
 widths (``--critic-hidden`` for both its networks) and as many env steps per brax epoch as a td3x
 epoch. Its figure is the median of brax's own ``training/sps`` (env steps over the epoch's
@@ -34,7 +34,9 @@ from typing import Any
 import jax
 import mujoco
 
-from td3x import brax_baselines, runner, train
+from td3x.baselines import brax_learners as brax_baselines
+from td3x.training import loop as train
+from td3x.training import runner
 
 
 def _bytes(tree: Any) -> int:

@@ -23,7 +23,8 @@ import argparse
 import dataclasses
 import sys
 
-from td3x import cli, compare
+from td3x import cli
+from td3x.compare import run as compare
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -1,6 +1,6 @@
 """The ``td3x`` command line: ``train``, ``eval``, ``demo`` and ``sweep``.
 
-``td3x train`` takes every `td3x.train.TrainConfig` field, every hyperparameter, the env options and
+``td3x train`` takes every `td3x.training.loop.TrainConfig` field, every hyperparameter, the env options and
 the reward constants as flags (``--num-envs 4096``, ``--actor-lr 1e-3``, ``--filter-cutoff-hz 2``,
 ``--reward-r-T 0.05``); their help text is the field's docstring. Settings resolve as: defaults, then
 ``--preset``, then ``--config FILE`` (YAML or JSON with sections ``train``, ``hparams``, ``env``,
@@ -25,20 +25,14 @@ from typing import Any, get_type_hints
 import jax
 import numpy as np
 
-from td3x import (
-    checkpoint,
-    report,
-    reward,
-    rollout,
-    runner,
-    scenes,
-    search_space,
-    sharding,
-    sweep,
-    td3,
-    train,
-)
-from td3x import env as env_lib
+from td3x.agent import td3
+from td3x.evaluation import report, rollout
+from td3x.search import space as search_space
+from td3x.search import sweep
+from td3x.sim import env as env_lib
+from td3x.sim import reward, scenes
+from td3x.training import checkpoint, runner, sharding
+from td3x.training import loop as train
 
 _ENV_FLAGS = (
     "control_dt",
@@ -181,7 +175,7 @@ def _add_train_parser(sub) -> None:
         "--devices",
         default="1",
         metavar="N|all",
-        help="devices to split the envs and the replay buffer over (td3x.sharding); num_envs and "
+        help="devices to split the envs and the replay buffer over (td3x.training.sharding); num_envs and "
         "buffer_capacity must divide by it; default 1",
     )
     p.add_argument(
@@ -514,7 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--problems",
         metavar="FILE",
-        help="a problem set (.npz from td3x.problems); made and saved to --out when absent",
+        help="a problem set (.npz from td3x.evaluation.problems); made and saved to --out when absent",
     )
     ev.add_argument(
         "--export", type=int, default=4, metavar="K", help="trajectories exported and plotted"

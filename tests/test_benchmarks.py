@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import td3x
-from td3x import reward, scenes
+from td3x.sim import reward, scenes
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))

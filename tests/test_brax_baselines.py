@@ -1,4 +1,4 @@
-"""brax's SAC on a td3x env through td3x.brax_baselines: the wrappers' episode ends and a tiny run."""
+"""brax's SAC on a td3x env through td3x.baselines.brax_learners: the wrappers' episode ends and a tiny run."""
 
 import functools
 
@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import td3x
-from td3x import brax_baselines, reward
+from td3x.baselines import brax_learners as brax_baselines
+from td3x.sim import reward
 
 MAX_STEPS = 3
 

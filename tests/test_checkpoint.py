@@ -1,4 +1,4 @@
-"""Tests for td3x.checkpoint: bitwise round trip, structure checks, kills mid-save, pruning,
+"""Tests for td3x.training.checkpoint: bitwise round trip, structure checks, kills mid-save, pruning,
 device-count portability and the policy file."""
 
 import json
@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from flax import serialization, struct
 
-from td3x import checkpoint
+from td3x.training import checkpoint
 
 
 @struct.dataclass

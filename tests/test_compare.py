@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from test_train import PointMass
 
-from td3x import compare, problems
+from td3x.compare import run as compare
+from td3x.evaluation import problems
 
 
 def test_planner_seeds_are_fixed_and_differ_between_problems_and_seeds():

@@ -1,10 +1,10 @@
-"""td3x.compare_tables: the statistics, reductions and tables on hand-made scores."""
+"""td3x.compare.tables: the statistics, reductions and tables on hand-made scores."""
 
 import math
 
 import pytest
 
-from td3x import compare_tables
+from td3x.compare import tables as compare_tables
 
 
 def _score(success: bool, time_s: float = math.nan, collision: bool = False) -> dict:

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 import td3x
-from td3x import brax_baselines, problems, runner
+from td3x.baselines import brax_learners as brax_baselines
+from td3x.evaluation import problems
+from td3x.training import runner
 
 POOL = 512
 FRACTION = 0.5

@@ -10,8 +10,8 @@ from brax.envs.wrappers import training as brax_training
 from mujoco import mjx
 
 import td3x
-from td3x import env as env_lib
-from td3x import reward, wrappers
+from td3x.sim import env as env_lib
+from td3x.sim import reward, wrappers
 
 N_ENVS = 8
 SMALL_POOL = 64
@@ -318,7 +318,7 @@ def test_unknown_scene_lists_known_ones():
 
 
 def test_user_scene_file_by_path(tmp_path):
-    from td3x import scenes
+    from td3x.sim import scenes
 
     text = (scenes.MJCF_DIR / "scenes" / "open.xml").read_text()
     fr5 = (scenes.MJCF_DIR / "fr5.xml").resolve()

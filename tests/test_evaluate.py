@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 
 import td3x
-from td3x import evaluate, networks, problems, reward
+from td3x.agent import networks
+from td3x.evaluation import problems
+from td3x.evaluation import scoring as evaluate
+from td3x.sim import reward
 
 NUM = 8
 STEPS = 20

@@ -1,4 +1,4 @@
-"""Tests for td3x.filters: the Butterworth action filter against scipy's float64 reference."""
+"""Tests for td3x.sim.filters: the Butterworth action filter against scipy's float64 reference."""
 
 import jax
 import jax.numpy as jnp
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from td3x import filters
+from td3x.sim import filters
 
 DT = 0.05  # 20 Hz control rate
 CUTOFF_HZ = 2.0

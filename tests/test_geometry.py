@@ -1,4 +1,4 @@
-"""Tests for td3x.geometry: quaternions against scipy, distances against float64 brute force."""
+"""Tests for td3x.sim.geometry: quaternions against scipy, distances against float64 brute force."""
 
 import jax
 import jax.numpy as jnp
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from td3x import geometry as g
+from td3x.sim import geometry as g
 
 # Distances: float32 results vs float64 references (metres).
 DIST_TOL = 1e-5

@@ -1,4 +1,4 @@
-"""Tests for td3x.limits: the eq. 3 projection (hand-computed, fuzzed) and MJCF limits."""
+"""Tests for td3x.sim.limits: the eq. 3 projection (hand-computed, fuzzed) and MJCF limits."""
 
 import math
 
@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from td3x import limits as lim
+from td3x.sim import limits as lim
 
 # --------------------------------------------------------------------------------------------------
 # constrain_velocity: hand-computed examples

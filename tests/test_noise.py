@@ -1,4 +1,4 @@
-"""Tests of td3x.noise: decay schedules, per-env scales and exploration actions."""
+"""Tests of td3x.agent.noise: decay schedules, per-env scales and exploration actions."""
 
 import functools
 import math
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from td3x.noise import (
+from td3x.agent.noise import (
     FASTTD3_SIGMA_HIGH,
     FASTTD3_SIGMA_LOW,
     SCHEDULES,

@@ -1,4 +1,4 @@
-"""Tests of td3x.plots (figures read back from their axes) and td3x.render (frames or a clear error)."""
+"""Tests of td3x.evaluation.plots (figures read back from their axes) and td3x.evaluation.render (frames or a clear error)."""
 
 import functools
 import importlib.util
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import td3x
-from td3x import plots, render
+from td3x.evaluation import plots, render
 
 
 @functools.cache

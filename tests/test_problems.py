@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import td3x
-from td3x import problems
+from td3x.evaluation import problems
 
 NUM = 6
 

@@ -1,4 +1,4 @@
-"""Tests for td3x.progress: console line, JSONL/CSV/TensorBoard contents, resume, bad input."""
+"""Tests for td3x.training.progress: console line, JSONL/CSV/TensorBoard contents, resume, bad input."""
 
 import csv
 import json
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from tensorboardX.proto import event_pb2
 
-from td3x.progress import ProgressReporter, format_duration
+from td3x.training.progress import ProgressReporter, format_duration
 
 
 def _clock(times: Iterable[float]) -> Callable[[], float]:

@@ -1,12 +1,12 @@
-"""Unit tests for td3x.replay: masked ring insert, uniform and PER sampling against hand values."""
+"""Unit tests for td3x.agent.replay: masked ring insert, uniform and PER sampling against hand values."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from td3x import replay
-from td3x.replay import BufferState
+from td3x.agent import replay
+from td3x.agent.replay import BufferState
 
 EXAMPLE = {"obs": jnp.zeros((2,)), "reward": jnp.zeros(())}
 

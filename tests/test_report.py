@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import test_runner
 
-from td3x import cli, problems, trajectory
+from td3x import cli
+from td3x.evaluation import problems, trajectory
 
 TINY = [*test_runner.TINY, "--checkpoint-every", "12"]
 """test_runner's tiny run (the same compiled programs: both files run on one worker and share its

@@ -1,11 +1,11 @@
-"""Tests for td3x.retime: trapezoidal PTP moves (hand-computed) and TOPP-RA retiming (limits)."""
+"""Tests for td3x.baselines.retime: trapezoidal PTP moves (hand-computed) and TOPP-RA retiming (limits)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from td3x import retime
+from td3x.baselines import retime
 
 # Limits of the hand-computed cases: v = 2 rad/s, a = 4 rad/s^2, so v^2 / a = 1 rad.
 V, A = 2.0, 4.0

@@ -1,11 +1,11 @@
-"""Unit tests for td3x.reward: every term of eqs. 9-17 against hand-computed values."""
+"""Unit tests for td3x.sim.reward: every term of eqs. 9-17 against hand-computed values."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from td3x.reward import (
+from td3x.sim.reward import (
     TERMS,
     RewardConfig,
     alpha_dis,

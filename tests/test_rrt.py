@@ -1,4 +1,4 @@
-"""Tests for td3x.rrt: segment discretization (hand-computed) and RRT-Connect on the shelf scene."""
+"""Tests for td3x.baselines.rrt: segment discretization (hand-computed) and RRT-Connect on the shelf scene."""
 
 import functools
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import td3x
-from td3x import rrt
+from td3x.baselines import rrt
 
 PROBLEM = 2  # a pool problem RRT-Connect solves in well under a second
 

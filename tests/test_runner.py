@@ -12,8 +12,10 @@ import jax
 import numpy as np
 import pytest
 
-from td3x import checkpoint, cli, reward, runner
-from td3x import env as env_lib
+from td3x import cli
+from td3x.sim import env as env_lib
+from td3x.sim import reward
+from td3x.training import checkpoint, runner
 
 TINY = [
     "--scene", "open", "--num-envs", "4", "--total-env-steps", "256", "--steps-per-epoch", "4",

@@ -22,8 +22,8 @@ def _child(tmp: Path) -> None:
     import numpy as np
 
     import td3x
-    from td3x import checkpoint, sharding
-    from td3x import train as train_lib
+    from td3x.training import checkpoint, sharding
+    from td3x.training import loop as train_lib
 
     assert len(jax.devices()) == DEVICES, jax.devices()
     config = train_lib.TrainConfig(
@@ -134,7 +134,7 @@ def test_four_devices_equal_one_and_checkpoints_move_between_them(tmp_path):
 
 
 def test_mesh_larger_than_the_devices_is_a_clear_error():
-    from td3x import sharding
+    from td3x.training import sharding
 
     with pytest.raises(ValueError, match="num_devices must be an int in"):
         sharding.make_mesh(10_000)

@@ -25,7 +25,11 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
-from td3x import cli, genetic, population, runner, search_space, sweep, train
+from td3x import cli
+from td3x.search import genetic, population, sweep
+from td3x.search import space as search_space
+from td3x.training import loop as train
+from td3x.training import runner
 
 # --- the probe env ---
 

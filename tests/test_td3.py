@@ -1,4 +1,4 @@
-"""Tests of td3x.networks and td3x.td3: network shapes, the normalizer, TD3 losses and update.
+"""Tests of td3x.agent.networks and td3x.agent.td3: network shapes, the normalizer, TD3 losses and update.
 
 RELIABILITY.md item 11 (clipped target noise, min of the twin critics, actor and targets untouched
 on non-delayed steps, Polyak with tau), importance weights, no retracing, vmapped hyperparameters,
@@ -10,14 +10,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from td3x.networks import (
+from td3x.agent.networks import (
     ACTIVATIONS,
     init_normalizer,
     make_networks,
     normalize,
     update_normalizer,
 )
-from td3x.td3 import (
+from td3x.agent.td3 import (
     TD3Hparams,
     Transition,
     actor_loss,

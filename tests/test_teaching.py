@@ -1,4 +1,4 @@
-"""Tests for td3x.teaching: the teach-pendant via-point baseline on the shelf scene."""
+"""Tests for td3x.baselines.teaching: the teach-pendant via-point baseline on the shelf scene."""
 
 import functools
 
@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import td3x
-from td3x import retime, rrt, teaching
+from td3x.baselines import retime, rrt, teaching
 
 PROBLEM = 0  # its program is start -> pre-approach point -> goal
 

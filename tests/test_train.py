@@ -17,8 +17,8 @@ import pytest
 from brax.envs.base import Env, State
 
 import td3x
-from td3x import reward
-from td3x import train as train_lib
+from td3x.sim import reward
+from td3x.training import loop as train_lib
 
 # --- probe environments ---
 

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from td3x import limits, trajectory
+from td3x.evaluation import trajectory
+from td3x.sim import limits
 
 DT = 0.05
 LIMITS = limits.make_joint_limits(

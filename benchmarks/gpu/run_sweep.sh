@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One device call: install the carried wheelhouse, then sweep throughput: agents trained per hour by
-# one vmapped population of P members (td3x.population, the `td3x sweep` code path) against P runs
+# one vmapped population of P members (td3x.search.population, the `td3x sweep` code path) against P runs
 # of the P=1 program one after another, for P = 1, 8, 32, 128. Run from the repo root on the GPU
 # host; results go to $OUT (or ./gpu_out).
 #

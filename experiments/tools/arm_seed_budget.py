@@ -15,8 +15,8 @@ import jax
 import numpy as np
 
 import td3x
-from td3x import reward
-from td3x import train as train_lib
+from td3x.sim import reward
+from td3x.training import loop as train_lib
 
 steps = int(sys.argv[1])
 extra = dict(a.split("=") for a in sys.argv[2:])

@@ -14,7 +14,10 @@ import argparse
 
 import numpy as np
 
-from td3x import compare, evaluate, problems, runner
+from td3x.compare import run as compare
+from td3x.evaluation import problems
+from td3x.evaluation import scoring as evaluate
+from td3x.training import runner
 
 
 def probe(run: str, num_problems: int, seed: int) -> str:

@@ -15,7 +15,8 @@ import sys
 import time
 
 import td3x
-from td3x import brax_baselines, reward
+from td3x.baselines import brax_learners as brax_baselines
+from td3x.sim import reward
 
 steps = int(sys.argv[1]) if len(sys.argv) > 1 else 150_000
 env = td3x.make_env(

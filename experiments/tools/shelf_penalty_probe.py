@@ -16,8 +16,8 @@ import jax
 import numpy as np
 
 import td3x
-from td3x import reward
-from td3x import train as train_lib
+from td3x.sim import reward
+from td3x.training import loop as train_lib
 
 steps, penalty, preset = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
 curriculum = float(sys.argv[4]) if len(sys.argv) > 4 else 0.0

@@ -19,7 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from td3x import compare, evaluate, problems
+from td3x.compare import run as compare
+from td3x.evaluation import problems
+from td3x.evaluation import scoring as evaluate
 
 
 def main(folder: str, planners: list[str]) -> None:

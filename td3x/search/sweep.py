@@ -13,7 +13,7 @@ sections of a ``td3x train --config`` file (``scene``, ``mode``, ``preset``, ``t
       train:
         batch_size: {choices: [4096, 8192]}
 
-Members that differ only in `td3x.train.Hparams` values (learning rates, gamma, tau, noise, PER
+Members that differ only in `td3x.training.loop.Hparams` values (learning rates, gamma, tau, noise, PER
 exponents) share one compiled program, the whole group vmapped on one device; each distinct
 combination of ``train``, ``env`` and ``reward`` values is compiled in, its own group, so declare
 those as a few discrete ``choices``. Fitness is measured on held-out problems (another problem
@@ -24,13 +24,13 @@ that does not fit the memory budget is refused before any training.
 
 The base configuration is measured too (`SweepSettings.include_base`, ``td3x sweep --no-base`` to
 leave it out): for the random search and the GA, generation 0's member 0 is the space's base run
-itself (`td3x.search_space.base_member`), trained with the same seeds and judged on the same
+itself (`td3x.search.space.base_member`), trained with the same seeds and judged on the same
 held-out problems as every other member, so a sweep says by how much its best beats the default
 (`SweepResult.base`, the console, ``best.yaml``'s header, ``results.csv``'s ``base`` column and a
 dashed line in ``fitness.png``). The GA selects and breeds it like any other member.
 
-The pieces: `td3x.search_space` (the space file, value encoding, sampling, the grid),
-`td3x.genetic` (fitness order and the GA operators), `td3x.population` (members as runs, training
+The pieces: `td3x.search.space` (the space file, value encoding, sampling, the grid),
+`td3x.search.genetic` (fitness order and the GA operators), `td3x.search.population` (members as runs, training
 a population in vmapped groups, held-out fitness, the memory check). This module runs the
 generations, writes the outputs and resumes.
 
@@ -63,9 +63,9 @@ from typing import Any
 
 import numpy as np
 
-from td3x import progress, runner, sharding
-from td3x.genetic import fitness_order, next_generation
-from td3x.population import (
+from td3x.agent.replay import format_bytes
+from td3x.search.genetic import fitness_order, next_generation
+from td3x.search.population import (
     EnvBuilder,
     config_yaml,
     evaluate_population,
@@ -73,8 +73,7 @@ from td3x.population import (
     memory_budget_bytes,
     plan_memory,
 )
-from td3x.replay import format_bytes
-from td3x.search_space import (
+from td3x.search.space import (
     SearchSpace,
     base_member,
     check_space,
@@ -83,6 +82,7 @@ from td3x.search_space import (
     sample_member,
     space_from_mapping,
 )
+from td3x.training import progress, runner, sharding
 
 METHODS: tuple[str, ...] = ("grid", "random", "ga")
 """Search methods: every grid point, independent random samples, or the genetic algorithm."""
@@ -112,11 +112,11 @@ class SweepSettings:
     """Device memory (GiB) the population may use; None: the device's limit, else the base
     run's ``train.memory_budget_gb``."""
     devices: int | None = 1
-    """Devices the population is split over along its member axis (`td3x.sharding`); None: all.
+    """Devices the population is split over along its member axis (`td3x.training.sharding`); None: all.
     Each group's width is padded to a multiple of it; the budget applies per device."""
     include_base: bool = True
     """Random search and GA: generation 0's member 0 is the base configuration
-    (`td3x.search_space.base_member`), the other P - 1 sampled; its record is marked ``base``.
+    (`td3x.search.space.base_member`), the other P - 1 sampled; its record is marked ``base``.
     No effect on the grid."""
 
 

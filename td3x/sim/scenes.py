@@ -32,9 +32,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from td3x import geometry
+from td3x.sim import geometry
 
-MJCF_DIR = Path(os.environ.get("TD3X_MJCF_DIR", Path(__file__).resolve().parents[1] / "mjcf"))
+MJCF_DIR = Path(os.environ.get("TD3X_MJCF_DIR", Path(__file__).resolve().parents[2] / "mjcf"))
 """Folder holding ``fr5.xml`` and ``scenes/``; override with the ``TD3X_MJCF_DIR`` variable."""
 
 ROBOT_ROOT_BODY = "base"

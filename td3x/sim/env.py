@@ -8,14 +8,14 @@ Per step (eqs. 1-3, 9-17 of the paper):
 1. The action ``a`` in [-1, 1]^6 is scaled to joint-angle increments (eq. 2), ``dq = a * max_increment``.
 2. ``dq`` passes the Butterworth low-pass filter, whose state lives in the env state.
 3. The kinematic constraints of eq. 3 project the filtered velocity ``dq / dt`` onto what the joint
-   position, velocity and acceleration limits allow (`td3x.limits`); the filter comes first so that
+   position, velocity and acceleration limits allow (`td3x.sim.limits`); the filter comes first so that
    nothing after the projection can break a limit.
 4. ``kinematic`` mode sets the joint angles directly and runs forward kinematics (`mjx.kinematics`'
    recursion over the arm's joint tree, `EnvConfig.kinematics`); ``dynamic`` mode sends them as
    position-actuator targets and integrates MJX physics over the control period.
 5. The tool pose, the distances d_t, theta (eqs. 4-7) and d_o (link capsules against obstacle
-   primitives, `td3x.geometry`) give the observation (eq. 1), the composite reward (eqs. 9-17,
-   `td3x.reward`) and termination.
+   primitives, `td3x.sim.geometry`) give the observation (eq. 1), the composite reward (eqs. 9-17,
+   `td3x.sim.reward`) and termination.
 
 Episode starts and targets come from a pool of valid problems drawn once, at construction, by
 rejection sampling from the scene's joint boxes (collision-free starts; targets that are forward
@@ -41,12 +41,12 @@ import numpy as np
 from flax import struct
 from scipy.spatial.transform import Rotation
 
-from td3x.wrappers import Env, State
+from td3x.sim.wrappers import Env, State
 
 with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when optional warp is absent
     from mujoco import mjx
 
-from td3x import filters, geometry, limits, reward, scenes
+from td3x.sim import filters, geometry, limits, reward, scenes
 
 OBS_SIZE = 20
 _POOL_BATCH = 512

@@ -22,8 +22,8 @@ import jax
 import numpy as np
 from flax import struct
 
-from td3x import geometry
-from td3x.env import ArmReachEnv, Problem
+from td3x.sim import geometry
+from td3x.sim.env import ArmReachEnv, Problem
 
 PROBLEM_SET_FORMAT = 1
 """Version of the ``.npz`` layout written by `save_problem_set`."""

@@ -630,7 +630,7 @@ def beta_schedule(
     """PER's importance-sampling exponent, annealed linearly from beta0 to 1.
 
     beta(t) = beta0 + (1 - beta0) * min(t / T, 1), T = anneal_steps (values below 1 are treated
-    as 1, as in `td3x.noise`).
+    as 1, as in `td3x.agent.noise`).
 
     Args:
         beta0: beta at step 0 (Schaul et al. use 0.4 to 0.5).

@@ -1,6 +1,6 @@
 """The statistics and markdown tables of a comparison (`td3x.compare`): pure functions of scores.
 
-Statistics: for each seed, `td3x.evaluate.summarize` over the problem set (execution time and jerk
+Statistics: for each seed, `td3x.evaluation.scoring.summarize` over the problem set (execution time and jerk
 over successes only); a table cell is the mean over seeds of those per-seed means, +- their
 standard deviation over seeds (numpy's, ddof 0). Execution-time reductions of td3x against a
 baseline use only the problems both solved (by at least one seed each): per problem, the mean
@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from td3x import evaluate
+from td3x.evaluation import scoring as evaluate
 
 PLANNERS: dict[str, str] = {
     "td3x": "td3x",

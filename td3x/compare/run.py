@@ -3,23 +3,23 @@
 The paper reports that its improved TD3 cut the executed trajectory time against RRT (-57.03%),
 manual teaching (-22.94%), plain TD3 (-26.05%) and SAC (-20.5%). This module re-runs that
 comparison on a fixed, saved problem set, and every trajectory, whoever produced it, is judged by
-`td3x.evaluate.score_trajectory` (the env's own forward kinematics, distances and success tests):
+`td3x.evaluation.scoring.score_trajectory` (the env's own forward kinematics, distances and success tests):
 
 1. ``td3x``: TD3 with the "paper" preset, S seeds trained at once (`jax.vmap(trainer.train)`, one
    compiled program), or loaded from ``td3x train`` run directories; its deterministic policy
-   pi(s) is rolled out by `td3x.evaluate.rollout_policy`.
+   pi(s) is rolled out by `td3x.evaluation.scoring.rollout_policy`.
 2. ``td3``: plain TD3 (the "vanilla" preset), the same way.
-3. ``sac``, 4. ``ppo``: brax's SAC and PPO (`td3x.brax_baselines`) on the td3x env, S seeds.
-5. ``rrt``: OMPL's RRT-Connect (`td3x.rrt`) start_q -> target_q, retimed by TOPP-RA
-   (`td3x.retime.retime_toppra`) at env.dt under the env's joint limits.
-6. ``teaching``: the teach-pendant via-point program (`td3x.teaching.plan_teaching`).
+3. ``sac``, 4. ``ppo``: brax's SAC and PPO (`td3x.baselines.brax_learners`) on the td3x env, S seeds.
+5. ``rrt``: OMPL's RRT-Connect (`td3x.baselines.rrt`) start_q -> target_q, retimed by TOPP-RA
+   (`td3x.baselines.retime.retime_toppra`) at env.dt under the env's joint limits.
+6. ``teaching``: the teach-pendant via-point program (`td3x.baselines.teaching.plan_teaching`).
 7. ``td3x_toppra``: td3x's own joint path (its recorded q up to the episode's end, every k-th
    sample plus the last) retimed by TOPP-RA, which separates path quality from timing quality.
 
 A planner that finds no trajectory for a problem (or whose training failed) is scored as a failure
 through `score_trajectory` itself (a non-finite trajectory: success 0, measured values NaN), never
 dropped. The statistics over seeds and problems, the reductions and the markdown report are
-`td3x.compare_tables`'s.
+`td3x.compare.tables`'s.
 """
 
 from __future__ import annotations
@@ -37,10 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3x import env as env_lib
-from td3x import evaluate, networks, problems, runner, train, trajectory
-from td3x import reward as reward_lib
-from td3x.compare_tables import (
+from td3x.agent import networks
+from td3x.compare.tables import (
     PLANNERS,
     Stat,
     aggregate,
@@ -48,8 +46,14 @@ from td3x.compare_tables import (
     report_markdown,
     seed_summaries,
 )
-from td3x.problems import ProblemSet
-from td3x.search_space import as_tuples
+from td3x.evaluation import problems, trajectory
+from td3x.evaluation import scoring as evaluate
+from td3x.evaluation.problems import ProblemSet
+from td3x.search.space import as_tuples
+from td3x.sim import env as env_lib
+from td3x.sim import reward as reward_lib
+from td3x.training import loop as train
+from td3x.training import runner
 
 BAR_METRICS: tuple[str, ...] = (
     "success_rate",
@@ -489,7 +493,7 @@ def run_brax(
     Returns:
       The run; a seed whose training fails or returns no policy is scored as failures.
     """
-    from td3x import brax_baselines
+    from td3x.baselines import brax_learners as brax_baselines
 
     trainer = getattr(brax_baselines, _BRAX_TRAINERS[planner])
     kwargs = dict(config.sac if planner == "sac" else config.ppo)
@@ -539,7 +543,7 @@ def run_rrt(
     Returns:
       The run; a problem without a plan, or whose retiming fails, is a failure.
     """
-    from td3x import retime, rrt
+    from td3x.baselines import retime, rrt
 
     limits = (np.asarray(env.limits.qd_max), np.asarray(env.limits.qdd_max))
 
@@ -598,7 +602,7 @@ def run_teaching(
     Returns:
       The run; a problem without a collision-free program is a failure.
     """
-    from td3x import teaching
+    from td3x.baselines import teaching
 
     def plan(_k: int, seed: int, i: int) -> tuple[np.ndarray | None, float, str]:
         task = problems.problem(ps, i)
@@ -648,7 +652,7 @@ def run_path_retimed(
     Returns:
       The run; a path that TOPP-RA cannot retime is a failure.
     """
-    from td3x import retime
+    from td3x.baselines import retime
 
     limits = (np.asarray(env.limits.qd_max), np.asarray(env.limits.qdd_max))
 
@@ -1008,7 +1012,7 @@ def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = Tru
         )
     if not plots:
         return files
-    from td3x import plots as plots_lib
+    from td3x.evaluation import plots as plots_lib
 
     table = {}
     for name, run in comparison.runs.items():

@@ -15,7 +15,7 @@ out come pure functions of arrays:
   population of hparams).
 
 The agent layer stays env-agnostic: any brax `Env` is batched with
-`td3x.wrappers.AutoResetWrapper(VmapWrapper(env))`, which supplies `info["final_obs"]` (the last
+`td3x.sim.wrappers.AutoResetWrapper(VmapWrapper(env))`, which supplies `info["final_obs"]` (the last
 observation before an automatic reset). Termination is `info.get("termination", done)`; the
 metrics "success", "collision" and "nan" are read when the env provides them and are zero
 otherwise. A truncated episode bootstraps (discount 1); a termination does not (discount 0); a
@@ -43,8 +43,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3x import noise, replay, td3
-from td3x.networks import (
+from td3x.agent import noise, replay, td3
+from td3x.agent.networks import (
     Networks,
     ObsNormalizer,
     get_activation,
@@ -53,8 +53,8 @@ from td3x.networks import (
     normalize,
     update_normalizer,
 )
-from td3x.td3 import TD3Hparams, TD3State, Transition
-from td3x.wrappers import AutoResetWrapper, Env, State, brax_training
+from td3x.agent.td3 import TD3Hparams, TD3State, Transition
+from td3x.sim.wrappers import AutoResetWrapper, Env, State, brax_training
 
 GIB: int = 2**30
 """Bytes per unit of `TrainConfig.memory_budget_gb` (GiB)."""
@@ -90,13 +90,13 @@ class TrainConfig:
     critic_hidden: tuple[int, ...] = (256, 256)
     """Hidden-layer widths of each twin critic Q_i(s, a)."""
     activation: str = "relu"
-    """Hidden activation of all networks, a key of `td3x.networks.ACTIVATIONS`."""
+    """Hidden activation of all networks, a key of `td3x.agent.networks.ACTIVATIONS`."""
     normalize_obs: bool = True
     """Standardize observations with running statistics (for acting and for updates)."""
     prioritized: bool = False
     """Prioritized experience replay (PER, proportional) instead of uniform sampling."""
     noise_schedule: str = "constant"
-    """Exploration-noise decay ("dynamic noise attenuation"): one of `td3x.noise.SCHEDULES`,
+    """Exploration-noise decay ("dynamic noise attenuation"): one of `td3x.agent.noise.SCHEDULES`,
     "constant", "linear", "exponential" or "cosine", over env steps."""
     per_env_noise: bool = False
     """FastTD3-style per-environment noise: each env's sigma is drawn once in
@@ -161,7 +161,7 @@ def default_hparams(**overrides: Any) -> Hparams:
     """Hyperparameters as float32 scalars, with overrides.
 
     TD3 fields may be given by name (`actor_lr=1e-3`) or whole (`td3=td3.default_hparams(...)`).
-    Defaults: TD3's (`td3x.td3.TD3Hparams`), sigma 0.1 (floor 0.05, decayed over 1e6 env steps
+    Defaults: TD3's (`td3x.agent.td3.TD3Hparams`), sigma 0.1 (floor 0.05, decayed over 1e6 env steps
     when the schedule is not "constant"), FastTD3's per-env range [0.001, 0.4], PER alpha 0.6,
     beta0 0.4 (annealed over 1e6 env steps), eps 1e-6.
 
@@ -924,7 +924,7 @@ def make_train(config: TrainConfig, env: Env) -> Trainer:
     Args:
         config: Static settings.
         env: An unbatched brax Env with flat observations; it is batched here with
-            `td3x.wrappers.AutoResetWrapper(brax VmapWrapper(env))`. Evaluation runs on its
+            `td3x.sim.wrappers.AutoResetWrapper(brax VmapWrapper(env))`. Evaluation runs on its
             ``evaluation_env`` attribute where it has one (`ArmReachEnv`), else on env.
 
     Returns:

@@ -19,7 +19,7 @@ Path shortcutting uses OMPL's `PathSimplifier` with the same motion validator, i
 of passes (random vertex shortcuts `reduceVertices`, per-joint partial shortcuts
 `partialShortcutPath`, `collapseCloseVertices`), not its time-bounded `simplify`, so the result
 depends on the seed only, not on the machine's speed. No B-spline smoothing: the result stays a
-short polyline of waypoints whose straight segments were all checked; `td3x.retime` turns it into
+short polyline of waypoints whose straight segments were all checked; `td3x.baselines.retime` turns it into
 a timed trajectory.
 
 OMPL 2.0.1 details this relies on: ``ompl.util.RNG.setSeed`` reseeds the global seed generator
@@ -44,8 +44,8 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from td3x import geometry
-from td3x.env import ArmReachEnv
+from td3x.sim import geometry
+from td3x.sim.env import ArmReachEnv
 
 _COARSE_BATCH = 16
 _FINE_BATCH = 64

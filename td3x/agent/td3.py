@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from td3x.networks import Networks
+from td3x.agent.networks import Networks
 
 
 @flax.struct.dataclass

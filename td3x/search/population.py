@@ -1,9 +1,9 @@
 """Populations of TD3 runs: members as runs, trained together in vmapped groups, and their fitness.
 
 A member's values applied to the space's base run make its run (`member_spec`, a
-`td3x.runner.RunSpec`, written back as a ``td3x train --config`` file by `config_yaml`).
+`td3x.training.runner.RunSpec`, written back as a ``td3x train --config`` file by `config_yaml`).
 
-How a population trains. Values in `td3x.train.Hparams` (learning rates, gamma, tau, exploration
+How a population trains. Values in `td3x.training.loop.Hparams` (learning rates, gamma, tau, exploration
 noise, target noise, PER exponents) are arrays, so members that differ only in them share one
 compiled program: their `Hparams` are stacked along a leading axis and the whole group runs as
 ``jax.jit(jax.vmap(member))`` on one device, ``member`` being ``trainer.train`` followed by the
@@ -18,8 +18,8 @@ deterministically (`Trainer.evaluate`, the trainer's own evaluation) on ``heldou
 episodes of the env rebuilt with another problem pool (``heldout.pool_seed``, distinct from the
 training pool's seed), all members with the same episode key. Fitness is the pair
 (success rate, -mean execution time of the successful episodes in s), compared lexicographically
-(`td3x.genetic.fitness_order`). A member with no success has execution time +inf. This module does
-not use `td3x.problems` / `td3x.evaluate`.
+(`td3x.search.genetic.fitness_order`). A member with no success has execution time +inf. This module does
+not use `td3x.evaluation.problems` / `td3x.evaluation.scoring`.
 
 Every member trains with the same seeds (``seeds_per_member`` keys from the base run's
 ``train.seed``: common random numbers), so a configuration's fitness is a deterministic function of
@@ -47,8 +47,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from td3x import replay, runner, sharding, train
-from td3x.search_space import (
+from td3x.agent import replay
+from td3x.search.space import (
     SECTIONS,
     HeldOut,
     SearchSpace,
@@ -57,6 +57,8 @@ from td3x.search_space import (
     sample_member,
     static_default,
 )
+from td3x.training import loop as train
+from td3x.training import runner, sharding
 
 # --- members as runs ---
 
@@ -68,7 +70,7 @@ def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> runner.RunSpec
     schedule requires floor <= start; ranges sampled independently may cross). One
     normalization: an ``env`` or ``reward`` value equal to the field's default, where the base
     run sets no override, is left out of the overrides (the run is the same), so that the base
-    configuration spelled out (`td3x.search_space.base_member`) is the base run and shares its
+    configuration spelled out (`td3x.search.space.base_member`) is the base run and shares its
     compiled group.
 
     Args:
@@ -76,7 +78,7 @@ def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> runner.RunSpec
         values: The member's values by qualified name.
 
     Returns:
-        The resolved `td3x.runner.RunSpec`.
+        The resolved `td3x.training.runner.RunSpec`.
 
     Raises:
         ValueError: On a value the run refuses (unknown name).
@@ -164,7 +166,7 @@ def config_yaml(spec: runner.RunSpec, header: Sequence[str] = ()) -> str:
 # --- training a population ---
 
 EnvBuilder = Callable[[runner.RunSpec], Any]
-"""Builds a run's (unbatched brax) env from its spec; `td3x.runner.build_env` by default."""
+"""Builds a run's (unbatched brax) env from its spec; `td3x.training.runner.build_env` by default."""
 
 
 @flax.struct.dataclass
@@ -339,7 +341,7 @@ def member_nbytes(
 
     Counted: the whole `TrainState` (exact, ``jax.eval_shape(trainer.init)``: buffer, networks,
     targets, Adam moments, env states, normalizer), one sampled batch and the PER sampler's
-    scratch (`td3x.replay.check_buffer_fits`), the states of the training evaluation's and the
+    scratch (`td3x.agent.replay.check_buffer_fits`), the states of the training evaluation's and the
     held-out evaluation's envs, and the networks' activations for a batch (forward, backward and
     target passes, float32).
 
@@ -548,7 +550,7 @@ def evaluate_population(
         build_env: The env builder.
         budget: (bytes, source) to check each group against, or None for no check.
         max_width: The largest vmapped batch (population * seeds), or None for no padding.
-        mesh: Devices to split each group's runs over (`td3x.sharding.make_mesh`); None: one.
+        mesh: Devices to split each group's runs over (`td3x.training.sharding.make_mesh`); None: one.
 
     Returns:
         One record per member, in order: ``success_rate``, ``execution_time_s`` (mean over
@@ -556,7 +558,7 @@ def evaluate_population(
         and final training-evaluation metrics, seed means).
 
     Raises:
-        ValueError: A group whose settings `td3x.train.check_config` refuses, or that exceeds
+        ValueError: A group whose settings `td3x.training.loop.check_config` refuses, or that exceeds
             the budget.
     """
     records: list[dict[str, Any] | None] = [None] * len(specs)

@@ -34,7 +34,7 @@ import numpy as np
 if TYPE_CHECKING:
     import mujoco
 
-    from td3x.env import ArmReachEnv
+    from td3x.sim.env import ArmReachEnv
 
 PathLike = str | os.PathLike
 

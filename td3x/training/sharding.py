@@ -3,7 +3,7 @@
 One `Mesh` with a single axis ``"data"`` spans the devices. The per-env arrays of a `TrainState`
 (the env states, per-env noise scales, running episode sums) and the replay buffer's rows are
 split along their leading axis; the networks, optimizer states, normalizer, PRNG key and counters
-are replicated (`shard_trainer`). A population of runs (`td3x.population`) splits along its member axis
+are replicated (`shard_trainer`). A population of runs (`td3x.search.population`) splits along its member axis
 instead (`shard_leading`). The trainer's functions are unchanged: jitted with these shardings as in- and
 output shardings, XLA partitions the env step across devices, gathers each sampled batch and
 all-reduces the gradients, so an N-device run computes the same numbers as the one-device run with
@@ -22,7 +22,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from td3x import train
+from td3x.training import loop as train
 
 AXIS = "data"
 """The mesh axis the env batch and the buffer rows are split along."""

@@ -4,7 +4,7 @@ The paper compares its learned trajectories with manual teaching. An operator te
 a confined cell records a few via points and plays them back as PTP moves: each move a straight
 line in joint space, all joints synchronized, at the controller's velocity and acceleration
 limits, coming to rest at every taught point (a "fine" point, no blending). This module builds
-that program: start -> via point(s) -> goal, each move a `td3x.retime.trapezoidal_segment`, the
+that program: start -> via point(s) -> goal, each move a `td3x.baselines.retime.trapezoidal_segment`, the
 whole trajectory sampled at the env's control period.
 
 Via points follow the operator's rule of thumb, "retreat, traverse, approach". The approach is
@@ -39,9 +39,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from td3x import geometry, retime
-from td3x.env import ArmReachEnv, damped_least_squares
-from td3x.rrt import CollisionChecker
+from td3x.baselines import retime
+from td3x.baselines.rrt import CollisionChecker
+from td3x.sim import geometry
+from td3x.sim.env import ArmReachEnv, damped_least_squares
 
 _RAISED_JOINTS = (1, 2)
 _RANDOM_BATCH = 64

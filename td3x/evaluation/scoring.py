@@ -3,13 +3,13 @@
 `score_trajectory` replays a joint trajectory q (T+1, n), sampled at the set's dt, on one problem:
 forward kinematics and distances come from the env itself (``env.tool_poses`` and
 ``env.configuration_distances`` against that problem's obstacle layout), and the success, reach and
-collision comparisons are `td3x.reward`'s, so a planner's path and the learned policy's are judged
+collision comparisons are `td3x.sim.reward`'s, so a planner's path and the learned policy's are judged
 by the very tests the MDP uses. It returns every metric of DOMAIN.md's "Trajectory quality".
 `rollout_policy` records the learned policy's deterministic episodes on the whole set at once
 (vmap over ``env.reset_to_problem``, ``lax.scan`` over ``env.step``), and `evaluate_policy` scores
 them and cross-checks the scores against the env's own step metrics.
 
-Replay accuracy: the env's step runs forward kinematics in float32 (`td3x.env.EnvConfig.kinematics`:
+Replay accuracy: the env's step runs forward kinematics in float32 (`td3x.sim.env.EnvConfig.kinematics`:
 its joint-tree recursion or MJX), the replay in native MuJoCo (float64, rounded to float32); they
 agree to float32 rounding (measured on pillars: d_o and d_t within 3e-7 m, the velocities of
 `trajectory` within 3e-6 rad/s of the env's qd), so only a sample that close to r_T, theta_T or r_D
@@ -27,10 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from td3x import geometry, problems, reward, trajectory
-from td3x.env import ArmReachEnv, Problem
-from td3x.problems import ProblemSet
-from td3x.wrappers import State
+from td3x.evaluation import problems, trajectory
+from td3x.evaluation.problems import ProblemSet
+from td3x.sim import geometry, reward
+from td3x.sim.env import ArmReachEnv, Problem
+from td3x.sim.wrappers import State
 
 DeterministicPolicy = Callable[[jax.Array], jax.Array]
 """``policy(obs (obs_size,)) -> action (n,)`` in [-1, 1], jittable (e.g. `runner.load_policy`'s).
@@ -83,7 +84,7 @@ def _judge(
     d_o: jax.Array,
     d_self: jax.Array,
 ) -> SampleChecks:
-    """The step's comparisons (td3x.reward, td3x.geometry) on a batch of samples."""
+    """The step's comparisons (td3x.sim.reward, td3x.sim.geometry) on a batch of samples."""
     d_t = jnp.linalg.norm(tool_pos - task.target_pos, axis=-1)
     angle = geometry.orientation_error(tool_quat, task.target_quat)
     pos_ok, pose_ok = reward.reached_flags(cfg, d_t, angle)

@@ -36,7 +36,7 @@ import toppra.constraint
 from numpy.typing import ArrayLike
 from scipy.interpolate import PchipInterpolator
 
-from td3x import trajectory
+from td3x.evaluation import trajectory
 
 _SAFETY_SHRINK = 0.95
 _SAFETY_TRIES = 6

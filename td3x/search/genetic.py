@@ -8,7 +8,7 @@ trajectories win. `next_generation` keeps the ``ga.elites`` fittest members unch
 and breeds the others: two parents picked by tournament (`tournament_select`) or linear ranking
 (`rank_select`), mixed by `crossover` (a choice gene from either parent, a range gene BLX-alpha),
 then `mutate`d (a range gene by a Gaussian step reflected at the bounds, a choice gene to another
-choice). The settings are the space's `td3x.search_space.GASettings`.
+choice). The settings are the space's `td3x.search.space.GASettings`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from td3x.search_space import SearchSpace, as_tuples, from_unit, to_unit
+from td3x.search.space import SearchSpace, as_tuples, from_unit, to_unit
 
 
 def fitness_order(fitness: np.ndarray) -> np.ndarray:

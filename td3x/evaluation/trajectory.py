@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from td3x.limits import JointLimits
+    from td3x.sim.limits import JointLimits
 
 TRAJECTORY_FORMAT = 1
 """Version of the JSON layout written by `save_json`."""
@@ -438,7 +438,7 @@ def limit_violations(
 
     Args:
       traj: the trajectory.
-      limits: the joint limits (``td3x.limits.JointLimits``: q_min, q_max, qd_max, qdd_max).
+      limits: the joint limits (``td3x.sim.limits.JointLimits``: q_min, q_max, qd_max, qdd_max).
       tol: relative slack on the rate limits (float32 rounding of finite differences).
       jerk_max: jerk limit (rad/s^3), scalar or per joint; None skips the jerk check.
 

@@ -1,6 +1,6 @@
 """The evaluation report of a trained policy (``td3x eval RUN --out DIR``): files a person reads.
 
-Scores the exported policy on a saved problem set with `td3x.evaluate` (every trajectory metric,
+Scores the exported policy on a saved problem set with `td3x.evaluation.scoring` (every trajectory metric,
 the env's own checks), then writes into the output directory:
 
 - ``problems.npz``: the problem set (when it was made here), so other planners score the same ones;
@@ -23,7 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from td3x import evaluate, plots, problems, render, runner, trajectory
+from td3x.evaluation import plots, problems, render, trajectory
+from td3x.evaluation import scoring as evaluate
+from td3x.training import runner
 
 PROBLEM_FILE = "problems.npz"
 """The problem set written next to the report when none was given."""

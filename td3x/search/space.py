@@ -8,7 +8,7 @@ and ``ga`` (`GASettings`, the genetic algorithm's operators). `load_space` reads
 `check_space` refuses a space that cannot be searched, before any work.
 
 Values in the ``train``, ``env`` and ``reward`` sections are compiled in (`STATIC_SECTIONS`): each
-distinct combination of them is its own compiled group (`td3x.population`), so declare those as a
+distinct combination of them is its own compiled group (`td3x.search.population`), so declare those as a
 few discrete ``choices``.
 
 A range value has a position in [0, 1] (`to_unit`, `from_unit`; in log10 space when ``log``), where
@@ -32,8 +32,11 @@ from typing import Any
 
 import numpy as np
 
-from td3x import env as env_lib
-from td3x import reward, runner, td3, train
+from td3x.agent import td3
+from td3x.sim import env as env_lib
+from td3x.sim import reward
+from td3x.training import loop as train
+from td3x.training import runner
 
 SELECTIONS: tuple[str, ...] = ("tournament", "rank")
 """GA parent selection: tournament, or linear ranking (roulette on ranks)."""
@@ -316,7 +319,7 @@ def check_space(space: SearchSpace) -> None:
     ]
     for name, ok in checks:
         if not ok:
-            raise ValueError(f"{name} is out of range (see td3x.search_space.GASettings / HeldOut)")
+            raise ValueError(f"{name} is out of range (see td3x.search.space.GASettings / HeldOut)")
     train_pool_seed = dict(space.base.get("env") or {}).get("pool_seed", 0)
     if heldout.pool_seed == train_pool_seed:
         raise ValueError(
@@ -432,7 +435,7 @@ def static_default(section: str, field: str) -> Any:
 
     Args:
         section: ``env`` or ``reward``.
-        field: A field of `td3x.env.EnvConfig` or `td3x.reward.RewardConfig`.
+        field: A field of `td3x.sim.env.EnvConfig` or `td3x.sim.reward.RewardConfig`.
 
     Returns:
         The dataclass default.
@@ -444,15 +447,15 @@ def base_member(space: SearchSpace) -> dict[str, Any]:
     """The base run's own value of every dimension: the base configuration as a member.
 
     ``hparams`` values come from the resolved base run (preset included; ``noise_floor`` lowered
-    to ``noise_start`` as `td3x.population.member_spec` does), ``train`` values from its
-    `td3x.train.TrainConfig`, ``env`` and ``reward`` values from its resolved overrides (the
-    preset's ``env`` included), else the `td3x.env.EnvConfig` / `td3x.reward.RewardConfig`
+    to ``noise_start`` as `td3x.search.population.member_spec` does), ``train`` values from its
+    `td3x.training.loop.TrainConfig`, ``env`` and ``reward`` values from its resolved overrides (the
+    preset's ``env`` included), else the `td3x.sim.env.EnvConfig` / `td3x.sim.reward.RewardConfig`
     default. ``member_spec(space, base_member(space))`` is the base run, ``member_spec(space, {})``.
 
     The values need not lie within a range or among the choices (the base is a reference, not a
     sample): `to_unit` puts an out-of-range value at the nearer bound, and a choice gene off the
     list mutates to one of the choices. Children that copy such a gene from the base carry it
-    (a compiled-in one is then another group; `td3x.population.plan_memory` counts its shapes).
+    (a compiled-in one is then another group; `td3x.search.population.plan_memory` counts its shapes).
 
     Args:
         space: The space.

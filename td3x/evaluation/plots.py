@@ -13,7 +13,7 @@ returned, parent folders created:
 
 Every figure is built by a private ``_..._figure`` function on a `matplotlib.figure.Figure` of its
 own (Agg canvas, no pyplot state), so tests can read back what was drawn. matplotlib is imported
-inside the functions: ``import td3x.plots`` costs nothing until a picture is made.
+inside the functions: ``import td3x.evaluation.plots`` costs nothing until a picture is made.
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from td3x.env import ArmReachEnv
-    from td3x.geometry import Obstacles
+    from td3x.sim.env import ArmReachEnv
+    from td3x.sim.geometry import Obstacles
 
 PathLike = str | os.PathLike
 
@@ -85,7 +85,7 @@ def _save(fig: Figure, out_path: PathLike) -> Path:
 def read_metrics(run_dir: PathLike) -> list[dict[str, Any]]:
     """Reads a run's metrics.jsonl: one dict per step, sorted by step, the last row of each step.
 
-    A resumed run repeats the steps between its checkpoint and the kill (see `td3x.progress`);
+    A resumed run repeats the steps between its checkpoint and the kill (see `td3x.training.progress`);
     the later row wins. A last line cut short (a run still writing, or killed) is dropped.
 
     Args:
@@ -341,7 +341,7 @@ def joint_plot(
         q: joint trajectory (T+1, n) in rad, q[0] the start, sampled every ``dt``; T >= 1.
         dt: control period in seconds (``env.dt``).
         out_path: the picture file to write.
-        limits: a `td3x.limits.JointLimits`-like object (``q_min``, ``q_max``, ``qd_max``,
+        limits: a `td3x.sim.limits.JointLimits`-like object (``q_min``, ``q_max``, ``qd_max``,
             ``qdd_max``); its bounds draw as dashed lines. None draws none.
         title: figure title; None says the number of steps and dt.
 

@@ -10,7 +10,7 @@ never interrupted.
 Layout of a run directory::
 
     run.json          the resolved settings
-    checkpoints/      step_<epoch>/ with the whole training state (td3x.checkpoint)
+    checkpoints/      step_<epoch>/ with the whole training state (td3x.training.checkpoint)
     metrics.jsonl     one row per epoch (also metrics.csv and tb/ for TensorBoard)
     policy.msgpack    actor + observation normalizer for inference, written whenever a call ends
     policy_best.msgpack  the same for the evaluation with the highest success rate so far (ties go to
@@ -31,8 +31,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3x import checkpoint, progress, reward, rollout, sharding, train
-from td3x import env as env_lib
+from td3x.evaluation import rollout
+from td3x.sim import env as env_lib
+from td3x.sim import reward
+from td3x.training import checkpoint, progress, sharding
+from td3x.training import loop as train
 
 RUN_FILE = "run.json"
 POLICY_FILE = "policy.msgpack"
@@ -52,7 +55,7 @@ class RunSpec:
       train: the static training settings.
       hparams: hyperparameter values by field name (TD3's and the trainer's).
       env: `td3x.make_env` overrides (filter, control period, pool, jitter...).
-      reward: `td3x.reward.RewardConfig` overrides.
+      reward: `td3x.sim.reward.RewardConfig` overrides.
       checkpoint_every: epochs between checkpoints (the last epoch always saves).
       keep_checkpoints: how many checkpoints to keep.
     """
@@ -101,7 +104,7 @@ def resolve(
     """Builds a spec: defaults, then the preset, then the explicit overrides (which win).
 
     Args:
-      preset: ``paper`` or ``vanilla`` (`td3x.train.PRESETS`).
+      preset: ``paper`` or ``vanilla`` (`td3x.training.loop.PRESETS`).
       scene: bundled scene name or MJCF path.
       mode: ``kinematic`` or ``dynamic``.
       train_overrides: `TrainConfig` fields.
@@ -192,7 +195,7 @@ class Run:
         Args:
           spec: the run's settings.
           out: the run directory.
-          num_devices: devices to split the env batch and the buffer over (`td3x.sharding`);
+          num_devices: devices to split the env batch and the buffer over (`td3x.training.sharding`);
             None means all. The results do not depend on it (up to float summation order), so a
             run may be resumed on another device count.
         """
@@ -361,7 +364,7 @@ def load_policy(path: str | os.PathLike):
     Returns:
       ``(policy, metadata)`` where ``policy(obs) -> action`` is the deterministic actor, jittable.
     """
-    from td3x import networks
+    from td3x.agent import networks
 
     path = Path(path)
     if path.is_dir():

@@ -40,7 +40,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from td3x.wrappers import AutoResetWrapper, Env, State, Wrapper, brax_training
+from td3x.sim.wrappers import AutoResetWrapper, Env, State, Wrapper, brax_training
 
 ProgressFn = Callable[[int, dict[str, Any]], None]
 """``progress_fn(env_steps, metrics)``, called by brax after each evaluation."""

@@ -7,8 +7,8 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from td3x import reward
-from td3x.wrappers import AutoResetWrapper, Env, State, brax_training
+from td3x.sim import reward
+from td3x.sim.wrappers import AutoResetWrapper, Env, State, brax_training
 
 Policy = Callable[[jax.Array, jax.Array], jax.Array]
 """``policy(obs (N, obs_size), key) -> actions (N, action_size)`` in [-1, 1]."""

@@ -1,0 +1,1 @@
+"""Scoring trajectories: problem sets, rollouts, trajectory metrics, reports and pictures."""

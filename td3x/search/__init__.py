@@ -1,0 +1,1 @@
+"""Hyperparameter search: spaces, the genetic algorithm, vmapped populations, sweeps."""
