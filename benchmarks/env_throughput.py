@@ -29,6 +29,7 @@ import native_baselines
 
 from td3x.evaluation import rollout
 from td3x.sim import env as env_lib
+from td3x.sim.kinematics import KINEMATICS
 
 
 def measure(
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "--kinematics",
         nargs="+",
         default=["tree"],
-        choices=env_lib.KINEMATICS,
+        choices=KINEMATICS,
         help="forward kinematics paths to time side by side (EnvConfig.kinematics)",
     )
     parser.add_argument(

@@ -315,7 +315,7 @@ def _kinematics_used(env: Any) -> str | None:
         return None
     if env.config.mode == "dynamic":
         return env.config.kinematics
-    return "tree" if getattr(env, "_tree", None) is not None else "mjx"
+    return "tree" if env.kinematics.tree is not None else "mjx"
 
 
 def profile(

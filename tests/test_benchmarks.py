@@ -38,8 +38,8 @@ def shelf_configurations() -> np.ndarray:
 @pytest.mark.parametrize("backend", native_baselines.BACKENDS)
 def test_native_distances_agree_with_env(backend):
     env, qs = shelf_env(), shelf_configurations()
-    d_o, d_self = env.configuration_distances(qs)
-    pos, quat = env.tool_poses(qs)
+    d_o, d_self = env.arm.configuration_distances(qs)
+    pos, quat = env.arm.tool_poses(qs)
     sim = native_baselines.make_backend(backend, scenes.load_scene("shelf"))
     out = [sim.evaluate(q) for q in qs]
     np.testing.assert_allclose([o[2] for o in out], d_o, atol=1e-4)

@@ -43,8 +43,8 @@ def test_moved_starts_are_free_near_their_target_and_joined_to_it():
     env = envs()[1]
     moved = np.any(plain.start_q != pool.start_q, axis=1)
     start_q, target_q = pool.start_q[moved], pool.target_q[moved]
-    assert env.configurations_free(start_q).all()
-    pos, quat = env.tool_poses(start_q)
+    assert env.arm.configurations_free(start_q).all()
+    pos, quat = env.arm.tool_poses(start_q)
     np.testing.assert_allclose(pos, pool.start_pos[moved], atol=1e-6)
     np.testing.assert_allclose(np.abs(np.sum(quat * pool.start_quat[moved], -1)), 1, atol=1e-5)
     gap = np.linalg.norm(pool.start_pos - pool.target_pos, axis=-1)
@@ -54,7 +54,7 @@ def test_moved_starts_are_free_near_their_target_and_joined_to_it():
     # The ray was checked every 0.06 rad; checked four times finer, almost every path stays free.
     u = np.linspace(0.0, 1.0, 41)[:, None, None]
     path = target_q[None] + u * (start_q - target_q)[None]
-    free = env.configurations_free(path.reshape(-1, 6)).reshape(41, -1).all(axis=0)
+    free = env.arm.configurations_free(path.reshape(-1, 6)).reshape(41, -1).all(axis=0)
     assert free.mean() >= 0.95
 
 

@@ -15,6 +15,8 @@ from td3x.sim import reward, wrappers
 
 N_ENVS = 8
 SMALL_POOL = 64
+EQ1_SIZE = 6 + 7 + 4 + 3
+"""Eq. 1 for the FR5: six joint angles, the tool pose, the pose error and three flags."""
 
 
 @functools.cache
@@ -103,7 +105,7 @@ def test_scene_contract_and_limits(scene):
     env = small_env(scene)
     venv = autoreset(env)
     state = autoreset_fns(env)[0](jax.random.split(jax.random.PRNGKey(0), N_ENVS))
-    assert state.obs.shape == (N_ENVS, env_lib.OBS_SIZE) and state.obs.dtype == jnp.float32
+    assert state.obs.shape == (N_ENVS, EQ1_SIZE) and state.obs.dtype == jnp.float32
     assert env.action_size == 6
     steps = CONTRACT_STEPS
     random_actions = jax.random.uniform(
@@ -115,7 +117,7 @@ def test_scene_contract_and_limits(scene):
         assert actions.shape[1:] == (N_ENVS, env.action_size)
         _, states = rollout(venv, state, actions)
         obs, done = np.asarray(states.obs), np.asarray(states.done)
-        assert obs.shape == (steps, N_ENVS, env_lib.OBS_SIZE)
+        assert obs.shape == (steps, N_ENVS, EQ1_SIZE)
         assert np.all(np.isfinite(obs)) and np.all(np.isfinite(np.asarray(states.reward)))
         assert set(np.unique(obs[..., -3:])) <= {0.0, 1.0}
         assert set(np.unique(done)) <= {0.0, 1.0}
@@ -151,14 +153,14 @@ def test_reset_draws_valid_distinct_problems():
     gap = np.linalg.norm(np.asarray(arm.tool_pos - arm.problem.target_pos), axis=1)
     assert np.all(gap >= env.config.min_target_distance - 1e-6)
     # Targets are reachable: the tool pose at target_q is the target pose.
-    kin = env._native_kinematics(np.asarray(arm.problem.target_q))
+    kin = env.kinematics.native(np.asarray(arm.problem.target_q))
     np.testing.assert_allclose(kin.tool_pos, arm.problem.target_pos, atol=1e-5)
 
 
 def test_success_terminates_with_success_reward():
     env = small_env("open")
     start = np.asarray(env.scene.home, np.float32)
-    kin = jax.tree.map(lambda x: x[0], env._native_kinematics(start[None]))
+    kin = jax.tree.map(lambda x: x[0], env.kinematics.native(start[None]))
     state = tile(env.reset_to(start, kin.tool_pos, kin.tool_quat))
     _, step = batched(env)
     new = jax.tree.map(lambda x: x[0], step(state, jnp.zeros((N_ENVS, 6))))
@@ -174,7 +176,7 @@ def test_arrival_speed_term_charges_the_step_speed_near_the_target():
     # charged -w_v * (1 - d_t / d_v) * sum(qd^2) with the step's own speed and distance.
     env = small_env("open", filter_order=0, reward=reward.RewardConfig(w_v=1.0, v_T=0.3))
     start = np.asarray(env.scene.home, np.float32)
-    kin = jax.tree.map(lambda x: x[0], env._native_kinematics(start[None]))
+    kin = jax.tree.map(lambda x: x[0], env.kinematics.native(start[None]))
     state = tile(env.reset_to(start, kin.tool_pos, kin.tool_quat))
     _, step = batched(env)
     action = jnp.zeros((N_ENVS, 6)).at[:, 0].set(0.4)
@@ -285,7 +287,7 @@ def test_brax_training_wrap_runs():
     env = brax_training.wrap(small_env("open"), episode_length=10)
     state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
     state = jax.jit(env.step)(state, jnp.zeros((2, 6)))
-    assert state.obs.shape == (2, env_lib.OBS_SIZE)
+    assert state.obs.shape == (2, EQ1_SIZE)
 
 
 def test_obstacle_jitter_changes_obstacles_per_episode():
@@ -305,7 +307,7 @@ def test_dynamic_mode_shapes_and_tracking():
     state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
     for _ in range(3):
         state = step(state, jnp.full((2, 6), 0.5))
-    assert state.obs.shape == (2, env_lib.OBS_SIZE)
+    assert state.obs.shape == (2, EQ1_SIZE)
     assert np.all(np.isfinite(np.asarray(state.obs)))
     arm = state.pipeline_state
     # Position actuators follow the commanded angles closely.
@@ -377,11 +379,11 @@ def test_reset_to_problem_starts_exactly_that_problem():
 def test_configuration_checks_agree_with_the_step():
     env = small_env("shelf")
     pool_starts = np.asarray(env.pool.start_q[:5])
-    assert env.configurations_free(pool_starts).all()
+    assert env.arm.configurations_free(pool_starts).all()
     # Outside the joint limits is never free, even when collision-free.
     outside = pool_starts[:1].copy()
     outside[0, 0] = float(env.limits.q_max[0]) + 0.1
-    assert not env.configurations_free(outside)[0]
+    assert not env.arm.configurations_free(outside)[0]
     # A collision found by stepping the env is a collision for the planner check too.
     venv = brax_training.VmapWrapper(env)
     state = jax.jit(venv.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
@@ -389,11 +391,11 @@ def test_configuration_checks_agree_with_the_step():
     _, states = rollout(venv, state, toward)
     q = np.asarray(states.pipeline_state.q).reshape(-1, 6)
     collided = np.asarray(states.metrics["collision"]).reshape(-1) > 0
-    free = env.configurations_free(q)
+    free = env.arm.configurations_free(q)
     np.testing.assert_array_equal(free[collided], False)
-    d_o, _ = env.configuration_distances(q)
+    d_o, _ = env.arm.configuration_distances(q)
     np.testing.assert_allclose(d_o, np.asarray(states.metrics["d_o"]).reshape(-1), atol=1e-4)
-    pos, quat = env.tool_poses(q[:3])
+    pos, quat = env.arm.tool_poses(q[:3])
     np.testing.assert_allclose(
         pos, np.asarray(states.pipeline_state.tool_pos).reshape(-1, 3)[:3], atol=1e-5
     )
@@ -409,23 +411,23 @@ def test_jittered_pool_stays_valid_and_floor_is_not_inflated():
     for i in range(16):
         layout = jax.tree.map(lambda x, i=i: x[i], states.pipeline_state.obstacles)
         q = np.asarray(states.pipeline_state.q[i])[None]
-        assert env.configurations_free(q, layout)[0]
+        assert env.arm.configurations_free(q, layout)[0]
 
 
 def test_observed_filter_state_follows_eq1_scaled_by_the_full_increment():
     plain, env = small_env("open"), small_env("open", observe_filter=True)
     extra = 2 * env.filter.sos.shape[0] * env.action_size
-    assert extra > 0 and env.observation_size == env_lib.OBS_SIZE + extra
+    assert extra > 0 and env.observation_size == EQ1_SIZE + extra
     assert small_env("open", filter_order=0, observe_filter=True).observation_size == 20
     keys = jax.random.split(jax.random.PRNGKey(3), N_ENVS)
     (reset, step), (plain_reset, _) = batched(env), batched(plain)
     state, reference = reset(keys), plain_reset(keys)
-    np.testing.assert_array_equal(state.obs[:, : env_lib.OBS_SIZE], reference.obs)
-    np.testing.assert_array_equal(state.obs[:, env_lib.OBS_SIZE :], 0.0)
+    np.testing.assert_array_equal(state.obs[:, :EQ1_SIZE], reference.obs)
+    np.testing.assert_array_equal(state.obs[:, EQ1_SIZE:], 0.0)
     state = step(state, jnp.full((N_ENVS, env.action_size), 0.5))
     z = np.asarray(state.pipeline_state.filter_state.z)
     expected = (z / np.asarray(env._max_increment)).reshape(N_ENVS, -1)
-    np.testing.assert_allclose(state.obs[:, env_lib.OBS_SIZE :], expected, rtol=1e-6)
+    np.testing.assert_allclose(state.obs[:, EQ1_SIZE:], expected, rtol=1e-6)
     assert np.abs(expected).max() > 0.1
 
 
@@ -436,20 +438,20 @@ def random_configurations(env, n: int, seed: int = 0) -> np.ndarray:
 
 
 def frames_and_distances(env, q):
-    """Body frames (xpos, xquat), `env._kinematics` and d_o, d_self at joint angles q.
+    """Body frames (xpos, xquat), `env.kinematics.forward` and d_o, d_self at joint angles q.
 
-    The body frames are the tree's (`_tree_body_frames`) where the env runs the tree, else those
+    The body frames are the tree's (`ArmKinematics.tree_body_frames`) where the env runs the tree, else those
     of `mjx.kinematics` over the whole model (``data.xpos``, ``data.xquat``).
     """
-    if env._tree is not None:
-        pos, quat = env._tree_body_frames(q)
+    if env.kinematics.tree is not None:
+        pos, quat = env.kinematics.tree_body_frames(q)
     else:
         data = mjx.make_data(env._mjx_model)
         data = data.replace(qpos=data.qpos.at[env.scene.qpos_adr].set(q))
         data = mjx.kinematics(env._mjx_model, data)
         pos, quat = dict(enumerate(data.xpos)), dict(enumerate(data.xquat))
-    kin = env._kinematics(q)
-    return pos, quat, kin, env._distances(kin.capsules, env._obstacles)
+    kin = env.kinematics.forward(q)
+    return pos, quat, kin, env.arm.distances(kin.capsules, env.obstacles)
 
 
 KINEMATICS_TOL = 2e-6
@@ -463,8 +465,10 @@ def test_tree_kinematics_equals_mjx_kinematics_on_random_configurations():
     scene = "overhead"
     assert "overhead" in td3x.list_scenes()
     tree_env, mjx_env = small_env(scene), small_env(scene, kinematics="mjx")
-    assert tree_env.config.kinematics == "tree" and tree_env._tree is not None  # the default
-    assert mjx_env._tree is None
+    assert (
+        tree_env.config.kinematics == "tree" and tree_env.kinematics.tree is not None
+    )  # the default
+    assert mjx_env.kinematics.tree is None
     q = random_configurations(tree_env, 64)
     (pos, quat, kin, dist), (ref_pos, ref_quat, ref_kin, ref_dist) = (
         jax.jit(jax.vmap(functools.partial(frames_and_distances, env)))(q)

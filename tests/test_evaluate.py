@@ -47,7 +47,7 @@ def random_run():
 
 def with_target(ps: problems.ProblemSet, i: int, q_goal: np.ndarray) -> problems.ProblemSet:
     """The set with problem i's target moved to the tool pose at q_goal."""
-    pos, quat = pillars_env().tool_poses(q_goal[None])
+    pos, quat = pillars_env().arm.tool_poses(q_goal[None])
     tasks = ps.problems
     tasks = tasks.replace(
         target_q=tasks.target_q.copy(),
@@ -159,7 +159,7 @@ def test_trajectory_into_an_obstacle_is_a_collision():
     no_floor = env.obstacles.replace(
         plane_point=env.obstacles.plane_point - jnp.array([0.0, 0.0, 10.0])
     )
-    d_boxes, _ = env.configuration_distances(cand, no_floor)
+    d_boxes, _ = env.arm.configuration_distances(cand, no_floor)
     bad = cand[np.argmin(d_boxes)]
     assert d_boxes.min() < 0.0
     q = start + np.linspace(0.0, 1.0, 41)[:, None] * (bad - start)
@@ -185,7 +185,7 @@ def free_small_move(env: td3x.ArmReachEnv, ps: problems.ProblemSet):
         (i, start + sign * delta, minimum_jerk_move(start, start + sign * delta))
         for i, start in enumerate(ps.problems.start_q)
         for sign in (1.0, -1.0)
-        if env.configurations_free(minimum_jerk_move(start, start + sign * delta)).all()
+        if env.arm.configurations_free(minimum_jerk_move(start, start + sign * delta)).all()
     )
 
 

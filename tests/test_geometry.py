@@ -1,4 +1,5 @@
-"""Tests for td3x.sim.geometry: quaternions against scipy, distances against float64 brute force."""
+"""Tests for td3x.sim.rotations (quaternions against scipy) and td3x.sim.geometry (distances
+against float64 brute force)."""
 
 import jax
 import jax.numpy as jnp
@@ -7,6 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from td3x.sim import geometry as g
+from td3x.sim import rotations
 
 # Distances: float32 results vs float64 references (metres).
 DIST_TOL = 1e-5
@@ -91,15 +93,15 @@ def rotation_from_xyzw(q: np.ndarray) -> Rotation:
 
 def test_quat_reorder_and_conjugate_hand_values():
     wxyz = jnp.array([[1.0, 2.0, 3.0, 4.0]])
-    xyzw = jax.jit(g.quat_wxyz_to_xyzw)(wxyz)
+    xyzw = jax.jit(rotations.quat_wxyz_to_xyzw)(wxyz)
     np.testing.assert_array_equal(xyzw, [[2.0, 3.0, 4.0, 1.0]])
-    np.testing.assert_array_equal(jax.jit(g.quat_xyzw_to_wxyz)(xyzw), wxyz)
-    conj = jax.jit(g.quat_conjugate_xyzw)(jnp.array([1.0, 2.0, 3.0, 4.0]))
+    np.testing.assert_array_equal(jax.jit(rotations.quat_xyzw_to_wxyz)(xyzw), wxyz)
+    conj = jax.jit(rotations.quat_conjugate_xyzw)(jnp.array([1.0, 2.0, 3.0, 4.0]))
     np.testing.assert_array_equal(conj, [-1.0, -2.0, -3.0, 4.0])
 
 
 def test_quat_mul_hand_values_and_scipy():
-    mul = jax.jit(g.quat_mul_xyzw)
+    mul = jax.jit(rotations.quat_mul_xyzw)
     i, j, k = jnp.eye(4)[0], jnp.eye(4)[1], jnp.eye(4)[2]
     np.testing.assert_allclose(mul(i, j), k)  # i j = k
     np.testing.assert_allclose(mul(j, i), -k)  # j i = -k
@@ -111,24 +113,28 @@ def test_quat_mul_hand_values_and_scipy():
 
 
 def test_wxyz_rotation_helpers_hand_values_and_scipy():
-    quarter_z = g.axis_angle_to_quat_wxyz(jnp.array([0.0, 0.0, 1.0]), jnp.pi / 2)
+    quarter_z = rotations.axis_angle_to_quat_wxyz(jnp.array([0.0, 0.0, 1.0]), jnp.pi / 2)
     c = np.sqrt(0.5)
     np.testing.assert_allclose(quarter_z, [c, 0.0, 0.0, c], atol=1e-7)
     # 90 degrees about z takes x to y; the matrix's columns are the images of the axes.
     np.testing.assert_allclose(
-        g.quat_rotate_wxyz(jnp.array([1.0, 0.0, 0.0]), quarter_z), [0, 1, 0], atol=1e-6
+        rotations.quat_rotate_wxyz(jnp.array([1.0, 0.0, 0.0]), quarter_z), [0, 1, 0], atol=1e-6
     )
     np.testing.assert_allclose(
-        g.quat_wxyz_to_mat(quarter_z), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-6
+        rotations.quat_wxyz_to_mat(quarter_z), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-6
     )
     # Two quarter turns make a half turn, (0, 0, 0, 1) in (w, x, y, z).
-    np.testing.assert_allclose(g.quat_mul_wxyz(quarter_z, quarter_z), [0, 0, 0, 1], atol=1e-6)
+    np.testing.assert_allclose(
+        rotations.quat_mul_wxyz(quarter_z, quarter_z), [0, 0, 0, 1], atol=1e-6
+    )
     ra, rb = Rotation.random(100, random_state=4), Rotation.random(100, random_state=5)
     qa, qb = (jnp.asarray(np.roll(r.as_quat(), 1, axis=-1), jnp.float32) for r in (ra, rb))
     vec = jnp.asarray(np.random.default_rng(6).normal(size=(100, 3)), jnp.float32)
-    np.testing.assert_allclose(g.quat_rotate_wxyz(vec, qa), ra.apply(np.asarray(vec)), atol=1e-5)
-    np.testing.assert_allclose(g.quat_wxyz_to_mat(qa), ra.as_matrix(), atol=1e-6)
-    product = np.roll(np.asarray(g.quat_mul_wxyz(qa, qb)), -1, axis=-1)
+    np.testing.assert_allclose(
+        rotations.quat_rotate_wxyz(vec, qa), ra.apply(np.asarray(vec)), atol=1e-5
+    )
+    np.testing.assert_allclose(rotations.quat_wxyz_to_mat(qa), ra.as_matrix(), atol=1e-6)
+    product = np.roll(np.asarray(rotations.quat_mul_wxyz(qa, qb)), -1, axis=-1)
     np.testing.assert_allclose(np.abs(np.sum(product * (ra * rb).as_quat(), -1)), 1.0, atol=1e-6)
 
 
@@ -150,7 +156,9 @@ def edge_rotations() -> Rotation:
 
 def test_mat_to_quat_matches_scipy_including_180_degrees():
     rots = Rotation.concatenate([edge_rotations(), Rotation.random(500, random_state=3)])
-    q_wxyz = np.asarray(jax.jit(g.mat_to_quat_wxyz)(jnp.asarray(rots.as_matrix(), jnp.float32)))
+    q_wxyz = np.asarray(
+        jax.jit(rotations.mat_to_quat_wxyz)(jnp.asarray(rots.as_matrix(), jnp.float32))
+    )
     assert np.all(np.isfinite(q_wxyz))
     assert np.all(q_wxyz[:, 0] >= 0.0)
     np.testing.assert_allclose(np.linalg.norm(q_wxyz, axis=-1), 1.0, atol=1e-6)
@@ -163,7 +171,7 @@ def test_mat_to_quat_matches_scipy_including_180_degrees():
 
 def test_orientation_error_matches_scipy_on_random_pairs():
     r_t, r_g = Rotation.random(500, random_state=4), Rotation.random(500, random_state=5)
-    theta = jax.jit(g.orientation_error)(
+    theta = jax.jit(rotations.orientation_error)(
         jnp.asarray(r_t.as_quat(), jnp.float32), jnp.asarray(r_g.as_quat(), jnp.float32)
     )
     ref = (r_t.inv() * r_g).magnitude()
@@ -172,7 +180,7 @@ def test_orientation_error_matches_scipy_on_random_pairs():
 
 
 def test_orientation_error_hand_values():
-    err = jax.jit(g.orientation_error)
+    err = jax.jit(rotations.orientation_error)
     q = jnp.asarray(Rotation.from_rotvec([0.3, -0.2, 0.5]).as_quat(), jnp.float32)
     ident = jnp.array([0.0, 0.0, 0.0, 1.0])
     z90 = jnp.array([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
@@ -193,7 +201,7 @@ def test_orientation_error_small_angle_float32():
     r_t = Rotation.random(300, random_state=7)
     for angle in (0.01, 1e-3):
         r_g = r_t * Rotation.from_rotvec(angle * axes)
-        theta = jax.jit(g.orientation_error)(
+        theta = jax.jit(rotations.orientation_error)(
             jnp.asarray(r_t.as_quat(), jnp.float32), jnp.asarray(r_g.as_quat(), jnp.float32)
         )
         np.testing.assert_allclose(theta, angle, atol=1e-5)
@@ -353,7 +361,7 @@ def test_gradients_are_finite_at_contact_and_identity():
     assert np.all(np.isfinite(crossing))
     assert np.all(np.isfinite(jax.jit(jax.grad(g.point_segment_distance))(zero, zero, zero)))
     q = jnp.array([0.0, 0.0, 0.0, 1.0])
-    assert np.all(np.isfinite(jax.jit(jax.grad(g.orientation_error))(q, q)))
+    assert np.all(np.isfinite(jax.jit(jax.grad(rotations.orientation_error))(q, q)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -482,8 +490,8 @@ def test_vmap_over_batch_equals_loop():
     np.testing.assert_allclose(vmapped, broadcast, atol=1e-6)
     q_t, q_g = (jnp.asarray(Rotation.random(8, random_state=s).as_quat()) for s in (24, 25))
     np.testing.assert_allclose(
-        jax.jit(jax.vmap(g.orientation_error))(q_t, q_g),
-        jax.jit(g.orientation_error)(q_t, q_g),
+        jax.jit(jax.vmap(rotations.orientation_error))(q_t, q_g),
+        jax.jit(rotations.orientation_error)(q_t, q_g),
         atol=1e-6,
     )
 

@@ -175,8 +175,8 @@ def test_tool_path_3d_draws_the_tool_positions_and_the_obstacles(tmp_path):
     q, target = _problem_trajectory()
     q_other = q[::-1]
     paths = {
-        "line": np.asarray(env.tool_poses(q)[0]),
-        "back": np.asarray(env.tool_poses(q_other)[0]),
+        "line": np.asarray(env.arm.tool_poses(q)[0]),
+        "back": np.asarray(env.arm.tool_poses(q_other)[0]),
     }
     obs = plots._obstacle_arrays(env.obstacles)
     fig = plots._tool_path_figure(paths, obs, target, None)

@@ -37,8 +37,8 @@ def test_set_is_deterministic_per_seed_and_valid():
     assert leaves_equal(again.problems, ps.problems)
     assert not np.array_equal(drawn(1).problems.start_q, ps.problems.start_q)
     # Starts are collision-free, targets the forward kinematics of their target_q.
-    assert env.configurations_free(ps.problems.start_q).all()
-    pos, _ = env.tool_poses(ps.problems.target_q)
+    assert env.arm.configurations_free(ps.problems.start_q).all()
+    pos, _ = env.arm.tool_poses(ps.problems.target_q)
     np.testing.assert_allclose(pos, ps.problems.target_pos, atol=1e-5)
     assert ps.obstacles.plane_point.shape == (NUM, *env.obstacles.plane_point.shape)
 
@@ -66,7 +66,7 @@ def test_jittered_layouts_differ_per_problem_and_stay_within_the_jitter():
     # Every start is still collision-free in its own jittered layout.
     for i in range(NUM):
         layout = problems.problem_obstacles(ps, i)
-        assert env.configurations_free(problems.problem(ps, i).start_q[None], layout).all()
+        assert env.arm.configurations_free(problems.problem(ps, i).start_q[None], layout).all()
 
 
 def test_save_load_round_trip(tmp_path):

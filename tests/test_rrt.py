@@ -25,7 +25,7 @@ def _colliding_configuration() -> np.ndarray:
     """Home with the shoulder turned down: the upper arm goes through the floor."""
     q = np.array(_env().scene.home, np.float64)
     q[1] = 1.4
-    assert not _env().configurations_free(q[None])[0]
+    assert not _env().arm.configurations_free(q[None])[0]
     return q
 
 
@@ -60,7 +60,7 @@ def test_rrt_connect_finds_a_collision_free_path():
     assert len(result.path) >= 3  # a detour needs at least one intermediate waypoint
     assert result.collision_checks > 0 and result.planning_time_s > 0
     dense = rrt.densify_path(result.path, 0.01)  # twice as fine as the planner's own checks
-    assert np.all(env.configurations_free(dense))
+    assert np.all(env.arm.configurations_free(dense))
 
 
 def test_rrt_connect_is_deterministic_per_seed():
@@ -83,7 +83,7 @@ def test_rrt_connect_without_simplification_is_longer():
         return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
 
     assert length(short.path) < length(raw.path)
-    assert np.all(env.configurations_free(rrt.densify_path(raw.path, 0.01)))
+    assert np.all(env.arm.configurations_free(rrt.densify_path(raw.path, 0.01)))
 
 
 def test_rrt_connect_goal_in_collision_fails_cleanly():

@@ -93,7 +93,7 @@ def test_kinematics_from_a_yaml_config_or_a_flag_and_a_bad_value_is_a_clear_erro
     spec = cli._settings(cli.build_parser().parse_args(["train", "--config", str(config)]))[0]
     assert spec.env["kinematics"] == "mjx"
     env = runner.build_env(spec)
-    assert env.config.kinematics == "mjx" and env._tree is None  # the former MJX path
+    assert env.config.kinematics == "mjx" and env.kinematics.tree is None  # the former MJX path
     assert tiny_spec(tmp_path, "--kinematics", "mjx").env["kinematics"] == "mjx"
     assert "kinematics" not in tiny_spec(tmp_path).env  # EnvConfig's default, "tree"
     config.write_text("env:\n  kinematics: fast\n")

@@ -43,7 +43,7 @@ def test_tool_retreat_moves_the_tool_back_along_its_axis():
     env = _env()
     goal = np.asarray(env.pool.target_q[PROBLEM], np.float64)
     retreated = teaching.tool_retreat(env, goal, [0.1, 0.3])
-    pos, quat = env.tool_poses(np.vstack([goal, retreated]))
+    pos, quat = env.arm.tool_poses(np.vstack([goal, retreated]))
     rot = Rotation.from_quat(np.asarray(quat, np.float64))
     axis = rot[0].as_matrix()[:, 2]
     for k, distance in enumerate([0.1, 0.3], start=1):
@@ -61,7 +61,7 @@ def test_teaching_trajectory_is_collision_free_and_ends_at_the_goal():
     np.testing.assert_array_equal(result.q[0], start)
     np.testing.assert_array_equal(result.q[-1], goal)
     assert len(result.via_points) >= 1
-    assert np.all(env.configurations_free(rrt.densify_path(result.q, 0.01)))
+    assert np.all(env.arm.configurations_free(rrt.densify_path(result.q, 0.01)))
     limits = env.limits
     assert retime.within_limits(
         result.q, np.asarray(limits.qd_max), np.asarray(limits.qdd_max), env.dt

@@ -4,7 +4,7 @@ The paper compares its learned trajectories with RRT. This module plans that bas
 RRT-Connect (`ompl` 2.0.1, OMPL's own nanobind wheel) rather than a home-made tree: OMPL is a
 well-kept, widely tested planner library, so a weak baseline cannot be blamed on our planner code.
 What *is* ours is the collision model, and it is the env's own: a configuration is valid exactly
-when `ArmReachEnv.configurations_free` says so (joint limits, d_o > r_D, self-distance > margin),
+when `Arm.configurations_free` says so (joint limits, d_o > r_D, self-distance > margin),
 the same test that ends an episode with a collision. The learned policy and RRT therefore answer
 to one definition of "collision-free".
 
@@ -63,7 +63,7 @@ class PlanResult:
         Shape (0, n) when planning failed.
       success: whether a collision-free path from start to goal was found.
       planning_time_s: wall-clock seconds spent, checks and shortcutting included.
-      collision_checks: number of configurations evaluated by `env.configurations_free`.
+      collision_checks: number of configurations evaluated by `env.arm.configurations_free`.
       status: OMPL's planner status ("Exact solution", "Timeout", ...) or why planning did not
         start (start or goal invalid).
     """
@@ -120,10 +120,10 @@ def densify_path(path: ArrayLike, resolution: float) -> np.ndarray:
 
 
 class CollisionChecker:
-    """Counts and batches validity checks through `env.configurations_free`.
+    """Counts and batches validity checks through `env.arm.configurations_free`.
 
     Attributes:
-      env: the env whose `configurations_free` defines validity.
+      env: the env whose arm's `configurations_free` defines validity.
       obstacles: the layout checked against; None means the scene's own.
       resolution: joint resolution of segment checks, rad.
       checks: configurations evaluated so far.
@@ -138,7 +138,7 @@ class CollisionChecker:
         """Wraps an env's collision test.
 
         Args:
-          env: the env whose `configurations_free` defines validity.
+          env: the env whose arm's `configurations_free` defines validity.
           obstacles: the layout to check against; None means the scene's own.
           resolution: joint resolution of segment checks, rad, > 0.
         """
@@ -160,7 +160,7 @@ class CollisionChecker:
         """
         qs = np.asarray(qs).reshape(-1, self.env.action_size)
         self.checks += len(qs)
-        return self.env.configurations_free(qs, self.obstacles)
+        return self.env.arm.configurations_free(qs, self.obstacles)
 
     def segment_free(self, q0: ArrayLike, q1: ArrayLike) -> bool:
         """Whether the straight segment q0 -> q1 is valid at the checker's resolution.
@@ -204,7 +204,7 @@ class CollisionChecker:
         if self.env in _WARM_ENVS:
             return
         for size in (_COARSE_BATCH, _COARSE_BATCH + 1, _FINE_BATCH):
-            self.env.configurations_free(np.repeat(self.env.scene.home[None], size, 0))
+            self.env.arm.configurations_free(np.repeat(self.env.scene.home[None], size, 0))
         _WARM_ENVS.add(self.env)
 
 
@@ -266,7 +266,7 @@ def plan_rrt_connect(
     inputs give the same path (unless the time limit cuts the search).
 
     Args:
-      env: the env; its `configurations_free` defines a valid configuration.
+      env: the env; its arm's `configurations_free` defines a valid configuration.
       start_q: start configuration, shape (n,), rad (a problem's ``start_q``).
       goal_q: goal configuration, shape (n,), rad (a problem's ``target_q``).
       obstacles: the obstacle layout; None means the scene's own.

@@ -11,7 +11,7 @@ Via points follow the operator's rule of thumb, "retreat, traverse, approach". T
 taught as a pre-approach point: the goal pose jogged back along the tool's approach axis (its z
 axis) by 0.35 m, orientation held (`tool_retreat`; the shelf's cubbies are 0.32 m deep), from
 where the last move goes straight in. The first of these programs whose moves are all
-collision-free by the env's own test (`env.configurations_free`, at a fine joint resolution) is
+collision-free by the env's own test (`env.arm.configurations_free`, at a fine joint resolution) is
 used, fewest via points first:
 
 1. the scene's home configuration (``env.scene.home``), a safe retreat pose;
@@ -42,7 +42,8 @@ from scipy.spatial.transform import Rotation
 from td3x.baselines import retime
 from td3x.baselines.rrt import CollisionChecker
 from td3x.sim import geometry
-from td3x.sim.env import ArmReachEnv, damped_least_squares
+from td3x.sim.arm import damped_least_squares
+from td3x.sim.env import ArmReachEnv
 
 _RAISED_JOINTS = (1, 2)
 _RANDOM_BATCH = 64
@@ -64,7 +65,7 @@ class TeachingResult:
       via_indices: index into q of each via point, where the arm is at rest.
       success: whether a collision-free program was found.
       planning_time_s: wall-clock seconds spent choosing via points and sampling.
-      collision_checks: number of configurations evaluated by `env.configurations_free`.
+      collision_checks: number of configurations evaluated by `env.arm.configurations_free`.
       status: which program gave the via points (a `teaching_candidates` name or
         "random + pre-approach"), or why none was found.
     """
@@ -79,7 +80,7 @@ class TeachingResult:
 
 
 def _pose(env: ArmReachEnv, qs: np.ndarray) -> tuple[np.ndarray, Rotation]:
-    pos, quat = env.tool_poses(qs)
+    pos, quat = env.arm.tool_poses(qs)
     return np.asarray(pos, np.float64), Rotation.from_quat(np.asarray(quat, np.float64))
 
 
@@ -88,7 +89,7 @@ def tool_retreat(env: ArmReachEnv, q: ArrayLike, distances: Sequence[float]) -> 
 
     A teach pendant's tool-frame jog: the tool moves back along its own z axis with its
     orientation held, followed in steps of at most 2 cm by damped least-squares inverse
-    kinematics (two Gauss-Newton iterations per step, Jacobian from `env.tool_jacobians`), so
+    kinematics (two Gauss-Newton iterations per step, Jacobian from `env.arm.tool_jacobians`), so
     the arm stays on the branch of q; the configuration at each requested
     distance is recorded on the way. The results are via-point candidates, not checked for
     collisions or joint limits here; each is within about 1 cm and 0.01 rad of its jogged pose.
@@ -119,7 +120,7 @@ def tool_retreat(env: ArmReachEnv, q: ArrayLike, distances: Sequence[float]) -> 
                 error = np.concatenate(
                     [target - now_pos[0], (rot[0] * now_rot[0].inv()).as_rotvec()]
                 )
-                jac = env.tool_jacobians(q)[0]
+                jac = env.arm.tool_jacobians(q)[0]
                 q = q + damped_least_squares(jac, error, _DAMPING)
         out.append(q.copy())
         reached = distance
@@ -199,7 +200,7 @@ def plan_teaching(
     """Builds the teach-pendant program start -> via point(s) -> goal and samples it at env.dt.
 
     Args:
-      env: the env; its `configurations_free` defines a collision, its limits the PTP moves.
+      env: the env; its arm's `configurations_free` defines a collision, its limits the PTP moves.
       start_q: start configuration, shape (n,), rad (a problem's ``start_q``).
       goal_q: goal configuration, shape (n,), rad (a problem's ``target_q``).
       obstacles: the obstacle layout; None means the scene's own.

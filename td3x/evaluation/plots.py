@@ -516,7 +516,7 @@ def tool_path_3d(
 ) -> Path:
     """Plots the tool-centre paths of joint trajectories in 3D among the obstacles.
 
-    Positions are ``env.tool_poses(q)`` (native MuJoCo forward kinematics). Spheres and capsules
+    Positions are ``env.arm.tool_poses(q)`` (native MuJoCo forward kinematics). Spheres and capsules
     draw as translucent surfaces, boxes as faces with edges, planes as a grid over the view; the
     robot base (world origin) is a black triangle, each path's start a circle and its end a
     square in the path's colour, the target a gold star. Axes share one scale.
@@ -546,7 +546,7 @@ def tool_path_3d(
             raise ValueError(
                 f"trajectory {name!r} must have shape (T+1, {env.action_size}), got {q.shape}"
             )
-        paths[str(name)] = np.asarray(env.tool_poses(q)[0], np.float64)
+        paths[str(name)] = np.asarray(env.arm.tool_poses(q)[0], np.float64)
     obs = _obstacle_arrays(env.obstacles if obstacles is None else obstacles)
     target = None if target_pos is None else np.asarray(target_pos, np.float64).reshape(3)
     return _save(_tool_path_figure(paths, obs, target, title), out_path)

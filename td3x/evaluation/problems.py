@@ -23,7 +23,8 @@ import numpy as np
 from flax import struct
 
 from td3x.sim import geometry
-from td3x.sim.env import ArmReachEnv, Problem
+from td3x.sim.env import ArmReachEnv
+from td3x.sim.problem_pool import Problem
 
 PROBLEM_SET_FORMAT = 1
 """Version of the ``.npz`` layout written by `save_problem_set`."""

@@ -1,8 +1,8 @@
 """One scorer for every planner: joint trajectories on a fixed `ProblemSet`, judged by the env's checks.
 
 `score_trajectory` replays a joint trajectory q (T+1, n), sampled at the set's dt, on one problem:
-forward kinematics and distances come from the env itself (``env.tool_poses`` and
-``env.configuration_distances`` against that problem's obstacle layout), and the success, reach and
+forward kinematics and distances come from the env itself (``env.arm.tool_poses`` and
+``env.arm.configuration_distances`` against that problem's obstacle layout), and the success, reach and
 collision comparisons are `td3x.sim.reward`'s, so a planner's path and the learned policy's are judged
 by the very tests the MDP uses. It returns every metric of DOMAIN.md's "Trajectory quality".
 `rollout_policy` records the learned policy's deterministic episodes on the whole set at once
@@ -29,8 +29,9 @@ from flax import struct
 
 from td3x.evaluation import problems, trajectory
 from td3x.evaluation.problems import ProblemSet
-from td3x.sim import geometry, reward
-from td3x.sim.env import ArmReachEnv, Problem
+from td3x.sim import geometry, reward, rotations
+from td3x.sim.env import ArmReachEnv
+from td3x.sim.problem_pool import Problem
 from td3x.sim.wrappers import State
 
 DeterministicPolicy = Callable[[jax.Array], jax.Array]
@@ -86,7 +87,7 @@ def _judge(
 ) -> SampleChecks:
     """The step's comparisons (td3x.sim.reward, td3x.sim.geometry) on a batch of samples."""
     d_t = jnp.linalg.norm(tool_pos - task.target_pos, axis=-1)
-    angle = geometry.orientation_error(tool_quat, task.target_quat)
+    angle = rotations.orientation_error(tool_quat, task.target_quat)
     pos_ok, pose_ok = reward.reached_flags(cfg, d_t, angle)
     collision = reward.in_collision(cfg, jnp.where(d_self <= margin, 0.0, d_o))
     return SampleChecks(
@@ -193,8 +194,8 @@ def score_trajectory(
         values.update(duration_s=duration, planning_time_s=planning)
         return {**flags, **counts, **values}
 
-    d_o, d_self = env.configuration_distances(q, layout)
-    tool_pos, tool_quat = env.tool_poses(q)
+    d_o, d_self = env.arm.configuration_distances(q, layout)
+    tool_pos, tool_quat = env.arm.tool_poses(q)
     checks = _sample_checks(
         env.config.reward,
         env.config.self_collision_margin,
