@@ -57,8 +57,9 @@ from train_throughput import environment, peak_bytes, write_rows
 from td3x.agent import noise, replay, td3
 from td3x.agent.networks import normalize
 from td3x.sim.wrappers import AutoResetWrapper, brax_training
-from td3x.training import loop as train
-from td3x.training import runner
+from td3x.training.config import Hparams, check_config, default_hparams
+from td3x.training.loop import Trainer, TrainState, make_train
+from td3x.training.settings import RunSpec, build_env, read_config_file, resolve_settings
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "experiments" / "configs" / "shelf_gpu.yaml"
 PHASES = ("env", "insert", "sample", "update")
@@ -71,19 +72,8 @@ _WIDE_DTYPES = ("float64", "int64", "uint64", "complex128")
 
 
 def load_settings(path: str | None) -> dict[str, Any]:
-    """A ``td3x train --config`` file (YAML or JSON) as a mapping; the shelf GPU recipe if None."""
-    path = Path(path) if path else DEFAULT_CONFIG
-    text = path.read_text()
-    if path.suffix in (".yaml", ".yml"):
-        import yaml
-
-        data = yaml.safe_load(text) or {}
-    else:
-        data = json.loads(text)
-    for section in ("train", "hparams", "env", "reward"):  # lists become tuples, as in td3x.cli
-        values = dict(data.get(section) or {})
-        data[section] = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
-    return data
+    """A ``td3x train --config`` file as a mapping; the shelf GPU recipe if None."""
+    return read_config_file(path or DEFAULT_CONFIG)
 
 
 def make_spec(  # noqa: PLR0913
@@ -93,9 +83,9 @@ def make_spec(  # noqa: PLR0913
     batch: int,
     utd: int,
     kinematics: str | None,
-) -> runner.RunSpec:
+) -> RunSpec:
     """The config file's run with the script's sizes (flags that are None keep the file's)."""
-    spec = runner.resolve_settings(settings)
+    spec = resolve_settings(settings)
     given = {
         "num_envs": num_envs,
         "batch_size": batch,
@@ -135,7 +125,7 @@ def _copy(tree: Any) -> Any:
 
 
 def phase_functions(
-    trainer: train.Trainer, env: Any, hparams: train.Hparams
+    trainer: Trainer, env: Any, hparams: Hparams
 ) -> dict[str, Callable[[Any], Any]]:
     """Each phase as ``carry -> carry``: a scan as long as the epoch's, jitted, carry donated."""
     cfg, networks = trainer.config, trainer.networks
@@ -204,7 +194,7 @@ def phase_functions(
     return {k: jax.jit(f, donate_argnums=0) for k, f in fns.items()}
 
 
-def phase_inputs(trainer: train.Trainer, state: train.TrainState) -> dict[str, Any]:
+def phase_inputs(trainer: Trainer, state: TrainState) -> dict[str, Any]:
     """Each phase's carry, copied from the prefilled train state."""
     cfg = trainer.config
     norm = state.normalizer
@@ -290,7 +280,7 @@ def _largest_leaf(tree: Any) -> tuple[str, jax.Array]:
 # --- one size ---
 
 
-def _spec_row(spec: runner.RunSpec) -> dict[str, Any]:
+def _spec_row(spec: RunSpec) -> dict[str, Any]:
     cfg = spec.train
     return {
         "impl": "td3x",
@@ -318,19 +308,17 @@ def _kinematics_used(env: Any) -> str | None:
     return "tree" if env.kinematics.tree is not None else "mjx"
 
 
-def profile(
-    spec: runner.RunSpec, repeats: int, trace_dir: str | None, env: Any = None
-) -> dict[str, Any]:
+def profile(spec: RunSpec, repeats: int, trace_dir: str | None, env: Any = None) -> dict[str, Any]:
     """Times the phases and the epoch at one size and runs the checks; returns its row.
 
     Every phase and the epoch is compiled and called once first; then ``repeats`` rounds call
     each phase and the epoch once in turn, so a change of load on a shared machine hits them
     alike; each figure is the median over the rounds.
     """
-    env = env if env is not None else runner.build_env(spec)
-    hparams = train.default_hparams(**spec.hparams)
-    train.check_config(spec.train, hparams, env)
-    trainer = train.make_train(spec.train, env)
+    env = env if env is not None else build_env(spec)
+    hparams = default_hparams(**spec.hparams)
+    check_config(spec.train, hparams, env)
+    trainer = make_train(spec.train, env)
     cfg = trainer.config
     steps = cfg.steps_per_epoch
     t0 = time.perf_counter()
@@ -470,7 +458,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         args.steps_per_epoch, args.buffer_capacity, args.prefill, args.repeats = 2, 256, 16, 2
         args.actor_hidden, args.critic_hidden, args.pool_size = [16], [16], 64
     settings = load_settings(args.config)
-    base = runner.resolve_settings(settings).train
+    base = resolve_settings(settings).train
     header, device = environment()
     print(header)
     rows = []
@@ -485,7 +473,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         spec = make_spec(settings, args, n, batch, utd, kinematics)
         key = json.dumps([spec.scene, spec.mode, dict(spec.env)], sort_keys=True, default=str)
         if key not in envs:
-            envs[key] = runner.build_env(spec)
+            envs[key] = build_env(spec)
         row = profile(spec, args.repeats, args.trace, envs[key])
         row["device"] = device
         rows.append(row)

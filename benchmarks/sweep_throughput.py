@@ -53,10 +53,11 @@ import yaml
 from train_throughput import environment, peak_bytes, write_rows
 
 from td3x.search import population
-from td3x.search.space import BASE_KEYS, SearchSpace, check_space, load_space, sample_member
+from td3x.search.members import group_members, load_space, member_spec
+from td3x.search.space import BASE_KEYS, SearchSpace, check_space, sample_member
 from td3x.sim.env import MODES
-from td3x.training import loop as train
-from td3x.training import runner
+from td3x.training.config import Hparams, check_config
+from td3x.training.settings import RunSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 _TRAIN_FLAGS = (
@@ -142,11 +143,11 @@ class Members:
 
     keys: jax.Array
     """(P * seeds, 2) training keys: every member the same `population.member_keys`."""
-    hparams: train.Hparams
+    hparams: Hparams
     """Stacked hyperparameters, leaves of shape (P * seeds,)."""
 
 
-def stack_members(specs: list[runner.RunSpec], seeds: int) -> Members:
+def stack_members(specs: list[RunSpec], seeds: int) -> Members:
     """The keys and hyperparameters of members `specs`, each repeated over its seeds."""
     values = [s.hparams for s in specs for _ in range(seeds)]
     keys = [k for s in specs for k in population.member_keys(s, seeds)]
@@ -170,7 +171,7 @@ def compile_population(group: population.Group, members: Members) -> tuple[Any, 
     return compiled, time.perf_counter() - t0, compiled.memory_analysis()
 
 
-def sequential_seconds(compiled_one: Any, specs: list[runner.RunSpec], seeds: int) -> float:
+def sequential_seconds(compiled_one: Any, specs: list[RunSpec], seeds: int) -> float:
     """Seconds to run the P = 1 program once per member, one after another (each its own values)."""
     inputs = [stack_members([spec], seeds) for spec in specs]
     t0 = time.perf_counter()
@@ -202,11 +203,11 @@ def base_row(group: population.Group, space: SearchSpace, seeds: int) -> dict[st
 
 
 def measure(
-    p: int, group: population.Group, specs: list[runner.RunSpec], args: argparse.Namespace
+    p: int, group: population.Group, specs: list[RunSpec], args: argparse.Namespace
 ) -> tuple[dict[str, Any], Any]:
     """Compiles and times the group at P = `p`; returns the row's measured fields and the program."""
     members = stack_members(specs[:p], args.seeds_per_member)
-    train.check_config(group.spec.train, members.hparams, group.env)
+    check_config(group.spec.train, members.hparams, group.env)
     print(f"P {p:4d}: compiling ...", end=" ", flush=True)
     compiled, compile_s, memory = compile_population(group, members)
     repeats = args.baseline_repeats if p == 1 else args.repeats
@@ -339,9 +340,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     seeds = args.seeds_per_member
     pops = sorted(set(args.populations) | {1})  # P = 1 is the sequential baseline
     rng = np.random.default_rng(args.seed)
-    specs = [population.member_spec(space, sample_member(space, rng)) for _ in range(max(pops))]
-    (key,) = population.group_members(specs)  # hparams only: one group
-    group = population.build_group(key, space.heldout)
+    specs = [member_spec(space, sample_member(space, rng)) for _ in range(max(pops))]
+    (key,) = group_members(specs)  # hparams only: one group
+    groups = population.Groups(space.heldout)
+    group = groups.group(key)
     common = base_row(group, space, seeds)
     print(
         f"group: {common['scene']} {common['mode']}, {common['num_envs']} envs, batch "
@@ -357,7 +359,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         row = {**common, "population": p, "device": device}
         left = None if args.budget_s is None else args.budget_s - (time.perf_counter() - started)
         try:
-            plan = population.plan_memory(space, p, seeds, args.memory_budget_gb)
+            plan = population.plan_memory(space, p, seeds, groups, args.memory_budget_gb)
             row["planned_bytes"] = plan.member_bytes * plan.members
             reason = "no P=1 baseline" if p > 1 and last is None else _budget_reason(p, last, left)
         except ValueError as error:

@@ -31,13 +31,13 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import yaml
 from train_throughput import environment, write_rows
 
 from td3x import cli
 from td3x.baselines import brax_learners as brax_baselines
-from td3x.training import loop as train
-from td3x.training import runner
+from td3x.training.config import check_config, default_hparams
+from td3x.training.loop import make_train
+from td3x.training.settings import RunSpec, build_env, merge_sections, read_config_file, resolve
 
 METHODS = ("td3x", "sac", "ppo")
 # --smoke's sizes, under the flags given.
@@ -62,12 +62,12 @@ _SMOKE = {
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def make_spec(args: argparse.Namespace, seed: int) -> runner.RunSpec:
+def make_spec(args: argparse.Namespace, seed: int) -> RunSpec:
     """The run settings: the config file, then the flags (td3x train's), then the seed."""
-    data = yaml.safe_load(Path(args.config).read_text()) or {}
-    sections = cli.merge_settings(data, args.overrides)
+    data = read_config_file(args.config)
+    sections = merge_sections(data, args.overrides)
     sections["train"].update(seed=seed)
-    return runner.resolve(
+    return resolve(
         data.get("preset", "paper"),
         scene=args.scene or data.get("scene", "shelf"),
         mode=data.get("mode", "kinematic"),
@@ -94,7 +94,7 @@ class _Clock:
         self.evals.append([int(env_steps), round(self.elapsed(), 2), float(success)])
         return success >= self.target or self.elapsed() > self.time_limit_s
 
-    def row(self, method: str, spec: runner.RunSpec, seed: int, env_steps: int) -> dict[str, Any]:
+    def row(self, method: str, spec: RunSpec, seed: int, env_steps: int) -> dict[str, Any]:
         solved = next((e for e in self.evals if e[2] >= self.target), None)
         successes = [e[2] for e in self.evals]
         return {
@@ -114,12 +114,12 @@ class _Clock:
         }
 
 
-def run_td3x(spec: runner.RunSpec, seed: int, args: argparse.Namespace) -> dict[str, Any]:
+def run_td3x(spec: RunSpec, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """One td3x run to the target; returns its row."""
-    env = runner.build_env(spec)
-    hparams = train.default_hparams(**spec.hparams)
-    train.check_config(spec.train, hparams, env)
-    trainer = train.make_train(spec.train, env)
+    env = build_env(spec)
+    hparams = default_hparams(**spec.hparams)
+    check_config(spec.train, hparams, env)
+    trainer = make_train(spec.train, env)
     clock = _Clock(args.target, args.time_limit_s)
     epoch = jax.jit(trainer.epoch, donate_argnums=0)
     evaluate = jax.jit(trainer.evaluate)
@@ -140,8 +140,8 @@ def run_td3x(spec: runner.RunSpec, seed: int, args: argparse.Namespace) -> dict[
     return row
 
 
-def _brax_run(method: str, spec: runner.RunSpec, seed: int, args: argparse.Namespace) -> dict:
-    env = runner.build_env(spec)
+def _brax_run(method: str, spec: RunSpec, seed: int, args: argparse.Namespace) -> dict:
+    env = build_env(spec)
     cfg = spec.train
     clock = _Clock(args.target, args.time_limit_s)
     steps_per_eval = cfg.num_envs * cfg.steps_per_epoch * cfg.eval_every
@@ -193,7 +193,7 @@ def _brax_run(method: str, spec: runner.RunSpec, seed: int, args: argparse.Names
     return row
 
 
-def run(method: str, spec: runner.RunSpec, seed: int, args: argparse.Namespace) -> dict:
+def run(method: str, spec: RunSpec, seed: int, args: argparse.Namespace) -> dict:
     """One run of a method (one of `METHODS`) to the target; returns its row."""
     if method == "td3x":
         return run_td3x(spec, seed, args)

@@ -35,8 +35,10 @@ import jax
 import mujoco
 
 from td3x.baselines import brax_learners as brax_baselines
-from td3x.training import loop as train
-from td3x.training import runner
+from td3x.training.config import check_config, default_hparams
+from td3x.training.loop import make_train
+from td3x.training.presets import PRESETS
+from td3x.training.settings import RunSpec, build_env, resolve
 
 
 def _bytes(tree: Any) -> int:
@@ -76,10 +78,10 @@ def peak_bytes() -> int | None:
     return None if not stats else int(stats.get("peak_bytes_in_use", 0)) or None
 
 
-def make_spec(args: argparse.Namespace, num_envs: int, batch_size: int, utd: int) -> runner.RunSpec:
+def make_spec(args: argparse.Namespace, num_envs: int, batch_size: int, utd: int) -> RunSpec:
     """The run settings of one measured size (paper preset plus the script's sizes)."""
     prefill = max(args.prefill, batch_size)
-    return runner.resolve(
+    return resolve(
         args.preset,
         scene=args.scene,
         train_overrides={
@@ -98,7 +100,7 @@ def make_spec(args: argparse.Namespace, num_envs: int, batch_size: int, utd: int
     )
 
 
-def _row(spec: runner.RunSpec, impl: str) -> dict[str, Any]:
+def _row(spec: RunSpec, impl: str) -> dict[str, Any]:
     cfg = spec.train
     return {
         "impl": impl,
@@ -113,12 +115,12 @@ def _row(spec: runner.RunSpec, impl: str) -> dict[str, Any]:
     }
 
 
-def measure_td3x(spec: runner.RunSpec, epochs: int) -> dict[str, Any]:
+def measure_td3x(spec: RunSpec, epochs: int) -> dict[str, Any]:
     """Times td3x's jitted epoch at one size; returns its row."""
-    env = runner.build_env(spec)
-    hparams = train.default_hparams(**spec.hparams)
-    train.check_config(spec.train, hparams, env)
-    trainer = train.make_train(spec.train, env)
+    env = build_env(spec)
+    hparams = default_hparams(**spec.hparams)
+    check_config(spec.train, hparams, env)
+    trainer = make_train(spec.train, env)
     t0 = time.perf_counter()
     state = jax.block_until_ready(jax.jit(trainer.init)(jax.random.PRNGKey(0), hparams))
     init_s = time.perf_counter() - t0
@@ -153,9 +155,9 @@ def measure_td3x(spec: runner.RunSpec, epochs: int) -> dict[str, Any]:
     return row
 
 
-def measure_brax_sac(spec: runner.RunSpec, epochs: int) -> dict[str, Any]:
+def measure_brax_sac(spec: RunSpec, epochs: int) -> dict[str, Any]:
     """Times brax's SAC with settings matched to one td3x size; returns its row."""
-    env = runner.build_env(spec)
+    env = build_env(spec)
     cfg = spec.train
     epoch_steps = cfg.num_envs * cfg.steps_per_epoch
     num_evals = epochs + 2  # the initial evaluation, one compiling epoch, `epochs` timed ones
@@ -203,7 +205,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     """CLI: prints one line per measured size; returns (and with --json writes) the rows."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default="shelf")
-    parser.add_argument("--preset", default="paper", choices=sorted(train.PRESETS))
+    parser.add_argument("--preset", default="paper", choices=sorted(PRESETS))
     parser.add_argument("--num-envs", nargs="+", type=int, default=[64, 256])
     parser.add_argument("--batch-sizes", nargs="+", type=int, default=[512])
     parser.add_argument("--utd", nargs="+", type=int, default=[1, 4], help="updates per env step")

@@ -24,7 +24,10 @@ import dataclasses
 import sys
 
 from td3x import cli
-from td3x.compare import run as compare
+from td3x.compare.comparison import run_comparison
+from td3x.compare.config import load_config
+from td3x.compare.registry import PLANNERS
+from td3x.compare.results import load_reused, write_outputs
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -38,14 +41,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, help="override the number of seeds S")
     p.add_argument("--brax-seeds", type=int, help="override the number of SAC and PPO seeds")
     p.add_argument("--num-problems", type=int, help="override the number of problems P")
-    p.add_argument(
-        "--planners", nargs="+", choices=list(compare.PLANNERS), help="override the planners"
-    )
+    p.add_argument("--planners", nargs="+", choices=list(PLANNERS), help="override the planners")
     p.add_argument(
         "--skip",
         nargs="+",
         default=[],
-        choices=list(compare.PLANNERS),
+        choices=list(PLANNERS),
         help="planners to leave out",
     )
     p.add_argument(
@@ -65,7 +66,7 @@ def _parser() -> argparse.ArgumentParser:
         "--rerun",
         nargs="+",
         default=[],
-        choices=list(compare.PLANNERS),
+        choices=list(PLANNERS),
         help="planners to run again although a --reuse folder holds them",
     )
     p.add_argument("--no-plots", action="store_true", help="write no pictures")
@@ -80,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Runs the comparison the flags describe; prints the report."""
     args = _parser().parse_args(argv)
-    config = compare.load_config(args.config)
+    config = load_config(args.config)
     changes = {}
     rewards = cli.run_overrides(args)["reward"]
     if rewards:
@@ -99,18 +100,18 @@ def main(argv: list[str] | None = None) -> int:
     changes["planners"] = tuple(p for p in planners if p not in args.skip)
     config = dataclasses.replace(config, **changes)
     try:
-        problems_path, reuse = compare.load_reused(args.reuse, args.rerun, args.problems)
+        problems_path, reuse = load_reused(args.reuse, args.rerun, args.problems)
     except ValueError as err:  # before any work
         raise SystemExit(f"compare.py: {err}") from None
-    comparison = compare.run_comparison(
+    comparison = run_comparison(
         config,
         problems_path=problems_path,
         td3x_runs=args.td3x_runs,
         vanilla_runs=args.vanilla_runs,
         reuse=reuse,
-        after_each=lambda partial: compare.write_outputs(partial, args.out, plots=False),
+        after_each=lambda partial: write_outputs(partial, args.out, plots=False),
     )
-    files = compare.write_outputs(comparison, args.out, plots=not args.no_plots)
+    files = write_outputs(comparison, args.out, plots=not args.no_plots)
     print(files["report"].read_text())
     print("wrote", ", ".join(str(p) for p in files.values()))
     return 0

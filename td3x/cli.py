@@ -1,6 +1,6 @@
 """The ``td3x`` command line: ``train``, ``eval``, ``demo`` and ``sweep``.
 
-``td3x train`` takes every `td3x.training.loop.TrainConfig` field, every hyperparameter, the env options and
+``td3x train`` takes every `td3x.training.config.TrainConfig` field, every hyperparameter, the env options and
 the reward constants as flags (``--num-envs 4096``, ``--actor-lr 1e-3``, ``--filter-cutoff-hz 2``,
 ``--reward-r-T 0.05``); their help text is the field's docstring. Settings resolve as: defaults, then
 ``--preset``, then ``--config FILE`` (YAML or JSON with sections ``train``, ``hparams``, ``env``,
@@ -13,7 +13,6 @@ import argparse
 import ast
 import dataclasses
 import inspect
-import json
 import math
 import re
 import sys
@@ -26,13 +25,15 @@ import jax
 import numpy as np
 
 from td3x.agent import td3
-from td3x.evaluation import report, rollout
-from td3x.search import space as search_space
-from td3x.search import sweep
+from td3x.evaluation import policy_file, report, rollout
+from td3x.files import as_tuples
+from td3x.search import members, sweep
 from td3x.sim import env as env_lib
 from td3x.sim import reward, scenes
 from td3x.training import checkpoint, runner, sharding
-from td3x.training import loop as train
+from td3x.training.config import Hparams, TrainConfig
+from td3x.training.presets import PRESETS
+from td3x.training.settings import SECTIONS, TOP_KEYS, RunSpec, layered, read_config_file
 
 _ENV_FLAGS = (
     "control_dt",
@@ -48,9 +49,7 @@ _ENV_FLAGS = (
     "start_curriculum",
     "kinematics",
 )
-_HPARAM_CLASSES = (td3.TD3Hparams, train.Hparams)
-_TOP_KEYS = ("scene", "mode", "preset", "out", "checkpoint_every")
-_SECTIONS = ("train", "hparams", "env", "reward")
+_HPARAM_CLASSES = (td3.TD3Hparams, Hparams)
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -141,7 +140,7 @@ def _add_train_parser(sub) -> None:
     p.add_argument(
         "--preset",
         default=argparse.SUPPRESS,
-        choices=sorted(train.PRESETS),
+        choices=sorted(PRESETS),
         help="starting point: paper (all improvements) or vanilla (plain TD3); default paper",
     )
     p.add_argument(
@@ -201,9 +200,9 @@ def add_run_flags(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()
       parser: the parser to add them to.
       exclude: training fields the caller sets itself (e.g. ``("seed",)``), left without a flag.
     """
-    names = [f.name for f in dataclasses.fields(train.TrainConfig) if f.name not in exclude]
+    names = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in exclude]
     group = parser.add_argument_group("training (static)")
-    add_dataclass_flags(group, train.TrainConfig, "train.", names)
+    add_dataclass_flags(group, TrainConfig, "train.", names)
     hp = parser.add_argument_group("hyperparameters (vmappable)")
     for cls in _HPARAM_CLASSES:
         add_dataclass_flags(hp, cls, "hparams.")
@@ -219,62 +218,19 @@ def add_reward_flags(group) -> None:
 
 def run_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """The settings the user gave through `add_run_flags`: ``{"train": {...}, "hparams": ...}``."""
-    sections: dict[str, dict[str, Any]] = {s: {} for s in _SECTIONS}
+    sections: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
     for key, value in vars(args).items():
         section, _, name = key.partition(".")
         if name and section in sections:
-            sections[section][name] = tuple(value) if isinstance(value, list) else value
+            sections[section][name] = as_tuples(value)
     return sections
 
 
-def merge_settings(
-    data: dict[str, Any], overrides: dict[str, dict[str, Any]]
-) -> dict[str, dict[str, Any]]:
-    """A config file's four sections (lists as tuples) with `run_overrides` on top."""
-    return {
-        s: {k: tuple(v) if isinstance(v, list) else v for k, v in dict(data.get(s) or {}).items()}
-        | overrides[s]
-        for s in _SECTIONS
-    }
-
-
-def _load_file(path: str) -> dict[str, Any]:
-    text = Path(path).read_text()
-    if path.endswith((".yaml", ".yml")):
-        import yaml
-
-        data = yaml.safe_load(text) or {}
-    else:
-        data = json.loads(text)
-    if not isinstance(data, dict):
-        raise ValueError(f"config file '{path}' must hold a mapping")
-    unknown = sorted(
-        set(data)
-        - {
-            "scene",
-            "mode",
-            "preset",
-            "out",
-            "checkpoint_every",
-            "train",
-            "hparams",
-            "env",
-            "reward",
-        }
-    )
-    if unknown:
-        raise ValueError(f"config file '{path}': unknown keys {unknown}")
-    return data
-
-
-def _settings(args: argparse.Namespace) -> tuple[runner.RunSpec, str]:
-    data = _load_file(args.config) if args.config else {}
-    sections = merge_settings(data, run_overrides(args))
-    top = {k: data[k] for k in _TOP_KEYS if k in data}
-    top |= {k: v for k, v in vars(args).items() if k in _TOP_KEYS}
-    spec = runner.resolve_settings({**top, **sections})
-    out = top.get("out") or f"runs/{Path(str(spec.scene)).stem}-{spec.preset}-{spec.train.seed}"
-    return spec, out
+def _settings(args: argparse.Namespace) -> tuple[RunSpec, str]:
+    """The run ``td3x train`` asks for: its config file with the flags on top (`layered`)."""
+    data = read_config_file(args.config) if args.config else {}
+    top = {k: v for k, v in vars(args).items() if k in TOP_KEYS}
+    return layered(data, top, run_overrides(args))
 
 
 def _num_devices(text: str) -> int | None:
@@ -291,7 +247,7 @@ def _train(args: argparse.Namespace) -> int:
         sharding.initialize_distributed()
     devices = _num_devices(args.devices)
     if args.resume:
-        extra = [k for k in vars(args) if "." in k or k in _TOP_KEYS]
+        extra = [k for k in vars(args) if "." in k or k in TOP_KEYS]
         if extra or args.config:
             raise ValueError(
                 "--resume takes no other settings: the run continues as recorded in its run.json"
@@ -310,7 +266,7 @@ def _train(args: argparse.Namespace) -> int:
     limit = None if args.time_limit_min is None else 60.0 * args.time_limit_min
     state = run.run(console=not args.quiet, time_limit_s=limit)
     print(
-        f"done in {time.perf_counter() - t0:.0f} s: epoch {int(state.epoch)}; policy in {run.out / runner.POLICY_FILE}"
+        f"done in {time.perf_counter() - t0:.0f} s: epoch {int(state.epoch)}; policy in {run.out / policy_file.POLICY_FILE}"
     )
     best = run.best_evaluation()
     if best is not None:
@@ -318,7 +274,9 @@ def _train(args: argparse.Namespace) -> int:
             f"best evaluation: success {best['success_rate']:.4f} at {best['env_steps']:,} env steps; "
             f"that policy in {run.out / runner.BEST_POLICY_FILE}"
         )
-    stats = runner.evaluate_policy(run.out, episodes=min(256, max(16, run.spec.train.eval_envs)))
+    stats = policy_file.first_episode_stats(
+        run.out, episodes=min(256, max(16, run.spec.train.eval_envs))
+    )
     _print_stats(stats)
     return 0
 
@@ -332,7 +290,7 @@ def _print_stats(stats: dict[str, float]) -> None:
 
 def _eval(args: argparse.Namespace) -> int:
     if args.out is None and args.problems is None:
-        stats = runner.evaluate_policy(args.policy, episodes=args.episodes, seed=args.seed)
+        stats = policy_file.first_episode_stats(args.policy, episodes=args.episodes, seed=args.seed)
         print(f"{args.policy}: {args.episodes} episodes")
         _print_stats(stats)
         return 0
@@ -449,7 +407,7 @@ def _sweep(args: argparse.Namespace) -> int:
     else:
         if not args.space:
             raise ValueError("td3x sweep needs --space FILE (or --resume SWEEP_DIR)")
-        space = search_space.load_space(args.space)
+        space = members.load_space(args.space)
         base = dict(space.base)
         if args.scene:
             base["scene"] = args.scene

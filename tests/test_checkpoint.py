@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from flax import serialization, struct
 
+from td3x.evaluation import policy_file
 from td3x.training import checkpoint
 
 
@@ -419,11 +420,11 @@ def test_policy_file_round_trip_rebuilds_the_actor(tmp_path):
     params = actor.init(jax.random.key(1), obs)
     path = tmp_path / "policy" / "actor.msgpack"
     meta = {"hidden_sizes": [16, 8], "obs_dim": 5, "action_dim": 3, "activation": "relu"}
-    checkpoint.export_policy(path, {"stale": jnp.zeros(1)}, {})  # replaced below
-    assert checkpoint.export_policy(path, params, meta) == path
+    policy_file.export_policy(path, {"stale": jnp.zeros(1)}, {})  # replaced below
+    assert policy_file.export_policy(path, params, meta) == path
     assert os.listdir(path.parent) == ["actor.msgpack"]
 
-    loaded, metadata = checkpoint.load_policy(path)
+    loaded, metadata = policy_file.read_policy(path)
     _assert_bitwise(jax.tree_util.tree_map(np.asarray, params), loaded)
     assert {k: metadata[k] for k in meta} == meta
     assert metadata["param_shapes"] == {
@@ -442,6 +443,6 @@ def test_load_policy_rejects_other_files(tmp_path):
     other = tmp_path / "other.msgpack"
     other.write_bytes(serialization.msgpack_serialize({"params": {"w": np.zeros(2)}}))
     with pytest.raises(ValueError, match="is not a td3x-policy/1 policy file"):
-        checkpoint.load_policy(other)
+        policy_file.read_policy(other)
     with pytest.raises(TypeError, match="is a PRNG key"):
-        checkpoint.export_policy(tmp_path / "p.msgpack", {"k": jax.random.key(0)}, {})
+        policy_file.export_policy(tmp_path / "p.msgpack", {"k": jax.random.key(0)}, {})

@@ -9,29 +9,34 @@ import numpy as np
 import pytest
 from test_train import PointMass
 
-from td3x.compare import run as compare
+from td3x.compare.comparison import run_comparison
+from td3x.compare.config import config_from_mapping
+from td3x.compare.geometric import subsample_path
+from td3x.compare.learners import run_spec, train_td3_seeds
+from td3x.compare.results import TRAJECTORIES_FILE, load_results, load_reused, write_outputs
+from td3x.compare.runs import planner_seed
 from td3x.evaluation import problems
 
 
 def test_planner_seeds_are_fixed_and_differ_between_problems_and_seeds():
-    seeds = {compare.planner_seed(s, i) for s in range(3) for i in range(32)}
+    seeds = {planner_seed(s, i) for s in range(3) for i in range(32)}
     assert len(seeds) == 96 and all(0 <= x < 2**32 - 1 for x in seeds)
-    assert compare.planner_seed(1, 4) == compare.planner_seed(1, 4)
+    assert planner_seed(1, 4) == planner_seed(1, 4)
 
 
 def test_subsample_path_keeps_the_last_sample():
     q = np.arange(12.0)[:, None] * np.ones((1, 6))
-    np.testing.assert_array_equal(compare.subsample_path(q, 5)[:, 0], [0, 5, 10, 11])
-    np.testing.assert_array_equal(compare.subsample_path(q[:11], 5)[:, 0], [0, 5, 10])
+    np.testing.assert_array_equal(subsample_path(q, 5)[:, 0], [0, 5, 10, 11])
+    np.testing.assert_array_equal(subsample_path(q[:11], 5)[:, 0], [0, 5, 10])
 
 
 def test_config_rejects_unknown_settings():
     with pytest.raises(ValueError, match="unknown comparison setting"):
-        compare.config_from_mapping({"scenes": "shelf"})
+        config_from_mapping({"scenes": "shelf"})
     with pytest.raises(ValueError, match="unknown planner"):
-        compare.config_from_mapping({"planners": ["td3x", "chomp"]})
-    with pytest.raises(ValueError, match="td3x_toppra retimes"):
-        compare.config_from_mapping({"planners": ["td3x_toppra"]})
+        config_from_mapping({"planners": ["td3x", "chomp"]})
+    with pytest.raises(ValueError, match="td3x_toppra reads the runs of"):
+        config_from_mapping({"planners": ["td3x_toppra"]})
 
 
 TINY = {
@@ -61,8 +66,8 @@ TINY = {
 
 def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     lines = []
-    comparison = compare.run_comparison(compare.config_from_mapping(TINY), log=lines.append)
-    files = compare.write_outputs(comparison, tmp_path)
+    comparison = run_comparison(config_from_mapping(TINY), log=lines.append)
+    files = write_outputs(comparison, tmp_path)
     results = json.loads((tmp_path / "results.json").read_text())
     assert list(results["planners"]) == ["td3x", "rrt", "teaching", "td3x_toppra"]
     for name, planner in results["planners"].items():
@@ -90,14 +95,14 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     assert any("td3x seed 1" in line for line in lines)
     # Saved runs are taken up again on the same problems (a GPU's learners, a CPU's planners):
     # td3x reused, its paths retimed here as in the first comparison...
-    problems_path, saved = compare.load_results(tmp_path, ["td3x"])
+    problems_path, saved = load_results(tmp_path, ["td3x"])
     # ... and scored again by this code: a score that is wrong or lacks a column is recomputed.
     for score in saved["td3x"].scores[0]:
         score["success"] = not score["success"]
         del score["success_at_rest"]
     partials = []
-    again = compare.run_comparison(
-        compare.config_from_mapping({**TINY, "planners": ["td3x", "td3x_toppra"]}),
+    again = run_comparison(
+        config_from_mapping({**TINY, "planners": ["td3x", "td3x_toppra"]}),
         problems_path=problems_path,
         reuse=saved,
         log=None,
@@ -121,12 +126,12 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     ps = problems.load_problem_set(problems_path)
     other = problems.save_problem_set(tmp_path / "other.npz", dataclasses.replace(ps, seed=7))
     with pytest.raises(ValueError, match="scored on other problems"):
-        compare.run_comparison(again.config, problems_path=other, reuse=saved, log=None)
+        run_comparison(again.config, problems_path=other, reuse=saved, log=None)
     # A learner scored under another reward than it was trained under says so in the report.
     assert saved["td3x"].info["trained_reward"] == TINY["reward"]
     assert "trained under" not in again.notes()["td3x"]
     rescored = dataclasses.replace(
-        again, config=compare.config_from_mapping({**TINY, "reward": {"v_T": 1.0}})
+        again, config=config_from_mapping({**TINY, "reward": {"v_T": 1.0}})
     )
     assert "trained under reward overrides {'r_T': 0.05" in rescored.notes()["td3x"]
     assert "trained under" not in rescored.notes()["td3x_toppra"]
@@ -136,9 +141,9 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     assert again.runs["td3x_toppra"].info["device"].startswith("cpu")
     assert "on cpu" in again.notes()["td3x_toppra"]
     with pytest.raises(ValueError, match="holds no results of"):
-        compare.load_results(tmp_path, ["sac"])
+        load_results(tmp_path, ["sac"])
     # Several folders: each planner from the first holding it; --rerun's planners are left out.
-    _, runs = compare.load_reused([tmp_path, tmp_path], rerun=["rrt"])
+    _, runs = load_reused([tmp_path, tmp_path], rerun=["rrt"])
     assert sorted(runs) == ["td3x", "td3x_toppra", "teaching"]
     assert all(run.info["reused_from"] == str(tmp_path) for run in runs.values())
 
@@ -147,10 +152,10 @@ def test_a_training_time_limit_stops_after_the_first_epoch_past_it():
     # The limit is the trainer's loop, not the env's: test_train's 1-D probe compiles in a few
     # seconds where the arm's vmapped init and epoch take half a minute on a CPU. (The comparison
     # above trains on the arm.)
-    config = compare.config_from_mapping(TINY)
-    spec = compare.run_spec(config, "td3")
+    config = config_from_mapping(TINY)
+    spec = run_spec(config, "td3")
     env = PointMass()
-    policies, info = compare.train_td3_seeds(spec, env, [0, 1], time_limit_s=0.0)
+    policies, info = train_td3_seeds(spec, env, [0, 1], time_limit_s=0.0)
     # Prefill of ceil(64 / 8) = 8 vectorized steps, then one epoch of 8: (8 + 8) * 8 env steps.
     assert info["epochs"] == 1 and info["env_steps"] == 128 and info["setup_s"] > 0
     obs = np.zeros(env.observation_size, np.float32)
@@ -188,8 +193,8 @@ def test_compare_script_reward_flag_changes_how_every_planner_is_scored(tmp_path
     # ... and so are folders of different problem sets reused together.
     mixed = tmp_path / "mixed"
     mixed.mkdir()
-    for name in ("results.json", compare.TRAJECTORIES_FILE):
+    for name in ("results.json", TRAJECTORIES_FILE):
         (mixed / name).write_bytes((tmp_path / name).read_bytes())
     (mixed / "problems.npz").write_bytes(other.read_bytes())
     with pytest.raises(ValueError, match="scored on other problems"):
-        compare.load_reused([tmp_path, mixed])
+        load_reused([tmp_path, mixed])

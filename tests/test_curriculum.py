@@ -8,8 +8,7 @@ import pytest
 
 import td3x
 from td3x.baselines import brax_learners as brax_baselines
-from td3x.evaluation import problems
-from td3x.training import runner
+from td3x.evaluation import policy_file, problems
 
 POOL = 512
 FRACTION = 0.5
@@ -77,5 +76,5 @@ def test_fraction_outside_unit_interval_is_an_error(fraction):
 
 def test_an_exported_policy_is_scored_without_its_curriculum():
     meta = {"scene": "open", "mode": "kinematic", "env": {"pool_size": 16, "start_curriculum": 0.5}}
-    env = runner.env_for_policy({**meta, "reward": {}})
+    env = policy_file.env_for_policy({**meta, "reward": {}})
     assert env.config.start_curriculum == 0 and env.config.pool_size == 16

@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 
 from td3x import cli
+from td3x.evaluation import policy_file
 from td3x.sim import env as env_lib
 from td3x.sim import reward
 from td3x.training import checkpoint, runner
+from td3x.training.settings import build_env
 
 TINY = [
     "--scene", "open", "--num-envs", "4", "--total-env-steps", "256", "--steps-per-epoch", "4",
@@ -92,7 +94,7 @@ def test_kinematics_from_a_yaml_config_or_a_flag_and_a_bad_value_is_a_clear_erro
     config.write_text("scene: open\nenv:\n  kinematics: mjx\n  pool_size: 16\n")
     spec = cli._settings(cli.build_parser().parse_args(["train", "--config", str(config)]))[0]
     assert spec.env["kinematics"] == "mjx"
-    env = runner.build_env(spec)
+    env = build_env(spec)
     assert env.config.kinematics == "mjx" and env.kinematics.tree is None  # the former MJX path
     assert tiny_spec(tmp_path, "--kinematics", "mjx").env["kinematics"] == "mjx"
     assert "kinematics" not in tiny_spec(tmp_path).env  # EnvConfig's default, "tree"
@@ -165,11 +167,11 @@ def test_kill_and_resume_equals_uninterrupted_run(tmp_path, compile_cache):
     assert best["success_rate"] == pytest.approx(max(r["eval/success_rate"] for r in evals))
     assert best == run.best_evaluation()
     kept = [
-        checkpoint.load_policy(d / runner.BEST_POLICY_FILE)[0] for d in (tmp_path / "whole", out)
+        policy_file.read_policy(d / runner.BEST_POLICY_FILE)[0] for d in (tmp_path / "whole", out)
     ]
     assert leaves_equal(*kept) == []
     # The export is there and `td3x eval` scores it.
-    stats = runner.evaluate_policy(out, episodes=4)
+    stats = policy_file.first_episode_stats(out, episodes=4)
     assert set(stats) >= {"success_rate", "collision_rate", "episode_length", "final_d_t"}
     assert 0.0 <= stats["success_rate"] <= 1.0
 

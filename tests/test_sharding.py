@@ -23,10 +23,11 @@ def _child(tmp: Path) -> None:
 
     import td3x
     from td3x.training import checkpoint, sharding
-    from td3x.training import loop as train_lib
+    from td3x.training.config import TrainConfig, default_hparams
+    from td3x.training.loop import make_train
 
     assert len(jax.devices()) == DEVICES, jax.devices()
-    config = train_lib.TrainConfig(
+    config = TrainConfig(
         num_envs=8,
         total_env_steps=1024,
         steps_per_epoch=4,
@@ -38,9 +39,9 @@ def _child(tmp: Path) -> None:
         critic_hidden=(32, 32),
         eval_envs=8,
     )
-    hparams = train_lib.default_hparams()
+    hparams = default_hparams()
     env = td3x.make_env("open", pool_size=64, filter_order=0)
-    trainer = train_lib.make_train(config, env)
+    trainer = make_train(config, env)
     key = jax.random.PRNGKey(3)
 
     def two_epochs(init, epoch, evaluate):
@@ -88,9 +89,7 @@ def _child(tmp: Path) -> None:
     # the arm's whole-run compile, twice (one device, then four), would double this child's time.
     from test_train import PointMass
 
-    short = train_lib.make_train(
-        dataclasses.replace(config, total_env_steps=256, eval_every=4), PointMass()
-    )
+    short = make_train(dataclasses.replace(config, total_env_steps=256, eval_every=4), PointMass())
     population = jax.jit(jax.vmap(short.train, in_axes=(0, None)))
     keys = jax.vmap(jax.random.PRNGKey)(jax.numpy.arange(DEVICES))
     alone = population(keys, hparams)
@@ -108,7 +107,7 @@ def _child(tmp: Path) -> None:
 
     try:
         sharding.shard_trainer(
-            trainer, train_lib.TrainConfig(**{**config.__dict__, "num_envs": 6}), hparams, mesh
+            trainer, TrainConfig(**{**config.__dict__, "num_envs": 6}), hparams, mesh
         )
     except ValueError as err:
         assert "num_envs=6" in str(err) and "4 devices" in str(err), err

@@ -26,10 +26,11 @@ import pytest
 from brax.envs.base import Env, State
 
 from td3x import cli
-from td3x.search import genetic, population, sweep
+from td3x.files import as_lists
+from td3x.search import genetic, members, population, sweep
 from td3x.search import space as search_space
-from td3x.training import loop as train
-from td3x.training import runner
+from td3x.training.config import GIB, default_hparams
+from td3x.training.settings import RunSpec
 
 # --- the probe env ---
 
@@ -107,7 +108,7 @@ class Reach1D(Env):
         )
 
 
-def probe_env(spec: runner.RunSpec) -> Reach1D:
+def probe_env(spec: RunSpec) -> Reach1D:
     """The sweep's env builder for tests: the gain is the spec's env.max_increment (0.1)."""
     return Reach1D(gain=spec.env.get("max_increment") or 0.1)
 
@@ -129,7 +130,7 @@ PROBE_TRAIN = {
 
 
 def probe_space(ga: dict | None = None, **extra) -> search_space.SearchSpace:
-    return search_space.space_from_mapping(
+    return members.space_from_mapping(
         {
             "scene": "open",
             "preset": "vanilla",
@@ -165,14 +166,15 @@ def child_main(argv: list[str]) -> None:
             {"hparams.actor_lr": 1e-3, "hparams.critic_lr": 1e-3},
             {"hparams.actor_lr": 1e-2, "hparams.critic_lr": 2e-4},
         ]
-        specs = [population.member_spec(space, v) for v in values]
-        records = population.evaluate_population(specs, space.heldout, 1, probe_env, max_width=2)
-        group = population.build_group(population.static_key(specs[0]), space.heldout, probe_env)
+        specs = [members.member_spec(space, v) for v in values]
+        groups = population.Groups(space.heldout, probe_env)
+        records = population.evaluate_population(specs, groups, 1, max_width=2)
+        group = groups.group(members.static_key(specs[0]))
         alone = []
         for spec in specs:
             result = jax.device_get(
                 jax.jit(group.member)(
-                    population.member_keys(spec, 1)[0], train.default_hparams(**spec.hparams)
+                    population.member_keys(spec, 1)[0], default_hparams(**spec.hparams)
                 )
             )
             batched = jax.tree.map(lambda x: np.asarray(x)[None], result)
@@ -232,7 +234,7 @@ def compile_cache(tmp_path_factory) -> Path:
 
 
 def test_space_parsing_and_refusals():
-    space = search_space.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
+    space = members.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
     names = {p.name for p in space.params}
     assert {"hparams.actor_lr", "env.filter_cutoff_hz", "reward.w_a"} <= names
     assert [p.static for p in space.params if p.name == "reward.w_a"] == [True]
@@ -252,7 +254,7 @@ def test_space_parsing_and_refusals():
     ]  # fmt: skip
     for data, message in bad:
         with pytest.raises(ValueError, match=message):
-            search_space.space_from_mapping(data)
+            members.space_from_mapping(data)
 
 
 def test_unit_encoding_rounding_and_grid():
@@ -380,41 +382,47 @@ def test_ga_finds_the_optimum_of_a_toy_fitness(selection):
 
 def test_member_spec_groups_and_batch_width():
     space = probe_space()
-    spec = population.member_spec(
+    spec = members.member_spec(
         space, {"hparams.actor_lr": 2e-3, "hparams.noise_start": 0.1, "hparams.noise_floor": 0.3}
     )
     assert spec.hparams["actor_lr"] == 2e-3 and spec.train.num_envs == 8
     assert spec.hparams["noise_floor"] == 0.1  # repaired to <= noise_start
     specs = [
-        population.member_spec(space, {"hparams.actor_lr": 1e-3}),
-        population.member_spec(space, {"hparams.actor_lr": 1e-3, "env.max_increment": 0.2}),
-        population.member_spec(space, {"hparams.actor_lr": 5e-3}),
-        population.member_spec(space, {"train.batch_size": 32}),
+        members.member_spec(space, {"hparams.actor_lr": 1e-3}),
+        members.member_spec(space, {"hparams.actor_lr": 1e-3, "env.max_increment": 0.2}),
+        members.member_spec(space, {"hparams.actor_lr": 5e-3}),
+        members.member_spec(space, {"train.batch_size": 32}),
     ]
-    assert list(population.group_members(specs).values()) == [[0, 2], [1], [3]]
+    assert list(members.group_members(specs).values()) == [[0, 2], [1], [3]]
     assert [population.batch_width(n, 32) for n in (1, 2, 3, 5, 17, 32)] == [1, 2, 4, 8, 32, 32]
     assert population.batch_width(20, 24) == 24
 
 
 def test_memory_plan_refuses_with_the_numbers():
     space = probe_space()
-    plan = population.plan_memory(space, 4, 1, budget_gb=1.0, build_env=probe_env)
+    plan = population.plan_memory(
+        space, 4, 1, population.Groups(space.heldout, probe_env), budget_gb=1.0
+    )
     buffer = PROBE_TRAIN["buffer_capacity"] * ((3 + 1 + 1 + 3 + 1) * 4 + 4)
     assert plan.member_bytes > buffer  # buffer, networks, Adam, envs, batch...
-    assert plan.max_population == train.GIB // plan.member_bytes
-    budget_gb = 3.5 * plan.member_bytes / train.GIB
+    assert plan.max_population == GIB // plan.member_bytes
+    budget_gb = 3.5 * plan.member_bytes / GIB
     with pytest.raises(ValueError, match="largest population that fits is 3"):
-        population.plan_memory(space, 4, 1, budget_gb=budget_gb, build_env=probe_env)
+        population.plan_memory(
+            space, 4, 1, population.Groups(space.heldout, probe_env), budget_gb=budget_gb
+        )
     with pytest.raises(ValueError, match="largest population that fits is 1"):
-        population.plan_memory(space, 2, 2, budget_gb=budget_gb, build_env=probe_env)
+        population.plan_memory(
+            space, 2, 2, population.Groups(space.heldout, probe_env), budget_gb=budget_gb
+        )
 
 
 def test_best_config_file_is_what_td3x_train_reads(tmp_path):
-    space = search_space.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
+    space = members.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
     values = search_space.sample_member(space, np.random.default_rng(5))
-    spec = population.member_spec(space, values)
+    spec = members.member_spec(space, values)
     path = tmp_path / "best.yaml"
-    path.write_text(population.config_yaml(spec, ["a comment"]))
+    path.write_text(members.config_yaml(spec, ["a comment"]))
     args = cli.build_parser().parse_args(["train", "--config", str(path)])
     read, _ = cli._settings(args)
     assert read == spec
@@ -482,14 +490,14 @@ def test_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path, compile_cach
     # The best member is the fittest row, and best.yaml trains exactly its run.
     search = sweep.Sweep.resume(whole, probe_env)
     records = search.completed()
-    members = [m for r in records for m in r["members"]]
-    fitness = np.array([m["fitness"] for m in members])
-    best = members[int(genetic.fitness_order(fitness)[0])]
+    measured = [m for r in records for m in r["members"]]
+    fitness = np.array([m["fitness"] for m in measured])
+    best = measured[int(genetic.fitness_order(fitness)[0])]
     read, _ = cli._settings(
         cli.build_parser().parse_args(["train", "--config", str(whole / sweep.BEST_FILE)])
     )
-    assert read == population.member_spec(search.space, best["values"])
-    assert all(0.0 <= m["success_rate"] <= 1.0 for m in members)
+    assert read == members.member_spec(search.space, best["values"])
+    assert all(0.0 <= m["success_rate"] <= 1.0 for m in measured)
 
 
 # --- the base configuration, measured by the sweep ---
@@ -511,11 +519,11 @@ def base_sweeps(out: Path) -> None:
 
 
 def test_base_member_is_the_base_run_and_breeds_within_bounds():
-    space = search_space.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
-    base = search_space.base_member(space)
+    space = members.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
+    base = members.base_member(space)
     assert list(base) == [p.name for p in space.params]
-    assert population.member_spec(space, base) == population.member_spec(space, {})
-    spec = population.member_spec(space, {})
+    assert members.member_spec(space, base) == members.member_spec(space, {})
+    spec = members.member_spec(space, {})
     assert base["hparams.actor_lr"] == spec.hparams["actor_lr"] == 3e-4
     assert base["hparams.noise_decay_steps"] == 0.6 * spec.train.total_env_steps  # the preset's
     assert base["reward.w_a"] == 600.0 and base["train.critic_hidden"] == (256, 256)
@@ -590,9 +598,7 @@ def test_sweep_measures_the_base_as_member_0_of_generation_0(tmp_path, compile_c
 
     with_base, without = generation("base", 0), generation("nobase", 0)
     first = with_base["members"][0]
-    assert first["base"] and first["values"] == search_space.jsonable(
-        search_space.base_member(space)
-    )
+    assert first["base"] and first["values"] == as_lists(members.base_member(space))
     assert not with_base["members"][1]["base"] and with_base["trained"] == 2
     assert results["base"]["base"] == first  # SweepResult.base
     assert 0.0 <= first["success_rate"] <= 1.0

@@ -18,7 +18,9 @@ from brax.envs.base import Env, State
 
 import td3x
 from td3x.sim import reward
-from td3x.training import loop as train_lib
+from td3x.training.config import Hparams, TrainConfig, check_config, default_hparams
+from td3x.training.loop import Trainer, make_train
+from td3x.training.presets import apply_preset
 
 # --- probe environments ---
 
@@ -139,7 +141,7 @@ class ThreeStepEnv(PointMass):
 
 SMALL_NETS = {"actor_hidden": (32, 32), "critic_hidden": (32, 32)}
 
-PROBE_CONFIG = train_lib.TrainConfig(
+PROBE_CONFIG = TrainConfig(
     num_envs=16,
     total_env_steps=20_000,
     steps_per_epoch=25,
@@ -153,15 +155,15 @@ PROBE_CONFIG = train_lib.TrainConfig(
 )
 """The probe's learning budget: 20k env steps (~1 s of training after compilation)."""
 
-PROBE_HPARAMS = train_lib.default_hparams(actor_lr=1e-3, critic_lr=1e-3)
+PROBE_HPARAMS = default_hparams(actor_lr=1e-3, critic_lr=1e-3)
 
 
 @functools.cache
-def probe_setup(preset: str) -> tuple[train_lib.Trainer, train_lib.Hparams]:
-    config, hparams, _ = train_lib.apply_preset(preset, PROBE_CONFIG, PROBE_HPARAMS)
+def probe_setup(preset: str) -> tuple[Trainer, Hparams]:
+    config, hparams, _ = apply_preset(preset, PROBE_CONFIG, PROBE_HPARAMS)
     env = PointMass()
-    train_lib.check_config(config, hparams, env)
-    return train_lib.make_train(config, env), hparams
+    check_config(config, hparams, env)
+    return make_train(config, env), hparams
 
 
 @functools.cache
@@ -184,13 +186,13 @@ def leaves_with_paths(tree) -> list[tuple[str, np.ndarray]]:
 # --- config, hparams and presets ---
 
 
-def check(config: train_lib.TrainConfig, hparams: train_lib.Hparams | None = None) -> None:
-    hparams = train_lib.default_hparams() if hparams is None else hparams
-    train_lib.check_config(config, hparams, PointMass())
+def check(config: TrainConfig, hparams: Hparams | None = None) -> None:
+    hparams = default_hparams() if hparams is None else hparams
+    check_config(config, hparams, PointMass())
 
 
 def test_default_config_and_probe_config_pass_checks():
-    check(train_lib.TrainConfig())
+    check(TrainConfig())
     check(PROBE_CONFIG, PROBE_HPARAMS)
 
 
@@ -222,11 +224,11 @@ def test_check_config_names_the_bad_field(changes, field):
 )
 def test_check_config_names_the_bad_hparam(overrides, field):
     with pytest.raises(ValueError, match=field):
-        check(PROBE_CONFIG, train_lib.default_hparams(**overrides))
+        check(PROBE_CONFIG, default_hparams(**overrides))
 
 
 def test_check_config_checks_per_ranges_only_when_prioritized():
-    bad = train_lib.default_hparams(per_beta0=1.5)
+    bad = default_hparams(per_beta0=1.5)
     check(PROBE_CONFIG, bad)
     with pytest.raises(ValueError, match="per_beta0"):
         check(dataclasses.replace(PROBE_CONFIG, prioritized=True), bad)
@@ -244,18 +246,18 @@ def test_memory_budget_refused_with_the_needed_size():
 
 
 def test_default_hparams_are_float32_and_take_td3_fields():
-    hparams = train_lib.default_hparams(actor_lr=1e-3, noise_start=0.3)
+    hparams = default_hparams(actor_lr=1e-3, noise_start=0.3)
     assert all(leaf.dtype == jnp.float32 and leaf.shape == () for leaf in jax.tree.leaves(hparams))
     assert float(hparams.td3.actor_lr) == pytest.approx(1e-3)
     assert float(hparams.td3.critic_lr) == pytest.approx(3e-4)
     assert float(hparams.noise_start) == pytest.approx(0.3)
     with pytest.raises(ValueError, match="actor_learning_rate"):
-        train_lib.default_hparams(actor_learning_rate=1.0)
+        default_hparams(actor_learning_rate=1.0)
 
 
 def test_presets():
     config = dataclasses.replace(PROBE_CONFIG, total_env_steps=100_000)
-    paper, paper_hp, paper_env = train_lib.apply_preset("paper", config, PROBE_HPARAMS)
+    paper, paper_hp, paper_env = apply_preset("paper", config, PROBE_HPARAMS)
     assert paper.prioritized and paper.noise_schedule == "linear"
     assert float(paper_hp.noise_start) == pytest.approx(0.3)
     assert float(paper_hp.noise_floor) == pytest.approx(0.05)
@@ -264,13 +266,13 @@ def test_presets():
     assert float(paper_hp.per_beta0) == pytest.approx(0.4)
     assert float(paper_hp.per_beta_anneal_steps) == pytest.approx(100_000)
     assert paper_env == {"filter_order": 2}
-    vanilla, vanilla_hp, vanilla_env = train_lib.apply_preset("vanilla", paper, paper_hp)
+    vanilla, vanilla_hp, vanilla_env = apply_preset("vanilla", paper, paper_hp)
     assert not vanilla.prioritized and vanilla.noise_schedule == "constant"
     assert float(vanilla_hp.noise_start) == float(vanilla_hp.noise_floor) == pytest.approx(0.1)
     assert vanilla_env == {"filter_order": 0}
     assert float(vanilla_hp.td3.actor_lr) == pytest.approx(1e-3)  # untouched by presets
     with pytest.raises(ValueError, match=r"paper.*vanilla"):
-        train_lib.apply_preset("fast", config, PROBE_HPARAMS)
+        apply_preset("fast", config, PROBE_HPARAMS)
 
 
 def test_run_lengths():
@@ -311,7 +313,7 @@ def test_prefill_transitions_bootstrap_truncation_not_termination():
 def test_evaluate_counts_each_env_first_episode_only():
     env = ThreeStepEnv()
     config = dataclasses.replace(PROBE_CONFIG, eval_envs=8)
-    trainer = train_lib.make_train(config, env)
+    trainer = make_train(config, env)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
     metrics = jax.jit(trainer.evaluate)(state, jax.random.PRNGKey(1))
     assert float(metrics["eval/success_rate"]) == 1.0
@@ -329,7 +331,7 @@ class PointMassScoredAsThreeSteps(PointMass):
 
 def test_evaluate_runs_on_the_env_evaluation_env():
     config = dataclasses.replace(PROBE_CONFIG, eval_envs=8)
-    trainer = train_lib.make_train(config, PointMassScoredAsThreeSteps())
+    trainer = make_train(config, PointMassScoredAsThreeSteps())
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
     metrics = jax.jit(trainer.evaluate)(state, jax.random.PRNGKey(1))
     assert float(metrics["eval/success_rate"]) == 1.0
@@ -370,8 +372,8 @@ def test_vmapped_seeds_match_single_runs():
     # evaluation) is compared: integer leaves (counters, buffer pointers, keys, episode
     # lengths) exactly, float leaves to rtol 1e-4 / atol 1e-5.
     config = dataclasses.replace(PROBE_CONFIG, total_env_steps=592, steps_per_epoch=5, eval_every=1)
-    config, hparams, _ = train_lib.apply_preset("paper", config, PROBE_HPARAMS)
-    trainer = train_lib.make_train(config, PointMass())
+    config, hparams, _ = apply_preset("paper", config, PROBE_HPARAMS)
+    trainer = make_train(config, PointMass())
     assert trainer.num_epochs == 1
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
     batched = jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))(keys, hparams)
@@ -391,7 +393,7 @@ def test_vmapped_seeds_match_single_runs():
 
 def test_epoch_compiles_once_and_hparams_are_traced():
     config = dataclasses.replace(PROBE_CONFIG, steps_per_epoch=5, prioritized=True)
-    trainer = train_lib.make_train(config, PointMass())
+    trainer = make_train(config, PointMass())
     traces = []
 
     def counted_epoch(state, hparams):
@@ -402,9 +404,7 @@ def test_epoch_compiles_once_and_hparams_are_traced():
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
     losses = []
     for lr, sigma in ((1e-3, 0.1), (2e-3, 0.2), (5e-4, 0.3)):
-        hparams = train_lib.default_hparams(
-            actor_lr=lr, noise_start=sigma, noise_floor=0.05, per_beta0=sigma
-        )
+        hparams = default_hparams(actor_lr=lr, noise_start=sigma, noise_floor=0.05, per_beta0=sigma)
         state, metrics = epoch(state, hparams)
         losses.append(float(metrics["train/critic_loss"]))
         assert float(metrics["train/noise_scale"]) == pytest.approx(sigma)
@@ -424,8 +424,8 @@ def test_nan_steps_never_reach_the_buffer():
     config = dataclasses.replace(
         PROBE_CONFIG, total_env_steps=4_000, buffer_capacity=8_000, eval_every=2, prioritized=True
     )
-    train_lib.check_config(config, PROBE_HPARAMS, env)
-    trainer = train_lib.make_train(config, env)
+    check_config(config, PROBE_HPARAMS, env)
+    trainer = make_train(config, env)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
     size_after_prefill = int(state.buffer.size)
     assert size_after_prefill < trainer.prefill_iterations * config.num_envs  # NaNs dropped
@@ -486,7 +486,7 @@ def test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps(xla_defau
     """
     num_envs, steps_per_epoch, prefill = 32, 20, 2048
     num_epochs = math.ceil((ARM_ENV_STEPS - prefill) / (num_envs * steps_per_epoch))
-    config = train_lib.TrainConfig(
+    config = TrainConfig(
         num_envs=num_envs,
         total_env_steps=ARM_ENV_STEPS,
         steps_per_epoch=steps_per_epoch,
@@ -499,8 +499,8 @@ def test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps(xla_defau
         eval_every=num_epochs,
         eval_envs=128,
     )
-    hparams = train_lib.default_hparams(actor_lr=3e-4, critic_lr=1e-3)
-    config, hparams, env_overrides = train_lib.apply_preset("vanilla", config, hparams)
+    hparams = default_hparams(actor_lr=3e-4, critic_lr=1e-3)
+    config, hparams, env_overrides = apply_preset("vanilla", config, hparams)
     env = td3x.make_env(
         "open",
         mode="kinematic",
@@ -508,8 +508,8 @@ def test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps(xla_defau
         reward=reward.RewardConfig(r_T=0.05, theta_T=math.pi, max_steps_one_episode=100),
         **env_overrides,
     )
-    train_lib.check_config(config, hparams, env)
-    trainer = train_lib.make_train(config, env)
+    check_config(config, hparams, env)
+    trainer = make_train(config, env)
     assert trainer.num_evals == 1 and trainer.env_steps_after(num_epochs) <= ARM_ENV_STEPS + 640
     start = time.perf_counter()
     # XLA's default optimization, as ARM_SUCCESS was measured (the run is compute-bound, so the

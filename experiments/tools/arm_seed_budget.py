@@ -16,13 +16,15 @@ import numpy as np
 
 import td3x
 from td3x.sim import reward
-from td3x.training import loop as train_lib
+from td3x.training.config import TrainConfig, default_hparams
+from td3x.training.loop import make_train
+from td3x.training.presets import apply_preset
 
 steps = int(sys.argv[1])
 extra = dict(a.split("=") for a in sys.argv[2:])
 num_envs, spe, prefill = int(extra.pop("envs", 32)), 20, 2048
 num_epochs = math.ceil((steps - prefill) / (num_envs * spe))
-config = train_lib.TrainConfig(
+config = TrainConfig(
     num_envs=num_envs,
     total_env_steps=steps,
     steps_per_epoch=spe,
@@ -35,10 +37,8 @@ config = train_lib.TrainConfig(
     eval_every=num_epochs,
     eval_envs=128,
 )
-hp = train_lib.default_hparams(
-    actor_lr=3e-4, critic_lr=1e-3, **{k: float(v) for k, v in extra.items()}
-)
-config, hp, env_over = train_lib.apply_preset("vanilla", config, hp)
+hp = default_hparams(actor_lr=3e-4, critic_lr=1e-3, **{k: float(v) for k, v in extra.items()})
+config, hp, env_over = apply_preset("vanilla", config, hp)
 env = td3x.make_env(
     "open",
     mode="kinematic",
@@ -46,7 +46,7 @@ env = td3x.make_env(
     reward=reward.RewardConfig(r_T=0.05, theta_T=math.pi, max_steps_one_episode=100),
     **env_over,
 )
-trainer = train_lib.make_train(config, env)
+trainer = make_train(config, env)
 keys = jax.vmap(jax.random.PRNGKey)(np.arange(4))
 t = time.perf_counter()
 _, m = jax.block_until_ready(jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))(keys, hp))

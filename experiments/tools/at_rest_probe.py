@@ -5,7 +5,7 @@
 Each run's policy is rolled out on a fresh problem set of its own env (its scene, tolerances and
 v_T) and scored (`evaluate.record_episodes`, `evaluate.score_record`); every successful
 trajectory is extended by the fastest stop within the joint limits and scored again
-(`compare.score_at_rest`): success "at rest" needs the tool still within the tolerance once the
+(`score_at_rest`): success "at rest" needs the tool still within the tolerance once the
 arm has stopped. One line per run: its v_T and w_v, success, success at rest, execution time of
 the at-rest successes and the mean final joint speed (max over joints) of the successes.
 """
@@ -14,16 +14,15 @@ import argparse
 
 import numpy as np
 
-from td3x.compare import run as compare
-from td3x.evaluation import problems
+from td3x.compare.runs import score_at_rest
+from td3x.evaluation import policy_file, problems
 from td3x.evaluation import scoring as evaluate
-from td3x.training import runner
 
 
 def probe(run: str, num_problems: int, seed: int) -> str:
     """The report line of one run directory."""
-    policy, meta = runner.load_policy(run)
-    env = runner.env_for_policy(meta)
+    policy, meta = policy_file.load_policy(run)
+    env = policy_file.env_for_policy(meta)
     ps = problems.make_problem_set(env, num_problems, seed=seed)
     record, seconds = evaluate.record_episodes(env, ps, policy)
     per_problem, summary = evaluate.score_record(env, ps, record, seconds)
@@ -34,7 +33,7 @@ def probe(run: str, num_problems: int, seed: int) -> str:
         i = score["problem"]
         q = record.q[i, : int(record.lengths[i]) + 1]
         speeds.append(np.abs(np.diff(q[-2:], axis=0) / ps.dt).max())
-        braked = compare.score_at_rest(env, ps, i, q)
+        braked = score_at_rest(env, ps, i, q)
         if braked["success"]:
             at_rest += 1
             times.append(braked["execution_time_s"])

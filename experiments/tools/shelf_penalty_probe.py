@@ -17,7 +17,9 @@ import numpy as np
 
 import td3x
 from td3x.sim import reward
-from td3x.training import loop as train_lib
+from td3x.training.config import TrainConfig, default_hparams
+from td3x.training.loop import make_train
+from td3x.training.presets import apply_preset
 
 steps, penalty, preset = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
 curriculum = float(sys.argv[4]) if len(sys.argv) > 4 else 0.0
@@ -25,7 +27,7 @@ num_envs, spe, prefill = 32, 20, 4096
 num_epochs = math.ceil((steps - prefill) / (num_envs * spe))
 evals = 5
 num_epochs = math.ceil(num_epochs / evals) * evals
-config = train_lib.TrainConfig(
+config = TrainConfig(
     num_envs=num_envs,
     total_env_steps=steps,
     steps_per_epoch=spe,
@@ -38,10 +40,10 @@ config = train_lib.TrainConfig(
     eval_every=num_epochs // evals,
     eval_envs=128,
 )
-hp = train_lib.default_hparams(
+hp = default_hparams(
     actor_lr=3e-4, critic_lr=1e-3, noise_decay_steps=steps / 2, per_beta_anneal_steps=steps / 2
 )
-config, hp, env_over = train_lib.apply_preset(preset, config, hp)
+config, hp, env_over = apply_preset(preset, config, hp)
 env_over["filter_order"] = 0
 env = td3x.make_env(
     "shelf",
@@ -53,7 +55,7 @@ env = td3x.make_env(
     ),
     **env_over,
 )
-trainer = train_lib.make_train(config, env)
+trainer = make_train(config, env)
 t = time.perf_counter()
 _, m = jax.block_until_ready(jax.jit(trainer.train)(jax.random.PRNGKey(0), hp))
 print(

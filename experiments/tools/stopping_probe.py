@@ -5,7 +5,7 @@
 An episode of td3x (the paper's criterion) succeeds when the tool enters the tolerance, often at
 full joint speed, while RRT, teaching and TOPP-RA trajectories come to rest on the target. Here
 every successful trajectory of the given planners (default td3x and td3) is extended by the
-fastest stop within the joint limits (`compare.braked_to_rest`: each joint brakes from its final
+fastest stop within the joint limits (`braked_to_rest`: each joint brakes from its final
 velocity at its acceleration limit until all are at rest). The extended trajectory is scored by
 `evaluate.score_trajectory` on the same problem (so success needs the tool still within the
 tolerance at rest, no collision and no limit violation along the tail) and the table prints, per
@@ -19,18 +19,22 @@ from pathlib import Path
 
 import numpy as np
 
-from td3x.compare import run as compare
+from td3x.compare.config import config_from_mapping
+from td3x.compare.learners import run_spec
+from td3x.compare.results import load_results
+from td3x.compare.runs import braked_to_rest
 from td3x.evaluation import problems
 from td3x.evaluation import scoring as evaluate
+from td3x.training.settings import build_env
 
 
 def main(folder: str, planners: list[str]) -> None:
     """Prints the table for the planners of one comparison folder."""
     out = Path(folder)
-    config = compare.config_from_mapping(json.loads((out / "results.json").read_text())["config"])
-    env = compare.runner.build_env(compare.run_spec(config, "td3x"))  # the scoring env
+    config = config_from_mapping(json.loads((out / "results.json").read_text())["config"])
+    env = build_env(run_spec(config, "td3x"))  # the scoring env
     ps = problems.load_problem_set(out / "problems.npz", scene=config.scene)
-    _, runs = compare.load_results(out, planners)
+    _, runs = load_results(out, planners)
     print("planner  success at speed  success at rest  exec. time s (both)  at rest  tail s")
     for name, run in runs.items():
         moving, stopped, times, tails = [], [], [], []
@@ -40,7 +44,7 @@ def main(folder: str, planners: list[str]) -> None:
                 if not score["success"]:
                     stopped.append(False)
                     continue
-                braked = compare.braked_to_rest(env, ps, q)
+                braked = braked_to_rest(env, ps, q)
                 at_rest = evaluate.score_trajectory(env, ps, score["problem"], braked)
                 stopped.append(bool(at_rest["success"]))
                 tails.append((len(braked) - len(q)) * ps.dt)

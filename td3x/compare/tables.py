@@ -16,18 +16,9 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from td3x.compare import registry
 from td3x.evaluation import scoring as evaluate
 
-PLANNERS: dict[str, str] = {
-    "td3x": "td3x",
-    "td3": "TD3",
-    "sac": "SAC",
-    "ppo": "PPO",
-    "rrt": "RRT-Connect + TOPP-RA",
-    "teaching": "Manual teaching",
-    "td3x_toppra": "td3x path + TOPP-RA",
-}
-"""Planner id (config and command line) -> the name shown in tables and plots, in table order."""
 PAPER_REDUCTIONS_PERCENT: dict[str, float] = {
     "rrt": -57.03,
     "teaching": -22.94,
@@ -148,7 +139,7 @@ def metrics_table(results: Mapping[str, Sequence[Sequence[dict]]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for planner, scores in results.items():
         stats = aggregate(scores)
-        row = [PLANNERS.get(planner, planner), str(stats["num_seeds"]), str(stats["num_problems"])]
+        row = [registry.name(planner), str(stats["num_seeds"]), str(stats["num_problems"])]
         for metric, _ in TABLE_COLUMNS:
             count = stats["num_success"] if metric == "execution_time_s" else None
             row.append(_cell(stats.get(metric), count))
@@ -270,7 +261,7 @@ def reduction_table(rows: Sequence[Reduction], num_problems: int) -> str:
     lines = [header, "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
-            f"| {PLANNERS.get(r.baseline, r.baseline)} | {len(r.problems)}/{num_problems} | "
+            f"| {registry.name(r.baseline)} | {len(r.problems)}/{num_problems} | "
             f"{_format(r.time_s)} | {_format(r.baseline_time_s)} | {_percent(r.percent)} | "
             f"{_percent(r.paper_percent)} |"
         )
@@ -314,6 +305,6 @@ def report_markdown(
     ]
     if notes:
         parts += ["", "## Notes", ""] + [
-            f"- {PLANNERS.get(k, k)}: {v}" for k, v in notes.items() if v
+            f"- {registry.name(k)}: {v}" for k, v in notes.items() if v
         ]
     return "\n".join(parts) + "\n"

@@ -23,9 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from td3x.evaluation import plots, problems, render, trajectory
+from td3x.evaluation import plots, policy_file, problems, render, trajectory
 from td3x.evaluation import scoring as evaluate
-from td3x.training import runner
 
 PROBLEM_FILE = "problems.npz"
 """The problem set written next to the report when none was given."""
@@ -74,8 +73,8 @@ def evaluate_run(
     run_dir = policy_path if policy_path.is_dir() else policy_path.parent
     out = Path(out) if out is not None else run_dir / "eval"
     out.mkdir(parents=True, exist_ok=True)
-    policy, meta = runner.load_policy(policy_path)
-    env = runner.env_for_policy(meta)
+    policy, meta = policy_file.load_policy(policy_path)
+    env = policy_file.env_for_policy(meta)
     problem_set = _problem_set(env, problems, num_problems, seed, out)
     record, seconds = evaluate.record_episodes(env, problem_set, policy)
     per_problem, summary = evaluate.score_record(env, problem_set, record, seconds)

@@ -35,7 +35,7 @@ from td3x.sim.problem_pool import Problem
 from td3x.sim.wrappers import State
 
 DeterministicPolicy = Callable[[jax.Array], jax.Array]
-"""``policy(obs (obs_size,)) -> action (n,)`` in [-1, 1], jittable (e.g. `runner.load_policy`'s).
+"""``policy(obs (obs_size,)) -> action (n,)`` in [-1, 1], jittable (e.g. `policy_file.load_policy`'s).
 A pytree of arrays (`networks.ActorPolicy`, `jax.tree_util.Partial`) is traced by the rollouts, so
 one compile serves every policy of its structure; any other callable is compiled in, once per
 object."""

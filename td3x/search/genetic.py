@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from td3x.search.space import SearchSpace, as_tuples, from_unit, to_unit
+from td3x.files import as_tuples
+from td3x.search.space import SearchSpace, from_unit, to_unit
 
 
 def fitness_order(fitness: np.ndarray) -> np.ndarray:

@@ -1,9 +1,6 @@
-"""Populations of TD3 runs: members as runs, trained together in vmapped groups, and their fitness.
+"""Populations of TD3 runs trained together in vmapped groups, their fitness and their memory.
 
-A member's values applied to the space's base run make its run (`member_spec`, a
-`td3x.training.runner.RunSpec`, written back as a ``td3x train --config`` file by `config_yaml`).
-
-How a population trains. Values in `td3x.training.loop.Hparams` (learning rates, gamma, tau, exploration
+A member's run comes from `td3x.search.members.member_spec`. How a population trains. Values in `td3x.training.config.Hparams` (learning rates, gamma, tau, exploration
 noise, target noise, PER exponents) are arrays, so members that differ only in them share one
 compiled program: their `Hparams` are stacked along a leading axis and the whole group runs as
 ``jax.jit(jax.vmap(member))`` on one device, ``member`` being ``trainer.train`` followed by the
@@ -34,7 +31,6 @@ fit is refused with the numbers and the largest population that fits.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import itertools
 import json
 import math
@@ -48,125 +44,25 @@ import numpy as np
 from jax.sharding import Mesh
 
 from td3x.agent import replay
-from td3x.search.space import (
-    SECTIONS,
-    HeldOut,
-    SearchSpace,
-    as_tuples,
-    jsonable,
-    sample_member,
-    static_default,
+from td3x.files import as_lists, as_tuples
+from td3x.search.members import group_members, member_spec, static_key
+from td3x.search.space import HeldOut, SearchSpace, sample_member
+from td3x.training import sharding
+from td3x.training.config import (
+    GIB,
+    Hparams,
+    TrainConfig,
+    check_config,
+    default_hparams,
+    example_transition,
 )
-from td3x.training import loop as train
-from td3x.training import runner, sharding
-
-# --- members as runs ---
-
-
-def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> runner.RunSpec:
-    """The run of one member: the base run with the member's values, resolved like ``td3x train``.
-
-    One repair: ``hparams.noise_floor`` is lowered to ``noise_start`` when it exceeds it (the
-    schedule requires floor <= start; ranges sampled independently may cross). One
-    normalization: an ``env`` or ``reward`` value equal to the field's default, where the base
-    run sets no override, is left out of the overrides (the run is the same), so that the base
-    configuration spelled out (`td3x.search.space.base_member`) is the base run and shares its
-    compiled group.
-
-    Args:
-        space: The space (its base run).
-        values: The member's values by qualified name.
-
-    Returns:
-        The resolved `td3x.training.runner.RunSpec`.
-
-    Raises:
-        ValueError: On a value the run refuses (unknown name).
-    """
-    base = space.base
-    sections = {s: {k: as_tuples(v) for k, v in dict(base.get(s) or {}).items()} for s in SECTIONS}
-    reference = {**base, **{s: dict(v) for s, v in sections.items()}}
-    for name, value in values.items():
-        section, _, field = name.partition(".")
-        sections[section][field] = as_tuples(value)
-    spec = runner.resolve_settings({**base, **sections})
-    hparams = dict(spec.hparams)
-    hparams["noise_floor"] = min(hparams["noise_floor"], hparams["noise_start"])
-    spec = dataclasses.replace(spec, hparams=hparams)
-    defaults = [
-        (section, field)
-        for section, _, field in (name.partition(".") for name in values)
-        if section in ("env", "reward")
-        and field in getattr(spec, section)
-        and getattr(spec, section)[field] == static_default(section, field)
-    ]
-    if not defaults:
-        return spec
-    base_spec = runner.resolve_settings(reference)
-    overrides = {"env": dict(spec.env), "reward": dict(spec.reward)}
-    for section, field in defaults:
-        if field not in getattr(base_spec, section):
-            del overrides[section][field]
-    return dataclasses.replace(spec, **overrides)
-
-
-def static_key(spec: runner.RunSpec) -> str:
-    """The group of a run: its settings less the hyperparameters, as canonical JSON.
-
-    Args:
-        spec: The run.
-
-    Returns:
-        Runs with equal keys share one compiled program.
-    """
-    return json.dumps({**spec.to_json(), "hparams": {}}, sort_keys=True)
-
-
-def group_members(specs: Sequence[runner.RunSpec]) -> dict[str, list[int]]:
-    """Members by compiled group, groups in order of first appearance.
-
-    Args:
-        specs: The members' runs.
-
-    Returns:
-        `static_key` -> indices into `specs`.
-    """
-    groups: dict[str, list[int]] = {}
-    for i, spec in enumerate(specs):
-        groups.setdefault(static_key(spec), []).append(i)
-    return groups
-
-
-def config_yaml(spec: runner.RunSpec, header: Sequence[str] = ()) -> str:
-    """A run as a ``td3x train --config`` YAML file holding every resolved setting.
-
-    Args:
-        spec: The run.
-        header: Comment lines written first (without ``#``).
-
-    Returns:
-        The file's text; ``td3x train --config FILE`` rebuilds exactly `spec`.
-    """
-    import yaml
-
-    data = {
-        "scene": spec.scene,
-        "mode": spec.mode,
-        "preset": spec.preset,
-        "checkpoint_every": spec.checkpoint_every,
-        "train": jsonable(dataclasses.asdict(spec.train)),
-        "hparams": {k: float(v) for k, v in spec.hparams.items()},
-        "env": jsonable(dict(spec.env)),
-        "reward": jsonable(dict(spec.reward)),
-    }
-    comments = "".join(f"# {line}\n" for line in header)
-    return comments + yaml.safe_dump(data, sort_keys=False)
-
+from td3x.training.loop import Trainer, make_train
+from td3x.training.settings import RunSpec, build_env
 
 # --- training a population ---
 
-EnvBuilder = Callable[[runner.RunSpec], Any]
-"""Builds a run's (unbatched brax) env from its spec; `td3x.training.runner.build_env` by default."""
+EnvBuilder = Callable[[RunSpec], Any]
+"""Builds a run's (unbatched brax) env from its spec; `td3x.training.settings.build_env` by default."""
 
 
 @flax.struct.dataclass
@@ -187,8 +83,8 @@ class MemberResult:
 
 
 def make_member_train(
-    trainer: train.Trainer, heldout_trainer: train.Trainer, heldout_key: jax.Array
-) -> Callable[[jax.Array, train.Hparams], MemberResult]:
+    trainer: Trainer, heldout_trainer: Trainer, heldout_key: jax.Array
+) -> Callable[[jax.Array, Hparams], MemberResult]:
     """One member's whole run and its fitness evaluation, as one pure function.
 
     Args:
@@ -201,7 +97,7 @@ def make_member_train(
         ``member(key, hparams) -> MemberResult``; ``jax.vmap`` it over keys and stacked hparams.
     """
 
-    def member(key: jax.Array, hparams: train.Hparams) -> MemberResult:
+    def member(key: jax.Array, hparams: Hparams) -> MemberResult:
         state, metrics = trainer.train(key, hparams)
         leaves = jax.tree.leaves(state.agent.actor_params)
         return MemberResult(
@@ -217,23 +113,23 @@ def make_member_train(
 class Group:
     """The compiled pieces of one group of members (one static configuration)."""
 
-    spec: runner.RunSpec
+    spec: RunSpec
     """The group's settings (its hyperparameters are the base run's)."""
     env: Any
     """The training env."""
-    trainer: train.Trainer
+    trainer: Trainer
     """The trainer on the training env."""
-    heldout_trainer: train.Trainer
+    heldout_trainer: Trainer
     """The trainer on the held-out env (only its `evaluate` is used)."""
-    member: Callable[[jax.Array, train.Hparams], MemberResult]
+    member: Callable[[jax.Array, Hparams], MemberResult]
     """`make_member_train` of the two trainers."""
-    population: Callable[[jax.Array, train.Hparams], MemberResult]
+    population: Callable[[jax.Array, Hparams], MemberResult]
     """``jax.jit(jax.vmap(member))``: keys (M, 2) and hparams stacked to (M,)."""
     member_bytes: int
     """`member_nbytes` of one member."""
 
 
-def heldout_spec(spec: runner.RunSpec, heldout: HeldOut) -> runner.RunSpec:
+def heldout_spec(spec: RunSpec, heldout: HeldOut) -> RunSpec:
     """The run whose env draws the held-out problems (another pool seed).
 
     Args:
@@ -250,53 +146,63 @@ def heldout_spec(spec: runner.RunSpec, heldout: HeldOut) -> runner.RunSpec:
     return dataclasses.replace(spec, env=env)
 
 
-@functools.lru_cache(maxsize=16)
-def _cached_env(key: str, build_env: EnvBuilder) -> Any:
-    """An env by its JSON settings (scene, mode, env, reward), built once per process."""
-    data = json.loads(key)
-    env = {k: as_tuples(v) for k, v in data["env"].items()}
-    spec = runner.RunSpec(scene=data["scene"], mode=data["mode"], env=env, reward=data["reward"])
-    return build_env(spec)
+class Groups:
+    """The compiled groups of one sweep, each built once: its envs, trainers and population program.
 
-
-def _env_of(spec: runner.RunSpec, build_env: EnvBuilder) -> Any:
-    """`build_env(spec)`, shared by the groups whose env settings are equal."""
-    data = {"scene": spec.scene, "mode": spec.mode, "env": spec.env, "reward": spec.reward}
-    return _cached_env(json.dumps(jsonable(data), sort_keys=True), build_env)
-
-
-@functools.lru_cache(maxsize=16)
-def build_group(key: str, heldout: HeldOut, build_env: EnvBuilder = runner.build_env) -> Group:
-    """The envs, trainers and jitted population function of a group (cached per process).
-
-    Args:
-        key: The group's `static_key`.
-        heldout: The held-out settings.
-        build_env: The env builder.
-
-    Returns:
-        The group.
+    A sweep owns one (its groups live as long as it does); envs whose settings are equal are shared
+    between groups.
     """
-    spec = runner.RunSpec.from_json(json.loads(key))
-    env = _env_of(spec, build_env)
-    heldout_env = _env_of(heldout_spec(spec, heldout), build_env)
-    trainer = train.make_train(spec.train, env)
-    heldout_config = dataclasses.replace(spec.train, eval_envs=heldout.episodes)
-    heldout_trainer = train.make_train(heldout_config, heldout_env)
-    member = make_member_train(trainer, heldout_trainer, jax.random.PRNGKey(heldout.key_seed))
-    hparams = train.default_hparams(**spec.hparams)
-    return Group(
-        spec=spec,
-        env=env,
-        trainer=trainer,
-        heldout_trainer=heldout_trainer,
-        member=member,
-        population=jax.jit(jax.vmap(member)),
-        member_bytes=member_nbytes(trainer, hparams, env.action_size, heldout.episodes),
-    )
+
+    def __init__(self, heldout: HeldOut, build_env: EnvBuilder = build_env):
+        """An empty cache.
+
+        Args:
+            heldout: The held-out settings every group measures fitness with.
+            build_env: The env builder.
+        """
+        self.heldout = heldout
+        self.build_env = build_env
+        self._envs: dict[str, Any] = {}
+        self._groups: dict[str, Group] = {}
+
+    def env(self, spec: RunSpec) -> Any:
+        """`build_env(spec)`, built once per distinct (scene, mode, env, reward)."""
+        data = {"scene": spec.scene, "mode": spec.mode, "env": spec.env, "reward": spec.reward}
+        key = json.dumps(as_lists(data), sort_keys=True)
+        if key not in self._envs:
+            env = {k: as_tuples(v) for k, v in spec.env.items()}
+            self._envs[key] = self.build_env(dataclasses.replace(spec, env=env))
+        return self._envs[key]
+
+    def group(self, key: str) -> Group:
+        """The group of a `static_key`: its envs, trainers and jitted population function."""
+        if key not in self._groups:
+            self._groups[key] = self._build(key)
+        return self._groups[key]
+
+    def _build(self, key: str) -> Group:
+        spec = RunSpec.from_json(json.loads(key))
+        env = self.env(spec)
+        heldout_env = self.env(heldout_spec(spec, self.heldout))
+        trainer = make_train(spec.train, env)
+        heldout_config = dataclasses.replace(spec.train, eval_envs=self.heldout.episodes)
+        heldout_trainer = make_train(heldout_config, heldout_env)
+        member = make_member_train(
+            trainer, heldout_trainer, jax.random.PRNGKey(self.heldout.key_seed)
+        )
+        hparams = default_hparams(**spec.hparams)
+        return Group(
+            spec=spec,
+            env=env,
+            trainer=trainer,
+            heldout_trainer=heldout_trainer,
+            member=member,
+            population=jax.jit(jax.vmap(member)),
+            member_bytes=member_nbytes(trainer, hparams, env.action_size, self.heldout.episodes),
+        )
 
 
-def stack_hparams(values: Sequence[Mapping[str, float]]) -> train.Hparams:
+def stack_hparams(values: Sequence[Mapping[str, float]]) -> Hparams:
     """Hyperparameters of several runs stacked along a new leading axis.
 
     Args:
@@ -305,11 +211,11 @@ def stack_hparams(values: Sequence[Mapping[str, float]]) -> train.Hparams:
     Returns:
         An `Hparams` whose leaves have shape (len(values),).
     """
-    members = [train.default_hparams(**v) for v in values]
+    members = [default_hparams(**v) for v in values]
     return jax.tree.map(lambda *xs: jnp.stack(xs), *members)
 
 
-def member_keys(spec: runner.RunSpec, seeds: int) -> list[jax.Array]:
+def member_keys(spec: RunSpec, seeds: int) -> list[jax.Array]:
     """The training keys of every member: seeds ``train.seed`` .. ``train.seed + seeds - 1``.
 
     Args:
@@ -335,7 +241,7 @@ def tree_nbytes(tree: Any) -> int:
 
 
 def member_nbytes(
-    trainer: train.Trainer, hparams: train.Hparams, action_size: int, heldout_episodes: int
+    trainer: Trainer, hparams: Hparams, action_size: int, heldout_episodes: int
 ) -> int:
     """Estimated device bytes of one trained member (a population of M needs M times this).
 
@@ -356,7 +262,7 @@ def member_nbytes(
     """
     cfg = trainer.config
     state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), hparams)
-    item = train.example_transition(trainer.networks.obs_size, action_size)
+    item = example_transition(trainer.networks.obs_size, action_size)
     replay_bytes = replay.check_buffer_fits(cfg.buffer_capacity, cfg.batch_size, item, 2**62)
     env_bytes = tree_nbytes(state.env_state) // cfg.num_envs
     widths = sum(cfg.actor_hidden) + 2 * sum(cfg.critic_hidden)
@@ -382,14 +288,12 @@ def memory_budget_bytes(space: SearchSpace, budget_gb: float | None) -> tuple[in
         (GPUs); else the base run's ``TrainConfig.memory_budget_gb``.
     """
     if budget_gb is not None:
-        return int(budget_gb * train.GIB), f"--memory-budget-gb {budget_gb}"
+        return int(budget_gb * GIB), f"--memory-budget-gb {budget_gb}"
     stats = jax.devices()[0].memory_stats() or {}
     if "bytes_limit" in stats:
         return int(stats["bytes_limit"]), f"{jax.devices()[0].device_kind} bytes_limit"
-    gb = dict(space.base.get("train") or {}).get(
-        "memory_budget_gb", train.TrainConfig.memory_budget_gb
-    )
-    return int(gb * train.GIB), f"train.memory_budget_gb {gb}"
+    gb = dict(space.base.get("train") or {}).get("memory_budget_gb", TrainConfig.memory_budget_gb)
+    return int(gb * GIB), f"train.memory_budget_gb {gb}"
 
 
 def shape_variants(
@@ -438,12 +342,12 @@ class MemoryPlan:
     """The largest population that fits: budget // (member_bytes * seeds_per_member)."""
 
 
-def plan_memory(
+def plan_memory(  # noqa: PLR0913
     space: SearchSpace,
     population: int,
     seeds: int,
+    groups: Groups,
     budget_gb: float | None = None,
-    build_env: EnvBuilder = runner.build_env,
     extra: Sequence[Mapping[str, Any]] = (),
 ) -> MemoryPlan:
     """Checks that a population fits the device, for the largest of its shape variants.
@@ -454,8 +358,8 @@ def plan_memory(
         space: The space.
         population: Members per generation P.
         seeds: Seeds per member.
+        groups: The sweep's groups (the variants' groups are built there, for their sizes).
         budget_gb: Explicit budget in GiB, or None (see `memory_budget_bytes`).
-        build_env: The env builder.
         extra: Members whose ``train`` values count as further choices (`shape_variants`): the
             base configuration when the sweep measures it.
 
@@ -471,7 +375,7 @@ def plan_memory(
     reference = sample_member(space, np.random.default_rng(0))
     for variant in shape_variants(space, extra):
         spec = member_spec(space, {**reference, **variant})
-        worst = max(worst, build_group(static_key(spec), space.heldout, build_env).member_bytes)
+        worst = max(worst, groups.group(static_key(spec)).member_bytes)
     members = population * seeds
     plan = MemoryPlan(
         member_bytes=worst,
@@ -529,10 +433,9 @@ def batch_width(runs: int, max_width: int) -> int:
 
 
 def evaluate_population(
-    specs: Sequence[runner.RunSpec],
-    heldout: HeldOut,
+    specs: Sequence[RunSpec],
+    groups: Groups,
     seeds: int = 1,
-    build_env: EnvBuilder = runner.build_env,
     budget: tuple[int, str] | None = None,
     max_width: int | None = None,
     mesh: Mesh | None = None,
@@ -545,9 +448,8 @@ def evaluate_population(
 
     Args:
         specs: The members' runs.
-        heldout: The held-out settings.
+        groups: The sweep's groups (built here when new; fitness on their held-out problems).
         seeds: Seeds per member (metrics averaged over them).
-        build_env: The env builder.
         budget: (bytes, source) to check each group against, or None for no check.
         max_width: The largest vmapped batch (population * seeds), or None for no padding.
         mesh: Devices to split each group's runs over (`td3x.training.sharding.make_mesh`); None: one.
@@ -558,12 +460,12 @@ def evaluate_population(
         and final training-evaluation metrics, seed means).
 
     Raises:
-        ValueError: A group whose settings `td3x.training.loop.check_config` refuses, or that exceeds
+        ValueError: A group whose settings `td3x.training.config.check_config` refuses, or that exceeds
             the budget.
     """
     records: list[dict[str, Any] | None] = [None] * len(specs)
     for key, indices in group_members(specs).items():
-        group = build_group(key, heldout, build_env)
+        group = groups.group(key)
         values = [specs[i].hparams for i in indices for _ in range(seeds)]
         keys = [k for i in indices for k in member_keys(specs[i], seeds)]
         width = len(values) if max_width is None else batch_width(len(values), max_width)
@@ -572,7 +474,7 @@ def evaluate_population(
         values += [values[0]] * (width - len(values))
         keys += [keys[0]] * (width - len(keys))
         hparams = stack_hparams(values)
-        train.check_config(group.spec.train, hparams, group.env)
+        check_config(group.spec.train, hparams, group.env)
         per_device = group.member_bytes * width // devices
         if budget is not None and per_device > budget[0]:
             raise ValueError(

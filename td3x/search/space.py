@@ -4,39 +4,33 @@ A space file (YAML or JSON; ``td3x sweep --help`` and ``experiments/spaces/paper
 maps the base run's keys (`BASE_KEYS`, those of a ``td3x train --config`` file), ``space``: the
 dimensions by section (`SECTIONS`), each a range ``{low, high, log, points}`` or a list
 ``{choices: [...]}``, and optionally ``heldout`` (`HeldOut`, the problems fitness is measured on)
-and ``ga`` (`GASettings`, the genetic algorithm's operators). `load_space` reads one and
-`check_space` refuses a space that cannot be searched, before any work.
+and ``ga`` (`GASettings`, the genetic algorithm's operators). `parse_space` builds one (the field
+names checked against those the run settings take: `td3x.search.members.load_space` reads a file)
+and `check_space` refuses a space that cannot be searched, before any work. Plain numpy: the GA
+(`td3x.search.genetic`) works on these without JAX.
 
 Values in the ``train``, ``env`` and ``reward`` sections are compiled in (`STATIC_SECTIONS`): each
-distinct combination of them is its own compiled group (`td3x.search.population`), so declare those as a
-few discrete ``choices``.
+distinct combination of them is its own compiled group (`td3x.search.population`), so declare
+those as a few discrete ``choices``.
 
 A range value has a position in [0, 1] (`to_unit`, `from_unit`; in log10 space when ``log``), where
 sampling, crossover and mutation work. Values made from a position are rounded to
 `SIGNIFICANT_DIGITS` significant digits: readable, exactly reproducible in a config file, and
 repeated configurations are recognized. `sample_member` draws a member uniformly; `grid_members`
-lists every grid point; `base_member` spells out the base run itself as a member (the reference a
-sweep measures beside its samples), whose values may lie outside the ranges and choices.
+lists every grid point.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 import math
-import os
-from collections.abc import Mapping
-from pathlib import Path
+from collections.abc import Collection, Mapping
 from typing import Any
 
 import numpy as np
 
-from td3x.agent import td3
-from td3x.sim import env as env_lib
-from td3x.sim import reward
-from td3x.training import loop as train
-from td3x.training import runner
+from td3x.files import as_lists, as_tuples
 
 SELECTIONS: tuple[str, ...] = ("tournament", "rank")
 """GA parent selection: tournament, or linear ranking (roulette on ranks)."""
@@ -49,26 +43,6 @@ BASE_KEYS: tuple[str, ...] = ("scene", "mode", "preset", "checkpoint_every", *SE
 SIGNIFICANT_DIGITS: int = 4
 """Sampled range values are rounded to this many significant digits (readable, exactly
 reproducible in a config file, and repeated configurations are recognized)."""
-_HPARAM_FIELDS: frozenset[str] = frozenset(
-    {f.name for f in dataclasses.fields(train.Hparams) if f.name != "td3"}
-    | {f.name for f in dataclasses.fields(td3.TD3Hparams)}
-)
-_SECTION_FIELDS: dict[str, frozenset[str]] = {
-    "hparams": _HPARAM_FIELDS,
-    "train": frozenset(f.name for f in dataclasses.fields(train.TrainConfig)),
-    "env": frozenset(f.name for f in dataclasses.fields(env_lib.EnvConfig)) - {"mode", "reward"},
-    "reward": frozenset(f.name for f in dataclasses.fields(reward.RewardConfig)),
-}
-_STATIC_DEFAULTS: dict[str, dict[str, Any]] = {
-    "env": {
-        f.name: f.default
-        for f in dataclasses.fields(env_lib.EnvConfig)
-        if f.name in _SECTION_FIELDS["env"]
-    },
-    "reward": {f.name: f.default for f in dataclasses.fields(reward.RewardConfig)},
-}
-
-
 # --- the search space ---
 
 
@@ -162,32 +136,16 @@ class SearchSpace:
         space: dict[str, dict[str, Any]] = {}
         for p in self.params:
             if p.choices is not None:
-                entry: dict[str, Any] = {"choices": [jsonable(c) for c in p.choices]}
+                entry: dict[str, Any] = {"choices": [as_lists(c) for c in p.choices]}
             else:
                 entry = {"low": p.low, "high": p.high, "log": p.log, "points": p.points}
             space.setdefault(p.section, {})[p.field] = entry
         return {
-            **{k: jsonable(v) for k, v in self.base.items()},
+            **{k: as_lists(v) for k, v in self.base.items()},
             "space": space,
             "heldout": dataclasses.asdict(self.heldout),
             "ga": dataclasses.asdict(self.ga),
         }
-
-
-def jsonable(value: Any) -> Any:
-    """Tuples as lists, recursively (JSON and YAML writers)."""
-    if isinstance(value, tuple | list):
-        return [jsonable(v) for v in value]
-    if isinstance(value, Mapping):
-        return {k: jsonable(v) for k, v in value.items()}
-    return value
-
-
-def as_tuples(value: Any) -> Any:
-    """Lists as tuples, recursively (hashable choices and config values)."""
-    if isinstance(value, list | tuple):
-        return tuple(as_tuples(v) for v in value)
-    return value
 
 
 def _parse_param(name: str, entry: Any) -> Param:
@@ -225,12 +183,16 @@ def _settings_dataclass(cls: type, data: Any, what: str) -> Any:
     return cls(**data)
 
 
-def space_from_mapping(data: Mapping[str, Any]) -> SearchSpace:
+def parse_space(
+    data: Mapping[str, Any], section_fields: Mapping[str, Collection[str]]
+) -> SearchSpace:
     """Builds and checks a search space from a parsed space file.
 
     Args:
         data: The file's mapping: base-run keys (`BASE_KEYS`), ``space`` (dimensions by section),
             optional ``heldout`` (`HeldOut` fields) and ``ga`` (`GASettings` fields).
+        section_fields: The fields each section's dimensions may name
+            (`td3x.training.settings.SECTION_FIELDS`).
 
     Returns:
         The checked space.
@@ -246,10 +208,10 @@ def space_from_mapping(data: Mapping[str, Any]) -> SearchSpace:
         if section not in SECTIONS:
             raise ValueError(f"space: unknown section {section!r}; sections: {list(SECTIONS)}")
         for name, entry in dict(fields or {}).items():
-            if name not in _SECTION_FIELDS[section]:
+            if name not in section_fields[section]:
                 raise ValueError(
                     f"space: {section}.{name} is not a field; known: "
-                    f"{sorted(_SECTION_FIELDS[section])}"
+                    f"{sorted(section_fields[section])}"
                 )
             params.append(_parse_param(f"{section}.{name}", entry))
     base = {k: data[k] for k in BASE_KEYS if k in data}
@@ -261,31 +223,6 @@ def space_from_mapping(data: Mapping[str, Any]) -> SearchSpace:
     )
     check_space(space)
     return space
-
-
-def load_space(path: str | os.PathLike) -> SearchSpace:
-    """Reads a search-space YAML (or JSON) file.
-
-    Args:
-        path: The file.
-
-    Returns:
-        The checked space.
-
-    Raises:
-        ValueError: As `space_from_mapping`, or when the file holds no mapping.
-        FileNotFoundError: When the file does not exist.
-    """
-    text = Path(path).read_text()
-    if str(path).endswith((".yaml", ".yml")):
-        import yaml
-
-        data = yaml.safe_load(text) or {}
-    else:
-        data = json.loads(text)
-    if not isinstance(data, dict):
-        raise ValueError(f"space file '{path}' must hold a mapping")
-    return space_from_mapping(data)
 
 
 def check_space(space: SearchSpace) -> None:
@@ -428,55 +365,3 @@ def grid_members(space: SearchSpace) -> list[dict[str, Any]]:
             axes.append([from_unit(p, u) for u in np.linspace(0.0, 1.0, p.points)])
     names = [p.name for p in space.params]
     return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*axes)]
-
-
-def static_default(section: str, field: str) -> Any:
-    """The value a static field takes when no override sets it.
-
-    Args:
-        section: ``env`` or ``reward``.
-        field: A field of `td3x.sim.env.EnvConfig` or `td3x.sim.reward.RewardConfig`.
-
-    Returns:
-        The dataclass default.
-    """
-    return _STATIC_DEFAULTS[section][field]
-
-
-def base_member(space: SearchSpace) -> dict[str, Any]:
-    """The base run's own value of every dimension: the base configuration as a member.
-
-    ``hparams`` values come from the resolved base run (preset included; ``noise_floor`` lowered
-    to ``noise_start`` as `td3x.search.population.member_spec` does), ``train`` values from its
-    `td3x.training.loop.TrainConfig`, ``env`` and ``reward`` values from its resolved overrides (the
-    preset's ``env`` included), else the `td3x.sim.env.EnvConfig` / `td3x.sim.reward.RewardConfig`
-    default. ``member_spec(space, base_member(space))`` is the base run, ``member_spec(space, {})``.
-
-    The values need not lie within a range or among the choices (the base is a reference, not a
-    sample): `to_unit` puts an out-of-range value at the nearer bound, and a choice gene off the
-    list mutates to one of the choices. Children that copy such a gene from the base carry it
-    (a compiled-in one is then another group; `td3x.search.population.plan_memory` counts its shapes).
-
-    Args:
-        space: The space.
-
-    Returns:
-        Values by qualified name, in the order of ``space.params``.
-    """
-    sections = {
-        s: {k: as_tuples(v) for k, v in dict(space.base.get(s) or {}).items()} for s in SECTIONS
-    }
-    spec = runner.resolve_settings({**space.base, **sections})
-    hparams = dict(spec.hparams)
-    hparams["noise_floor"] = min(hparams["noise_floor"], hparams["noise_start"])
-    member: dict[str, Any] = {}
-    for p in space.params:
-        if p.section == "hparams":
-            value = hparams[p.field]
-        elif p.section == "train":
-            value = getattr(spec.train, p.field)
-        else:
-            overrides = spec.env if p.section == "env" else spec.reward
-            value = overrides.get(p.field, static_default(p.section, p.field))
-        member[p.name] = as_tuples(value)
-    return member

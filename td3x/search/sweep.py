@@ -13,7 +13,7 @@ sections of a ``td3x train --config`` file (``scene``, ``mode``, ``preset``, ``t
       train:
         batch_size: {choices: [4096, 8192]}
 
-Members that differ only in `td3x.training.loop.Hparams` values (learning rates, gamma, tau, noise, PER
+Members that differ only in `td3x.training.config.Hparams` values (learning rates, gamma, tau, noise, PER
 exponents) share one compiled program, the whole group vmapped on one device; each distinct
 combination of ``train``, ``env`` and ``reward`` values is compiled in, its own group, so declare
 those as a few discrete ``choices``. Fitness is measured on held-out problems (another problem
@@ -24,7 +24,7 @@ that does not fit the memory budget is refused before any training.
 
 The base configuration is measured too (`SweepSettings.include_base`, ``td3x sweep --no-base`` to
 leave it out): for the random search and the GA, generation 0's member 0 is the space's base run
-itself (`td3x.search.space.base_member`), trained with the same seeds and judged on the same
+itself (`td3x.search.members.base_member`), trained with the same seeds and judged on the same
 held-out problems as every other member, so a sweep says by how much its best beats the default
 (`SweepResult.base`, the console, ``best.yaml``'s header, ``results.csv``'s ``base`` column and a
 dashed line in ``fitness.png``). The GA selects and breeds it like any other member.
@@ -64,25 +64,19 @@ from typing import Any
 import numpy as np
 
 from td3x.agent.replay import format_bytes
+from td3x.files import as_lists, write_atomic
 from td3x.search.genetic import fitness_order, next_generation
+from td3x.search.members import base_member, config_yaml, member_spec, space_from_mapping
 from td3x.search.population import (
     EnvBuilder,
-    config_yaml,
+    Groups,
     evaluate_population,
-    member_spec,
     memory_budget_bytes,
     plan_memory,
 )
-from td3x.search.space import (
-    SearchSpace,
-    base_member,
-    check_space,
-    grid_members,
-    jsonable,
-    sample_member,
-    space_from_mapping,
-)
-from td3x.training import progress, runner, sharding
+from td3x.search.space import SearchSpace, check_space, grid_members, sample_member
+from td3x.training import progress, sharding
+from td3x.training.settings import RunSpec, build_env
 
 METHODS: tuple[str, ...] = ("grid", "random", "ga")
 """Search methods: every grid point, independent random samples, or the genetic algorithm."""
@@ -116,7 +110,7 @@ class SweepSettings:
     Each group's width is padded to a multiple of it; the budget applies per device."""
     include_base: bool = True
     """Random search and GA: generation 0's member 0 is the base configuration
-    (`td3x.search.space.base_member`), the other P - 1 sampled; its record is marked ``base``.
+    (`td3x.search.members.base_member`), the other P - 1 sampled; its record is marked ``base``.
     No effect on the grid."""
 
 
@@ -131,22 +125,12 @@ def _check_settings(settings: SweepSettings) -> None:
         raise ValueError(f"include_base must be a bool, got {settings.include_base!r}")
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Writes a file so that a kill leaves either the old file or the new one."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _generation_path(out: Path, generation: int) -> Path:
     return out / GENERATIONS_DIR / f"gen_{generation:04d}.json"
 
 
 def _member_key(values: Mapping[str, Any]) -> str:
-    return json.dumps(jsonable(dict(values)), sort_keys=True)
+    return json.dumps(as_lists(dict(values)), sort_keys=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,7 +141,7 @@ class SweepResult:
     """Every generation's record (as in ``generations/gen_NNNN.json``)."""
     best: dict[str, Any]
     """The fittest member over all generations (earliest on ties): its record with ``values``."""
-    best_spec: runner.RunSpec
+    best_spec: RunSpec
     """The best member's run (written to ``best.yaml``)."""
     base: dict[str, Any] | None = None
     """The base configuration's record (generation 0's member 0, with ``values``), or None when
@@ -172,7 +156,7 @@ class Sweep:
         space: SearchSpace,
         settings: SweepSettings,
         out: str | os.PathLike,
-        build_env: EnvBuilder = runner.build_env,
+        build_env: EnvBuilder = build_env,
     ):
         """Checks the space and the settings (no training, no memory check yet).
 
@@ -187,7 +171,7 @@ class Sweep:
         self.space = space
         self.settings = settings
         self.out = Path(out)
-        self.build_env = build_env
+        self.groups = Groups(space.heldout, build_env)
         # The base configuration's values when the sweep measures it (`measures_base`).
         self.base_values = base_member(space) if self.measures_base() else None
 
@@ -197,7 +181,7 @@ class Sweep:
         space: SearchSpace,
         settings: SweepSettings,
         out: str | os.PathLike,
-        build_env: EnvBuilder = runner.build_env,
+        build_env: EnvBuilder = build_env,
     ) -> Sweep:
         """A new sweep; refuses a directory that already holds one.
 
@@ -222,11 +206,11 @@ class Sweep:
             "space": space.to_json(),
             "settings": dataclasses.asdict(settings),
         }
-        _write_atomic(out / SWEEP_FILE, json.dumps(data, indent=2).encode())
+        write_atomic(out / SWEEP_FILE, json.dumps(data, indent=2).encode())
         return sweep
 
     @classmethod
-    def resume(cls, out: str | os.PathLike, build_env: EnvBuilder = runner.build_env) -> Sweep:
+    def resume(cls, out: str | os.PathLike, build_env: EnvBuilder = build_env) -> Sweep:
         """Reopens a sweep from its ``sweep.json``.
 
         Args:
@@ -293,8 +277,8 @@ class Sweep:
             self.space,
             settings.population,
             settings.seeds_per_member,
+            self.groups,
             settings.memory_budget_gb,
-            self.build_env,
             extra=() if self.base_values is None else (self.base_values,),
         )
         if console:
@@ -328,7 +312,7 @@ class Sweep:
             record = self._measure(generation, population, cache, budget)
             record["rng_state"] = rng.bit_generator.state
             record["wall_s"] = time.monotonic() - t0
-            _write_atomic(
+            write_atomic(
                 _generation_path(self.out, generation), json.dumps(record, indent=1).encode()
             )
             records.append(record)
@@ -356,15 +340,14 @@ class Sweep:
         seeds = self.settings.seeds_per_member
         measured = evaluate_population(
             specs,
-            self.space.heldout,
+            self.groups,
             seeds,
-            self.build_env,
             budget,
             max_width=self.settings.population * seeds,
             mesh=None if self.settings.devices == 1 else sharding.make_mesh(self.settings.devices),
         )
         for key, values, rec in zip(new, new.values(), measured, strict=True):
-            cache[key] = {"values": jsonable(values), **rec}
+            cache[key] = {"values": as_lists(values), **rec}
         base_key = None if self.base_values is None else _member_key(self.base_values)
         members = []
         for i, key in enumerate(keys):
@@ -379,7 +362,7 @@ class Sweep:
         best = everything[int(fitness_order(fitness)[0])]
         best_spec = member_spec(self.space, best["values"])
         base = base_record(records)
-        _write_atomic(self.out / RESULTS_FILE, results_csv(records, self.space).encode())
+        write_atomic(self.out / RESULTS_FILE, results_csv(records, self.space).encode())
         header = [
             f"Best of sweep '{self.out}' ({self.settings.method}), first measured in "
             f"{_generation_path(self.out, _first_generation(records, best)).name}:",
@@ -390,7 +373,7 @@ class Sweep:
         if base is not None:
             header.append(base_comparison(best, base) + ".")
         header.append(f"td3x train --config {self.out / BEST_FILE}")
-        _write_atomic(self.out / BEST_FILE, config_yaml(best_spec, header).encode())
+        write_atomic(self.out / BEST_FILE, config_yaml(best_spec, header).encode())
         plot_fitness(records, self.out / PLOT_FILE)
         return SweepResult(generations=records, best=best, best_spec=best_spec, base=base)
 
@@ -496,7 +479,7 @@ def results_csv(records: Sequence[Mapping[str, Any]], space: SearchSpace) -> str
 
 def _csv_value(value: Any) -> Any:
     """A value as a CSV cell: sequences (network widths) as JSON lists."""
-    return json.dumps(jsonable(value)) if isinstance(value, list | tuple) else value
+    return json.dumps(as_lists(value)) if isinstance(value, list | tuple) else value
 
 
 def plot_fitness(records: Sequence[Mapping[str, Any]], path: str | os.PathLike) -> None:
@@ -543,4 +526,4 @@ def plot_fitness(records: Sequence[Mapping[str, Any]], path: str | os.PathLike) 
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=100)
     plt.close(fig)
-    _write_atomic(Path(path), buffer.getvalue())
+    write_atomic(Path(path), buffer.getvalue())

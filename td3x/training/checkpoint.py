@@ -1,4 +1,4 @@
-"""Checkpoints of the whole training state, and a small policy file for inference.
+"""Checkpoints of the whole training state: atomic, checked on restore, portable across devices.
 
 The module is generic: ``save`` takes any pytree of arrays (``jax.Array``, ``numpy.ndarray`` or
 numpy scalars; int, uint32 and bool leaves included) and ``restore`` puts it back into the
@@ -36,10 +36,8 @@ sharding that wrote a checkpoint does not matter.
 """
 
 import dataclasses
-import importlib.metadata
 import json
 import os
-import platform
 import re
 import shutil
 from collections.abc import Mapping
@@ -49,13 +47,11 @@ from typing import Any
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
-from flax import serialization
+
+from td3x import files
 
 MANIFEST_FORMAT = 1
 """Version of ``manifest.json``; ``restore`` refuses any other."""
-
-POLICY_FORMAT = "td3x-policy/1"
-"""Format tag stored in every policy file written by ``export_policy``."""
 
 _ARRAYS = "arrays"
 _MANIFEST = "manifest.json"
@@ -151,14 +147,6 @@ def _write_text(path: Path, text: str) -> None:
         os.fsync(f.fileno())
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _fsync_tree(root: Path) -> None:
     """Calls fsync on every file and directory under ``root`` (a commit survives a host crash)."""
     for dirpath, _, filenames in os.walk(root):
@@ -168,7 +156,7 @@ def _fsync_tree(root: Path) -> None:
                 os.fsync(fd)
             finally:
                 os.close(fd)
-        _fsync_dir(Path(dirpath))
+        files.fsync_dir(Path(dirpath))
 
 
 def _to_json(obj: Any, what: str) -> str:
@@ -176,17 +164,6 @@ def _to_json(obj: Any, what: str) -> str:
         return json.dumps(obj, indent=2, sort_keys=True)
     except (TypeError, ValueError) as e:
         raise ValueError(f"{what} is not JSON-serializable: {e}") from e
-
-
-def _versions() -> dict[str, str]:
-    """Versions of Python and of the packages that write and read checkpoints."""
-    versions = {"python": platform.python_version()}
-    for package in _VERSIONED_PACKAGES:
-        try:
-            versions[package] = importlib.metadata.version(package)
-        except importlib.metadata.PackageNotFoundError:
-            continue
-    return versions
 
 
 def _step_dir(directory: Path, step: int) -> Path:
@@ -226,9 +203,9 @@ def _prune(directory: Path, max_to_keep: int | None) -> None:
 def _commit(tmp: Path, final: Path, step: int) -> None:
     """Writes ``COMMIT`` into the fully written ``tmp`` and renames it to ``final``."""
     _write_text(tmp / _COMMIT, f"{step}\n")
-    _fsync_dir(tmp)
+    files.fsync_dir(tmp)
     os.replace(tmp, final)
-    _fsync_dir(final.parent)
+    files.fsync_dir(final.parent)
 
 
 def _orbax_checkpointer() -> ocp.Checkpointer:
@@ -291,7 +268,10 @@ def save(
     if not isinstance(metadata, Mapping):
         raise TypeError(f"metadata must be a mapping, got {type(metadata).__name__}")
     leaves, _ = _flatten(state_pytree, abstract_ok=False)
-    metadata_text = _to_json({**metadata, "step": step, "versions": _versions()}, "metadata")
+    metadata_text = _to_json(
+        {**metadata, "step": step, "versions": files.package_versions(_VERSIONED_PACKAGES)},
+        "metadata",
+    )
     latest = latest_step(directory)
     if latest is not None and step <= latest:
         raise ValueError(
@@ -466,75 +446,3 @@ def restore(
         out.append(value)
     metadata = json.loads((path / _METADATA).read_text(encoding="utf-8"))
     return jax.tree_util.tree_unflatten(treedef, out), metadata
-
-
-# ---------------------------------------------------------------- policy files
-
-
-def export_policy(path: str | os.PathLike, actor_params: Any, metadata: Mapping[str, Any]) -> Path:
-    """Writes the actor's parameters and metadata to one small msgpack file, atomically.
-
-    The file is ``flax.serialization`` msgpack of ``{"format", "metadata", "params"}`` with the
-    params as a flax state dict of numpy arrays and the metadata as a JSON string. It is written
-    to ``<path>.tmp``, fsynced and renamed, so a kill never leaves a truncated policy file.
-
-    Args:
-        path: file to write (parent directories are created); an existing file is replaced.
-        actor_params: pytree of arrays, e.g. the flax ``params`` of the actor network.
-        metadata: JSON-serializable dict holding what an inference user needs to rebuild the
-            actor (network sizes, activation, obs/action dims and scales, ...). The keys
-            "param_shapes" (``"/"``-joined leaf path -> shape) and "versions" are set here.
-
-    Returns:
-        The written path.
-
-    Raises:
-        TypeError: a leaf that is not a numeric array (typed PRNG keys included), or metadata
-            that is not a mapping.
-        ValueError: metadata that is not JSON-serializable.
-    """
-    path = Path(path)
-    if not isinstance(metadata, Mapping):
-        raise TypeError(f"metadata must be a mapping, got {type(metadata).__name__}")
-    leaves, _ = _flatten(actor_params, abstract_ok=False)
-    for spec, _ in leaves:
-        if spec.prng_impl is not None:
-            raise TypeError(f"leaf {spec.path} is a PRNG key; a policy file holds only parameters")
-    params = jax.tree_util.tree_map(np.asarray, serialization.to_state_dict(actor_params))
-    shapes = {
-        jax.tree_util.keystr(p, simple=True, separator="/"): list(np.shape(leaf))
-        for p, leaf in jax.tree_util.tree_flatten_with_path(params)[0]
-    }
-    record = {**metadata, "param_shapes": shapes, "versions": _versions()}
-    payload = {"format": POLICY_FORMAT, "metadata": _to_json(record, "metadata"), "params": params}
-    blob = serialization.msgpack_serialize(payload)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + _TMP)
-    with open(tmp, "wb") as f:
-        f.write(blob)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-    return path
-
-
-def load_policy(path: str | os.PathLike) -> tuple[Any, dict[str, Any]]:
-    """Reads a policy file written by ``export_policy``.
-
-    Args:
-        path: the policy file.
-
-    Returns:
-        ``(params, metadata)``: the params as a flax state dict (nested dicts of numpy arrays;
-        ``flax.serialization.from_state_dict`` maps it onto another structure) and the metadata
-        dict (the caller's keys plus "param_shapes" and "versions").
-
-    Raises:
-        ValueError: the file is not a td3x policy file of a known format.
-    """
-    payload = serialization.msgpack_restore(Path(path).read_bytes())
-    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise ValueError(f"{path} is not a {POLICY_FORMAT} policy file (format: {found!r})")
-    return payload["params"], json.loads(payload["metadata"])

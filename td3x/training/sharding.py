@@ -22,7 +22,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from td3x.training import loop as train
+from td3x.training.config import Hparams, TrainConfig
+from td3x.training.loop import Trainer, TrainState
 
 AXIS = "data"
 """The mesh axis the env batch and the buffer rows are split along."""
@@ -44,7 +45,7 @@ def make_mesh(num_devices: int | None = None) -> Mesh:
     return Mesh(np.asarray(devices[:n]), (AXIS,))
 
 
-def check_divisible(config: train.TrainConfig, mesh: Mesh) -> None:
+def check_divisible(config: TrainConfig, mesh: Mesh) -> None:
     """Refuses a config whose env batch or buffer does not split evenly over the mesh.
 
     Raises:
@@ -61,7 +62,7 @@ def check_divisible(config: train.TrainConfig, mesh: Mesh) -> None:
             )
 
 
-def state_shardings(state: train.TrainState, mesh: Mesh) -> train.TrainState:
+def state_shardings(state: TrainState, mesh: Mesh) -> TrainState:
     """The sharding of every leaf of a `TrainState` (concrete or from `jax.eval_shape`)."""
     split = NamedSharding(mesh, PartitionSpec(AXIS))
     whole = NamedSharding(mesh, PartitionSpec())
@@ -104,17 +105,17 @@ class ShardedTrainer:
     init: Callable
     epoch: Callable
     evaluate: Callable
-    shardings: train.TrainState
+    shardings: TrainState
     mesh: Mesh
 
 
 def shard_trainer(
-    trainer: train.Trainer, config: train.TrainConfig, hparams: train.Hparams, mesh: Mesh
+    trainer: Trainer, config: TrainConfig, hparams: Hparams, mesh: Mesh
 ) -> ShardedTrainer:
     """Jits a trainer's functions with the state split over ``mesh`` (see the module docstring).
 
     Args:
-      trainer: from `train.make_train(config, env)`.
+      trainer: from `make_train(config, env)`.
       config: its config (checked to split evenly).
       hparams: an example of the hyperparameters (only shapes are used).
       mesh: from `make_mesh`.
@@ -135,7 +136,7 @@ def shard_trainer(
     )
 
 
-def abstract_state(sharded: ShardedTrainer, trainer: train.Trainer, hparams: train.Hparams):
+def abstract_state(sharded: ShardedTrainer, trainer: Trainer, hparams: Hparams):
     """`jax.ShapeDtypeStruct`s of the state with the mesh's shardings (a checkpoint restore target)."""
     shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), hparams)
     return jax.tree.map(

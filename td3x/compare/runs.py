@@ -1,0 +1,229 @@
+"""A planner's run on the problem set: its scores and trajectories, and how runners fill one.
+
+Every planner's runner (`td3x.compare.registry`) gets a `Context` and returns a `PlannerRun`. The
+helpers here score what it planned alike: `scored_run` for a planner that plans each problem,
+`policy_run` for a learned deterministic policy rolled out on the set, `failed_run` for one whose
+training failed. A problem without a trajectory is scored as a failure through
+`td3x.evaluation.scoring.score_trajectory` itself (`failure_score`), never dropped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from td3x.evaluation import scoring, trajectory
+from td3x.evaluation.problems import ProblemSet
+from td3x.sim import env as env_lib
+
+if TYPE_CHECKING:
+    from td3x.compare.config import CompareConfig
+
+Log = Callable[[str], None]
+"""A progress sink, ``log(line)`` (``print`` on the console)."""
+
+
+@dataclasses.dataclass
+class PlannerRun:
+    """One planner's scores on the problem set.
+
+    Attributes:
+      planner: the planner id.
+      scores: per seed, one `score_trajectory` dict per problem (plus ``problem``, ``seed``,
+        ``planned`` and ``status``).
+      trajectories: per seed, per problem, the joint trajectory (T+1, n) it was scored on, or
+        None where the planner found none.
+      info: what the run reports besides the scores (training wall time, env steps, training's
+        own final evaluation, errors).
+    """
+
+    planner: str
+    scores: list[list[dict]]
+    trajectories: list[list[np.ndarray | None]]
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def log_to(log: Log | None, began: float) -> Log:
+    """A sink that prefixes each line with the seconds since ``began`` (silent for None)."""
+
+    def emit(line: str) -> None:
+        if log is not None:
+            log(f"[compare {time.perf_counter() - began:7.1f}s] {line}")
+
+    return emit
+
+
+@dataclasses.dataclass
+class Context:
+    """What a planner's runner is given.
+
+    Attributes:
+      planner: the planner's id (a key of `td3x.compare.registry.PLANNERS`).
+      name: its display name.
+      config: the comparison's settings.
+      problem_set: the problems every planner is scored on.
+      envs: the envs built so far, by their settings (`td3x.compare.learners.env_key`); ``"score"``
+        is the scoring env (td3x's). A runner may add the one it trains in.
+      runs: the planners run before this one.
+      run_dirs: ``td3x train`` run directories to load this planner from instead of training it
+        (td3x and TD3 only), or None.
+      log: the progress sink.
+    """
+
+    planner: str
+    name: str
+    config: CompareConfig
+    problem_set: ProblemSet
+    envs: dict[str, env_lib.ArmReachEnv]
+    runs: Mapping[str, PlannerRun]
+    run_dirs: Sequence[str | Path] | None
+    log: Log
+
+    @property
+    def env(self) -> env_lib.ArmReachEnv:
+        """The scoring env: its collision test, limits and tolerances judge every planner."""
+        return self.envs["score"]
+
+
+def failure_score(
+    env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, planning_time_s: float | None = None
+) -> dict:
+    """The score of "no trajectory" on problem i, by `score_trajectory` itself.
+
+    A one-sample non-finite trajectory: every flag False (success 0), measured values NaN (so the
+    means leave them out), ``planning_time_s`` as given.
+
+    Args:
+      env: the scoring env.
+      ps: the problems.
+      i: the problem's index.
+      planning_time_s: the time spent before giving up.
+
+    Returns:
+      A score dict with the keys of a real one.
+    """
+    nowhere = np.full((1, env.action_size), np.nan)
+    return scoring.score_trajectory(env, ps, i, nowhere, planning_time_s=planning_time_s)
+
+
+def score_planned(  # noqa: PLR0913
+    env: env_lib.ArmReachEnv,
+    ps: ProblemSet,
+    i: int,
+    seed: int,
+    q: np.ndarray | None,
+    planning_time_s: float,
+    status: str,
+) -> dict:
+    """Problem i's score of the trajectory q a planner gave (None: it gave none), with its labels.
+
+    Beside `score_trajectory`'s keys: ``problem``, ``seed``, ``planned``, ``status`` and
+    ``success_at_rest`` (the success still holds once the trajectory is braked to rest).
+    """
+    if q is None:
+        score = failure_score(env, ps, i, planning_time_s)
+    else:
+        score = scoring.score_trajectory(env, ps, i, q, planning_time_s=planning_time_s)
+    score.update(
+        problem=i,
+        seed=seed,
+        planned=q is not None,
+        status=status,
+        success_at_rest=bool(score["success"]) and bool(score_at_rest(env, ps, i, q)["success"]),
+    )
+    return score
+
+
+def braked_to_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, q: np.ndarray) -> np.ndarray:
+    """The trajectory followed by its fastest stop at the acceleration limits (`braking_tail`).
+
+    A learned policy may enter the tolerance at full speed (the paper's eq. 17 allows it); the
+    planners end at rest. Scoring the braked trajectory says where the arm would really stop.
+    """
+    q = np.asarray(q, np.float64)
+    return np.concatenate([q, trajectory.braking_tail(q, np.asarray(env.limits.qdd_max), ps.dt)])
+
+
+def score_at_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, q: np.ndarray) -> dict:
+    """`scoring.score_trajectory` of problem i's trajectory q braked to rest (`braked_to_rest`)."""
+    return scoring.score_trajectory(env, ps, i, braked_to_rest(env, ps, q))
+
+
+Plan = Callable[[int, int, int], tuple[np.ndarray | None, float, str]]
+"""``plan(k, seed, i) -> (q or None, seconds, status)`` for seed number k and problem i."""
+
+
+def scored_run(ctx: Context, seeds: Sequence[int], plan: Plan) -> PlannerRun:
+    """Plans and scores every problem for every seed; logs each seed's success rate."""
+    env, ps = ctx.env, ctx.problem_set
+    scores, trajectories = [], []
+    for k, seed in enumerate(seeds):
+        seed_scores, seed_q = [], []
+        for i in range(ps.num_problems):
+            q, seconds, status = plan(k, seed, i)
+            seed_scores.append(score_planned(env, ps, i, seed, q, seconds, status))
+            seed_q.append(q)
+        scores.append(seed_scores)
+        trajectories.append(seed_q)
+        rate = np.mean([s["success"] for s in seed_scores])
+        ctx.log(f"{ctx.name} seed {seed}: success {rate:.2f}")
+    return PlannerRun(ctx.planner, scores, trajectories)
+
+
+def failed_run(ctx: Context, seeds: Sequence[int], error: str) -> PlannerRun:
+    """Every problem of every seed scored as a failure, with the reason kept."""
+    env, ps = ctx.env, ctx.problem_set
+    template = [
+        score_planned(env, ps, i, -1, None, math.nan, error) for i in range(ps.num_problems)
+    ]
+    scores = [[dict(score, seed=seed) for score in template] for seed in seeds]
+    trajectories = [[None] * ps.num_problems for _ in seeds]
+    return PlannerRun(ctx.planner, scores, trajectories, {"error": error})
+
+
+def policy_run(
+    ctx: Context,
+    rollout_env: env_lib.ArmReachEnv,
+    policies: Sequence[scoring.DeterministicPolicy],
+    seeds: Sequence[int],
+    info: dict[str, Any],
+) -> PlannerRun:
+    """Rolls each seed's deterministic policy out on the set (in ``rollout_env``) and scores it."""
+    ps = ctx.problem_set
+    scores, trajectories = [], []
+    for seed, policy in zip(seeds, policies, strict=True):
+        qs, lengths, seconds = scoring.rollout_policy(rollout_env, ps, policy)
+        per_problem = seconds / ps.num_problems
+        seed_scores, seed_q = [], []
+        for i in range(ps.num_problems):
+            q = np.asarray(qs[i, : int(lengths[i]) + 1], np.float64)
+            seed_scores.append(score_planned(ctx.env, ps, i, seed, q, per_problem, "rollout"))
+            seed_q.append(q)
+        scores.append(seed_scores)
+        trajectories.append(seed_q)
+        rate = np.mean([s["success"] for s in seed_scores])
+        ctx.log(f"{ctx.name} seed {seed}: success {rate:.2f} on {ps.num_problems} problems")
+    return PlannerRun(ctx.planner, scores, trajectories, info)
+
+
+def planner_seed(seed: int, problem: int) -> int:
+    """The seed a sampling planner gets for one problem of one seed: its own random stream.
+
+    Reseeding every problem with the same number would give every problem the same sample
+    sequence, so a sequence that suits the scene badly would slow all of them at once (RRT-Connect
+    on the shelf took 6x the collision checks on every problem with seed 1 alone).
+
+    Args:
+      seed: the comparison's seed.
+      problem: the problem's index.
+
+    Returns:
+      A seed in [0, 2**32 - 1), fixed by (seed, problem).
+    """
+    return int(np.random.SeedSequence((seed, problem)).generate_state(1)[0]) % (2**32 - 1)

@@ -1,0 +1,170 @@
+"""A trained policy on disk: one small msgpack file with the actor, the normalizer and its settings.
+
+Training runs write it (`td3x.training.runner`: ``policy.msgpack`` whenever a call ends,
+``policy_best.msgpack`` for the best evaluation); everything that scores a policy reads it here,
+with no training loop: `load_policy` rebuilds the deterministic actor pi(s), `env_for_policy` the
+env it was trained on (on the scene's own starts), `first_episode_stats` a quick score.
+
+The file is ``flax.serialization`` msgpack of ``{"format", "metadata", "params"}``: the params a
+flax state dict of numpy arrays (``{"actor": ..., "normalizer": ...}``), the metadata a JSON
+string holding what rebuilds the actor and its env (``obs_size``, ``action_size``,
+``actor_hidden``, ``activation``, ``normalize_obs``; ``scene``, ``mode``, ``env``, ``reward``),
+plus "param_shapes" and "versions".
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from td3x import files
+from td3x.agent import networks
+from td3x.evaluation import rollout
+from td3x.files import as_tuples
+from td3x.sim import env as env_lib
+from td3x.sim import reward
+
+POLICY_FORMAT = "td3x-policy/1"
+"""Format tag stored in every policy file written by `export_policy`."""
+POLICY_FILE = "policy.msgpack"
+"""The policy file's name in a run directory (`load_policy` accepts the directory)."""
+_VERSIONED_PACKAGES = ("jax", "jaxlib", "numpy", "flax")
+
+
+def export_policy(path: str | os.PathLike, params: Any, metadata: Mapping[str, Any]) -> Path:
+    """Writes a policy's parameters and metadata to one msgpack file, atomically.
+
+    Args:
+        path: file to write (parent directories are created); an existing file is replaced.
+        params: pytree of arrays, e.g. ``{"actor": actor_params, "normalizer": normalizer}``.
+        metadata: JSON-serializable dict holding what rebuilds the actor and its env (see the
+            module docstring). The keys "param_shapes" (``"/"``-joined leaf path -> shape) and
+            "versions" are set here.
+
+    Returns:
+        The written path.
+
+    Raises:
+        TypeError: a PRNG-key leaf, or metadata that is not a mapping.
+        ValueError: metadata that is not JSON-serializable.
+    """
+    path = Path(path)
+    if not isinstance(metadata, Mapping):
+        raise TypeError(f"metadata must be a mapping, got {type(metadata).__name__}")
+    for leaf_path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]:
+        if jax.dtypes.issubdtype(getattr(leaf, "dtype", np.float32), jax.dtypes.prng_key):
+            raise TypeError(
+                f"leaf {jax.tree_util.keystr(leaf_path)} is a PRNG key; a policy file holds only "
+                "parameters"
+            )
+    state = jax.tree_util.tree_map(np.asarray, serialization.to_state_dict(params))
+    shapes = {
+        jax.tree_util.keystr(p, simple=True, separator="/"): list(np.shape(leaf))
+        for p, leaf in jax.tree_util.tree_flatten_with_path(state)[0]
+    }
+    record = {
+        **metadata,
+        "param_shapes": shapes,
+        "versions": files.package_versions(_VERSIONED_PACKAGES),
+    }
+    try:
+        text = json.dumps(record, indent=2, sort_keys=True)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"metadata is not JSON-serializable: {e}") from e
+    payload = {"format": POLICY_FORMAT, "metadata": text, "params": state}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return files.write_atomic(path, serialization.msgpack_serialize(payload))
+
+
+def read_policy(path: str | os.PathLike) -> tuple[Any, dict[str, Any]]:
+    """Reads a policy file written by `export_policy`.
+
+    Args:
+        path: the policy file.
+
+    Returns:
+        ``(params, metadata)``: the params as a flax state dict (nested dicts of numpy arrays;
+        ``flax.serialization.from_state_dict`` maps it onto another structure) and the metadata
+        dict (the writer's keys plus "param_shapes" and "versions").
+
+    Raises:
+        ValueError: the file is not a td3x policy file of a known format.
+    """
+    payload = serialization.msgpack_restore(Path(path).read_bytes())
+    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise ValueError(f"{path} is not a {POLICY_FORMAT} policy file (format: {found!r})")
+    return payload["params"], json.loads(payload["metadata"])
+
+
+def load_policy(path: str | os.PathLike) -> tuple[networks.ActorPolicy, dict[str, Any]]:
+    """Loads an exported policy (a ``policy.msgpack`` or a run directory holding one).
+
+    Args:
+      path: the policy file or its run directory.
+
+    Returns:
+      ``(policy, metadata)`` where ``policy(obs) -> action`` is the deterministic actor, jittable.
+
+    Raises:
+      ValueError: no policy file there, or not a td3x policy file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / POLICY_FILE
+    if not path.exists():
+        raise ValueError(f"no exported policy at '{path}' (runs write it when they finish)")
+    params, meta = read_policy(path)
+    nets = networks.make_networks(
+        meta["obs_size"],
+        meta["action_size"],
+        tuple(meta["actor_hidden"]),
+        activation=meta["activation"],
+    )
+    norm = networks.ObsNormalizer(**{k: jnp.asarray(v) for k, v in params["normalizer"].items()})
+    actor = jax.tree.map(jnp.asarray, params["actor"])
+    return networks.ActorPolicy(nets, bool(meta["normalize_obs"]), actor, norm), meta
+
+
+def env_for_policy(meta: Mapping[str, Any], **overrides) -> env_lib.ArmReachEnv:
+    """The env an exported policy was trained on, from its metadata (`load_policy`), for scoring.
+
+    Its start curriculum, if any, is off: scoring uses the scene's own starts.
+
+    Args:
+      meta: the policy's metadata.
+      **overrides: env options to replace (e.g. ``pool_size``).
+    """
+    options = {k: as_tuples(v) for k, v in meta["env"].items()}
+    options["start_curriculum"] = 0.0  # scoring uses the scene's own starts
+    if meta["reward"]:
+        options["reward"] = reward.RewardConfig(**meta["reward"])
+    options.update(overrides)
+    return env_lib.make_env(meta["scene"], mode=meta["mode"], **options)
+
+
+def first_episode_stats(
+    path: str | os.PathLike, episodes: int = 64, seed: int = 0
+) -> dict[str, float]:
+    """Scores an exported policy on fresh episodes of its own scene (`rollout.first_episode_stats`).
+
+    Args:
+      path: the policy file or its run directory.
+      episodes: episodes to run, one per env, all at once.
+      seed: key of the problem draw.
+
+    Returns:
+      success and collision rates, mean episode length and execution time of successes (s),
+      mean final position (m) and orientation (rad) errors.
+    """
+    policy, meta = load_policy(path)
+    env = env_for_policy(meta)
+    return rollout.first_episode_stats(env, lambda obs, _key: policy(obs), episodes, seed)

@@ -1,0 +1,115 @@
+"""Named starting points for a run's settings: the paper's improved TD3 and plain TD3.
+
+A preset is applied after the defaults and before a config file and the flags
+(`td3x.training.settings`); its values therefore lose to anything the user sets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import jax.numpy as jnp
+
+from td3x.training.config import Hparams, TrainConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """A named bundle of overrides for the three layers of settings."""
+
+    config: dict[str, Any]
+    """`TrainConfig` fields to replace."""
+    hparams: dict[str, float]
+    """`Hparams` fields to replace (float values)."""
+    env: dict[str, Any]
+    """Keyword overrides for `td3x.make_env` (e.g. `filter_order`)."""
+
+
+PAPER_NOISE_START: float = 0.3
+"""Initial exploration sigma of the "paper" preset."""
+PAPER_NOISE_FLOOR: float = 0.05
+"""Final exploration sigma of the "paper" preset."""
+PAPER_NOISE_DECAY_FRACTION: float = 0.6
+"""Fraction of the run's env steps over which the "paper" preset's noise decays."""
+VANILLA_NOISE: float = 0.1
+"""Constant exploration sigma of the "vanilla" preset (the TD3 paper's)."""
+
+
+def paper_preset(config: TrainConfig) -> Preset:
+    """The improved TD3: dynamic noise attenuation, PER and the Butterworth action filter.
+
+    Noise decays linearly from 0.3 to 0.05 over 60% of total_env_steps (the paper publishes no
+    schedule); PER with alpha 0.6 and beta 0.4 annealed to 1 over the whole run (Schaul et al.);
+    a 2nd-order Butterworth filter on the action (env `filter_order=2`).
+
+    Args:
+        config: The config the preset is applied to (its total_env_steps sets the schedules).
+
+    Returns:
+        The overrides.
+    """
+    return Preset(
+        config={"prioritized": True, "noise_schedule": "linear"},
+        hparams={
+            "noise_start": PAPER_NOISE_START,
+            "noise_floor": PAPER_NOISE_FLOOR,
+            "noise_decay_steps": PAPER_NOISE_DECAY_FRACTION * config.total_env_steps,
+            "per_alpha": 0.6,
+            "per_beta0": 0.4,
+            "per_beta_anneal_steps": float(config.total_env_steps),
+        },
+        env={"filter_order": 2},
+    )
+
+
+def vanilla_preset(config: TrainConfig) -> Preset:
+    """Plain TD3: constant Gaussian noise 0.1, uniform replay, no action filter, same reward.
+
+    Args:
+        config: The config the preset is applied to (unused: nothing depends on the run length).
+
+    Returns:
+        The overrides.
+    """
+    del config
+    return Preset(
+        config={"prioritized": False, "noise_schedule": "constant", "per_env_noise": False},
+        hparams={"noise_start": VANILLA_NOISE, "noise_floor": VANILLA_NOISE},
+        env={"filter_order": 0},
+    )
+
+
+PRESETS: dict[str, Callable[[TrainConfig], Preset]] = {
+    "paper": paper_preset,
+    "vanilla": vanilla_preset,
+}
+"""Registry of presets by name: each maps a `TrainConfig` to its `Preset` overrides."""
+
+
+def apply_preset(
+    name: str, config: TrainConfig, hparams: Hparams
+) -> tuple[TrainConfig, Hparams, dict[str, Any]]:
+    """Applies a named preset to a config and hyperparameters (both returned as new objects).
+
+    Args:
+        name: A key of `PRESETS`.
+        config: Base static config.
+        hparams: Base hyperparameters.
+
+    Returns:
+        (config, hparams, env_overrides): env_overrides go to `td3x.make_env(**env_overrides)`.
+
+    Raises:
+        ValueError: If `name` is not a preset; the message lists the preset names.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; presets: {sorted(PRESETS)}")
+    preset = PRESETS[name](config)
+    hparam_values = {k: jnp.asarray(v, jnp.float32) for k, v in preset.hparams.items()}
+    return (
+        dataclasses.replace(config, **preset.config),
+        hparams.replace(**hparam_values),
+        dict(preset.env),
+    )

@@ -1,0 +1,257 @@
+"""A run's settings, resolved in one place: defaults, then a preset, then a config file, then flags.
+
+`RunSpec` is everything that defines a training run (scene, mode, preset, the static
+`TrainConfig`, hyperparameters, env and reward overrides); `resolve` builds one layer by layer
+(`td3x.training.presets` holds the presets), `resolve_settings` from the sections of a
+``td3x train --config`` file, and `layered` from such a file with the command line's values on
+top. `build_env` makes the run's env. The command line, the comparison and the sweep all resolve
+their runs here, so a setting means the same everywhere.
+
+A config file (YAML or JSON) holds the top-level keys `TOP_KEYS` and the sections `SECTIONS`::
+
+    scene: shelf
+    preset: paper
+    train: {num_envs: 2048, batch_size: 8192}
+    hparams: {critic_lr: 0.001}
+    env: {start_curriculum: 0.5}
+    reward: {r_T: 0.05}
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from td3x.agent.td3 import TD3Hparams
+from td3x.files import as_tuples, read_mapping
+from td3x.sim import env as env_lib
+from td3x.sim import reward
+from td3x.training.config import Hparams, TrainConfig, default_hparams
+from td3x.training.presets import apply_preset
+
+TOP_KEYS: tuple[str, ...] = ("scene", "mode", "preset", "out", "checkpoint_every")
+"""Top-level keys of a config file (``out``: the run directory)."""
+SECTIONS: tuple[str, ...] = ("train", "hparams", "env", "reward")
+"""Sections of a config file: `TrainConfig` fields, hyperparameters, `td3x.make_env` options and
+`td3x.sim.reward.RewardConfig` fields."""
+SECTION_FIELDS: dict[str, frozenset[str]] = {
+    "hparams": frozenset(
+        {f.name for f in dataclasses.fields(Hparams) if f.name != "td3"}
+        | {f.name for f in dataclasses.fields(TD3Hparams)}
+    ),
+    "train": frozenset(f.name for f in dataclasses.fields(TrainConfig)),
+    "env": frozenset(f.name for f in dataclasses.fields(env_lib.EnvConfig)) - {"mode", "reward"},
+    "reward": frozenset(f.name for f in dataclasses.fields(reward.RewardConfig)),
+}
+"""The fields each section takes (the env's mode and reward are set by their own keys)."""
+_RUN_FORMAT = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """Everything that defines a training run.
+
+    Attributes:
+      scene: bundled scene name or MJCF path.
+      mode: ``kinematic`` or ``dynamic``.
+      preset: the preset the settings started from (``paper`` or ``vanilla``), for the record.
+      train: the static training settings.
+      hparams: hyperparameter values by field name (TD3's and the trainer's).
+      env: `td3x.make_env` overrides (filter, control period, pool, jitter...).
+      reward: `td3x.sim.reward.RewardConfig` overrides.
+      checkpoint_every: epochs between checkpoints (the last epoch always saves).
+      keep_checkpoints: how many checkpoints to keep.
+    """
+
+    scene: str = "open"
+    mode: str = "kinematic"
+    preset: str = "paper"
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    hparams: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    env: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    reward: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    checkpoint_every: int = 10
+    keep_checkpoints: int = 3
+
+    def to_json(self) -> dict[str, Any]:
+        """The spec as JSON-ready values."""
+        out = dataclasses.asdict(self)
+        out["format"] = _RUN_FORMAT
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> RunSpec:
+        """Reads a spec written by `to_json`."""
+        data = dict(data)
+        data.pop("format", None)
+        fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+        cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in data.pop("train").items()}
+        unknown = sorted(set(cfg) - set(fields))
+        if unknown:
+            raise ValueError(f"run.json: unknown train settings {unknown}")
+        env = {k: tuple(v) if isinstance(v, list) else v for k, v in data.pop("env", {}).items()}
+        return cls(train=TrainConfig(**cfg), env=env, **data)
+
+
+def resolve(
+    preset: str,
+    *,
+    scene: str = "open",
+    mode: str = "kinematic",
+    train_overrides: Mapping[str, Any] | None = None,
+    hparam_overrides: Mapping[str, float] | None = None,
+    env_overrides: Mapping[str, Any] | None = None,
+    reward_overrides: Mapping[str, Any] | None = None,
+    checkpoint_every: int = 10,
+) -> RunSpec:
+    """Builds a spec: defaults, then the preset, then the explicit overrides (which win).
+
+    Args:
+      preset: ``paper`` or ``vanilla`` (`td3x.training.presets.PRESETS`).
+      scene: bundled scene name or MJCF path.
+      mode: ``kinematic`` or ``dynamic``.
+      train_overrides: `TrainConfig` fields.
+      hparam_overrides: `Hparams` / `TD3Hparams` fields.
+      env_overrides: `td3x.make_env` keyword overrides.
+      reward_overrides: `RewardConfig` fields.
+      checkpoint_every: epochs between checkpoints.
+
+    Returns:
+      The resolved spec.
+
+    Raises:
+      ValueError: an unknown preset or field name.
+    """
+    train_overrides = dict(train_overrides or {})
+    hparam_overrides = dict(hparam_overrides or {})
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(train_overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown train setting(s) {unknown}; known: {sorted(known)}")
+    base = TrainConfig(**train_overrides)
+    config, hparams, preset_env = apply_preset(preset, base, default_hparams())
+    config = dataclasses.replace(config, **train_overrides)
+    values = _hparam_values(hparams)
+    values.update({k: float(v) for k, v in hparam_overrides.items()})
+    default_hparams(**values)  # rejects unknown names now, not at the first epoch
+    return RunSpec(
+        scene=str(scene),
+        mode=mode,
+        preset=preset,
+        train=config,
+        hparams=values,
+        env={**preset_env, **dict(env_overrides or {})},
+        reward=dict(reward_overrides or {}),
+        checkpoint_every=checkpoint_every,
+    )
+
+
+def resolve_settings(settings: Mapping[str, Any]) -> RunSpec:
+    """`resolve` for settings in the layout of a ``td3x train --config`` file.
+
+    Args:
+      settings: top-level ``preset``, ``scene``, ``mode``, ``checkpoint_every`` and the sections
+        ``train``, ``hparams``, ``env``, ``reward`` (each optional, lists read as tuples; other
+        keys are ignored).
+
+    Returns:
+      The resolved spec.
+    """
+    sections = merge_sections(settings, {})
+    return resolve(
+        settings.get("preset", "paper"),
+        scene=settings.get("scene", "open"),
+        mode=settings.get("mode", "kinematic"),
+        train_overrides=sections["train"],
+        hparam_overrides=sections["hparams"],
+        env_overrides=sections["env"],
+        reward_overrides=sections["reward"],
+        checkpoint_every=settings.get("checkpoint_every", 10),
+    )
+
+
+def _hparam_values(hparams: Hparams) -> dict[str, float]:
+    """Flat field -> value, each float32 written as its shortest decimal (0.005, not 0.00499999)."""
+
+    def short(v) -> float:
+        return float(np.format_float_positional(np.float32(v), unique=True, trim="-"))
+
+    flat = {k: short(v) for k, v in dataclasses.asdict(hparams.td3).items()}
+    for f in dataclasses.fields(hparams):
+        if f.name != "td3":
+            flat[f.name] = short(getattr(hparams, f.name))
+    return flat
+
+
+def read_config_file(path: str | os.PathLike) -> dict[str, Any]:
+    """A ``td3x train --config`` file's mapping, its keys checked.
+
+    Raises:
+      ValueError: the file holds no mapping, or a key other than `TOP_KEYS` and `SECTIONS`.
+    """
+    data = read_mapping(path, "config file")
+    unknown = sorted(set(data) - set(TOP_KEYS) - set(SECTIONS))
+    if unknown:
+        raise ValueError(f"config file '{path}': unknown keys {unknown}")
+    return data
+
+
+def layered(
+    data: Mapping[str, Any],
+    top: Mapping[str, Any] | None = None,
+    sections: Mapping[str, Mapping[str, Any]] | None = None,
+) -> tuple[RunSpec, str]:
+    """A run from a config file's mapping with the command line's values on top.
+
+    Args:
+      data: the config file's mapping (`read_config_file`), or empty.
+      top: top-level values given on the command line (`TOP_KEYS`), which replace the file's.
+      sections: section values given on the command line, which replace the file's field by field.
+
+    Returns:
+      ``(spec, out)``: the resolved run and its directory (the given ``out``, else
+      ``runs/<scene>-<preset>-<seed>``).
+    """
+    merged = merge_sections(data, sections or {})
+    values = {k: data[k] for k in TOP_KEYS if k in data} | dict(top or {})
+    spec = resolve_settings({**values, **merged})
+    out = values.get("out") or f"runs/{Path(str(spec.scene)).stem}-{spec.preset}-{spec.train.seed}"
+    return spec, out
+
+
+def merge_sections(
+    data: Mapping[str, Any], overrides: Mapping[str, Mapping[str, Any]]
+) -> dict[str, dict[str, Any]]:
+    """A config file's four sections (lists as tuples) with ``overrides`` on top, field by field."""
+    return {
+        s: {k: as_tuples(v) for k, v in dict(data.get(s) or {}).items()}
+        | dict(overrides.get(s, {}))
+        for s in SECTIONS
+    }
+
+
+def build_env(spec: RunSpec) -> env_lib.ArmReachEnv:
+    """The run's environment (`td3x.make_env` with the spec's scene, mode, env and reward)."""
+    overrides = dict(spec.env)
+    if spec.reward:
+        overrides["reward"] = reward.RewardConfig(**spec.reward)
+    return env_lib.make_env(spec.scene, mode=spec.mode, **overrides)
+
+
+def field_default(section: str, field: str) -> Any:
+    """The value an ``env`` or ``reward`` field takes when no override sets it.
+
+    Args:
+        section: ``env`` or ``reward``.
+        field: A field of `td3x.sim.env.EnvConfig` or `td3x.sim.reward.RewardConfig`.
+
+    Returns:
+        The dataclass default.
+    """
+    cls = env_lib.EnvConfig if section == "env" else reward.RewardConfig
+    return next(f.default for f in dataclasses.fields(cls) if f.name == field)
