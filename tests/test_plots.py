@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import td3x
-from td3x.evaluation import plots, render
+from td3x.evaluation import plots, render, tool_paths
 
 
 @functools.cache
@@ -178,8 +178,8 @@ def test_tool_path_3d_draws_the_tool_positions_and_the_obstacles(tmp_path):
         "line": np.asarray(env.arm.tool_poses(q)[0]),
         "back": np.asarray(env.arm.tool_poses(q_other)[0]),
     }
-    obs = plots._obstacle_arrays(env.obstacles)
-    fig = plots._tool_path_figure(paths, obs, target, None)
+    obs = tool_paths._obstacle_arrays(env.obstacles)
+    fig = tool_paths._tool_path_figure(paths, obs, target, None)
     ax = fig.axes[0]
     drawn = {
         line.get_label(): np.stack(line.get_data_3d(), 1)
@@ -193,18 +193,18 @@ def test_tool_path_3d_draws_the_tool_positions_and_the_obstacles(tmp_path):
     # equal scale: every axis spans the same length
     spans = [np.ptp(lim) for lim in (ax.get_xlim(), ax.get_ylim(), ax.get_zlim())]
     np.testing.assert_allclose(spans, spans[0])
-    out = plots.tool_path_3d(env, {"line": q}, tmp_path / "p" / "path.png", target_pos=target)
+    out = tool_paths.tool_path_3d(env, {"line": q}, tmp_path / "p" / "path.png", target_pos=target)
     _assert_png(out)
 
 
 def test_tool_path_3d_rejects_a_wrong_shape(tmp_path):
     with pytest.raises(ValueError, match=r"shape \(T\+1, 6\)"):
-        plots.tool_path_3d(_env(), np.zeros((5, 3)), tmp_path / "x.png")
+        tool_paths.tool_path_3d(_env(), np.zeros((5, 3)), tmp_path / "x.png")
 
 
 def test_box_faces_are_the_box_corners():
     rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90 deg about z
-    faces = plots._box_faces(np.array([1.0, 2.0, 3.0]), rot, np.array([0.5, 0.1, 0.2]))
+    faces = tool_paths._box_faces(np.array([1.0, 2.0, 3.0]), rot, np.array([0.5, 0.1, 0.2]))
     corners = np.unique(np.round(np.vstack(faces), 9), axis=0)
     assert len(faces) == 6 and len(corners) == 8
     # the box's x half-extent 0.5 lies along world y after the rotation

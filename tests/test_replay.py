@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from td3x.agent import replay
+from td3x.agent import prioritized, replay
 from td3x.agent.replay import BufferState
 
 EXAMPLE = {"obs": jnp.zeros((2,)), "reward": jnp.zeros(())}
@@ -116,10 +116,10 @@ def test_tiny_priorities_behind_a_huge_one_keep_their_probability():
 
 
 def test_beta_schedule_anneals_linearly_to_one():
-    schedule = jax.jit(replay.beta_schedule)
+    schedule = jax.jit(prioritized.beta_schedule)
     values = [float(schedule(0.4, step, 100)) for step in (0, 50, 100, 250)]
     np.testing.assert_allclose(values, [0.4, 0.7, 1.0, 1.0], rtol=1e-6)
-    assert float(replay.beta_schedule(0.4, 3, 0)) == pytest.approx(1.0)  # T < 1 counts as 1
+    assert float(prioritized.beta_schedule(0.4, 3, 0)) == pytest.approx(1.0)  # T < 1 counts as 1
 
 
 # --- insert, fill and priorities --------------------------------------------------------------
@@ -129,10 +129,8 @@ def test_unfilled_slots_are_never_sampled():
     state = filled_buffer(64, np.arange(10.0))
     state = replay.update_priorities(state, jnp.arange(10), jnp.arange(10.0), 1e-3)
     keys = jax.random.split(jax.random.key(0), 2_000)
-    for prioritized in (False, True):
-        draw = jax.jit(
-            jax.vmap(lambda k, p=prioritized: replay.sample(state, k, 32, p, 0.6, 0.4).indices)
-        )
+    for per in (False, True):
+        draw = jax.jit(jax.vmap(lambda k, p=per: replay.sample(state, k, 32, p, 0.6, 0.4).indices))
         indices = np.asarray(draw(keys))
         assert indices.min() >= 0 and indices.max() <= 9
         assert len(np.unique(indices)) == 10  # every filled slot is reachable
@@ -244,7 +242,7 @@ def test_insert_sample_and_update_compile_once():
     state = replay.init_buffer(5, EXAMPLE)
     for step in range(4):
         state = insert(state, *rows([step, step + 0.5], [True, step % 2 == 0]))
-        alpha, beta = jnp.float32(0.5 + 0.1 * step), replay.beta_schedule(0.4, step, 3)
+        alpha, beta = jnp.float32(0.5 + 0.1 * step), prioritized.beta_schedule(0.4, step, 3)
         batch = sample(state, jax.random.key(step), alpha, beta)
         state = update(state, batch.indices, batch.items["reward"], jnp.float32(1e-3 * (step + 1)))
     assert traces == {"insert": 1, "sample": 1, "update": 1}

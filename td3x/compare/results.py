@@ -23,7 +23,8 @@ from td3x.compare.config import CompareConfig
 from td3x.compare.registry import PLANNERS
 from td3x.compare.runs import PlannerRun, score_planned
 from td3x.compare.tables import Stat, aggregate, reductions, report_markdown, seed_summaries
-from td3x.evaluation import problems, trajectory
+from td3x.evaluation import plots as plots_lib
+from td3x.evaluation import problems, tool_paths, trajectory
 from td3x.evaluation.problems import ProblemSet
 from td3x.sim import env as env_lib
 
@@ -232,8 +233,6 @@ def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = Tru
         )
     if not plots:
         return files
-    from td3x.evaluation import plots as plots_lib
-
     table = {}
     for name, run in comparison.runs.items():
         stats = aggregate(run.scores)
@@ -244,7 +243,7 @@ def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = Tru
         table, out / "comparison_bars.png", metrics=BAR_METRICS, title=title
     )
     if first:
-        files["tool_paths"] = plots_lib.tool_path_3d(
+        files["tool_paths"] = tool_paths.tool_path_3d(
             env,
             {registry.name(name): q for name, q in first.items()},
             out / "tool_paths_problem0.png",

@@ -1,15 +1,15 @@
 """Pictures of td3x runs and trajectories, for people who would rather look than read.
 
-Four figures, each written to a file (PNG, or whatever format the suffix names) whose path is
+Three figures, each written to a file (PNG, or whatever format the suffix names) whose path is
 returned, parent folders created:
 
 - `learning_curves`: metrics.jsonl of one or several runs against env steps, one panel per
   metric, one line per run, a mean +- std band over the runs of one label (seeds).
 - `joint_plot`: a joint trajectory q (T+1, n) sampled every dt seconds, with its finite-difference
   velocities and accelerations and, optionally, the joint limits.
-- `tool_path_3d`: the tool-centre paths of one or several planners in 3D among the scene's
-  obstacles, start and target marked, equal axis scale.
 - `comparison_bars`: a planners x metrics table of (mean, std) as bars with error bars.
+
+The 3D tool paths among the obstacles are `td3x.evaluation.tool_paths`'.
 
 Every figure is built by a private ``_..._figure`` function on a `matplotlib.figure.Figure` of its
 own (Agg canvas, no pyplot state), so tests can read back what was drawn. matplotlib is imported
@@ -31,9 +31,6 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from td3x.sim.env import ArmReachEnv
-    from td3x.sim.geometry import Obstacles
-
 PathLike = str | os.PathLike
 
 DEFAULT_CURVE_KEYS = (
@@ -50,8 +47,6 @@ DEFAULT_CURVE_KEYS = (
 
 METRICS_FILE = "metrics.jsonl"
 _DPI = 120
-_SPHERE_RES = 16
-_TUBE_RES = 20
 
 
 # ---------------------------------------------------------------------------------------------
@@ -59,7 +54,7 @@ _TUBE_RES = 20
 # ---------------------------------------------------------------------------------------------
 
 
-def _new_figure(width: float, height: float) -> Figure:
+def new_figure(width: float, height: float) -> Figure:
     """A figure on its own Agg canvas (no pyplot, nothing shared between calls)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -69,7 +64,7 @@ def _new_figure(width: float, height: float) -> Figure:
     return fig
 
 
-def _save(fig: Figure, out_path: PathLike) -> Path:
+def save(fig: Figure, out_path: PathLike) -> Path:
     """Writes ``fig`` to ``out_path`` (format from the suffix), creating parent folders."""
     path = Path(out_path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -214,7 +209,7 @@ def _learning_curves_figure(
     """The learning-curve figure: one panel per key, in ``keys`` order."""
     ncols = min(2, len(keys))
     nrows = math.ceil(len(keys) / ncols)
-    fig = _new_figure(5.2 * ncols, 3.2 * nrows + 0.4)
+    fig = new_figure(5.2 * ncols, 3.2 * nrows + 0.4)
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     colors = [f"C{i % 10}" for i in range(len(groups))]
     for ax, key in zip(axes, keys, strict=False):
@@ -271,7 +266,7 @@ def learning_curves(
         raise ValueError(
             f"no run has a finite value of {missing or keys}; keys in the runs: {known}"
         )
-    return _save(_learning_curves_figure(groups, list(keys)), out_path)
+    return save(_learning_curves_figure(groups, list(keys)), out_path)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -300,7 +295,7 @@ def _joint_figure(q: np.ndarray, dt: float, limits: Any | None, title: str | Non
         (np.arange(len(qd)) + 0.5) * dt,
         (np.arange(len(qdd)) + 1.0) * dt,
     )
-    fig = _new_figure(8.0, 7.5)
+    fig = new_figure(8.0, 7.5)
     axes = fig.subplots(3, 1, sharex=True)
     panels = (
         (q, "joint angle q (rad)"),
@@ -356,200 +351,7 @@ def joint_plot(
         raise ValueError(f"q must have shape (T+1, n) with T >= 1, got {q.shape}")
     if not dt > 0:
         raise ValueError(f"dt must be positive, got {dt}")
-    return _save(_joint_figure(q, float(dt), limits, title), out_path)
-
-
-# ---------------------------------------------------------------------------------------------
-# Tool paths in 3D
-# ---------------------------------------------------------------------------------------------
-
-
-def _sphere_mesh(centre: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
-    u = np.linspace(0.0, 2.0 * np.pi, _SPHERE_RES)
-    v = np.linspace(0.0, np.pi, _SPHERE_RES // 2 + 1)
-    return (
-        centre[0] + radius * np.outer(np.cos(u), np.sin(v)),
-        centre[1] + radius * np.outer(np.sin(u), np.sin(v)),
-        centre[2] + radius * np.outer(np.ones_like(u), np.cos(v)),
-    )
-
-
-def _orthonormal(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors perpendicular to ``axis`` and to each other."""
-    axis = axis / np.linalg.norm(axis)
-    helper = np.eye(3)[np.argmin(np.abs(axis))]
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(axis, e1)
-
-
-def _tube_mesh(a: np.ndarray, b: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
-    """The side of the cylinder of ``radius`` around segment a-b."""
-    axis = b - a
-    if np.linalg.norm(axis) < 1e-9:
-        axis = np.array([0.0, 0.0, 1e-9])
-    e1, e2 = _orthonormal(axis)
-    u = np.linspace(0.0, 2.0 * np.pi, _TUBE_RES)
-    ring = radius * (np.outer(np.cos(u), e1) + np.outer(np.sin(u), e2))
-    side = np.stack([a + ring, b + ring], axis=1)
-    return side[..., 0], side[..., 1], side[..., 2]
-
-
-def _box_faces(pos: np.ndarray, rot: np.ndarray, half: np.ndarray) -> list[np.ndarray]:
-    """The 6 faces (4 corners each, world frame) of an oriented box."""
-    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float64)
-    corners = pos + (signs * half) @ rot.T
-    quads = ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5))
-    return [corners[list(quad)] for quad in quads]
-
-
-def _obstacle_points(obs: dict[str, np.ndarray]) -> np.ndarray:
-    """Points bounding the finite obstacles (box corners, sphere/capsule extremes)."""
-    points = [np.zeros((0, 3))]
-    for centre, radius in zip(obs["sphere_pos"], obs["sphere_radius"], strict=True):
-        points.append(centre + radius * np.vstack([np.eye(3), -np.eye(3)]))
-    for a, b, radius in zip(obs["capsule_a"], obs["capsule_b"], obs["capsule_radius"], strict=True):
-        points.append(np.vstack([p + radius * s * np.eye(3) for p in (a, b) for s in (1, -1)]))
-    for pos, rot, half in zip(obs["box_pos"], obs["box_rot"], obs["box_half"], strict=True):
-        points.append(np.vstack(_box_faces(pos, rot, half)))
-    return np.vstack(points)
-
-
-def _draw_obstacles(ax: Any, obs: dict[str, np.ndarray], centre: np.ndarray, half: float) -> None:
-    """Spheres and capsules as surfaces, boxes as faces, planes as a grid over the view."""
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    style = {"color": "0.55", "alpha": 0.3, "linewidth": 0, "shade": True}
-    for c, radius in zip(obs["sphere_pos"], obs["sphere_radius"], strict=True):
-        ax.plot_surface(*_sphere_mesh(c, float(radius)), gid="obstacle_sphere", **style)
-    for a, b, radius in zip(obs["capsule_a"], obs["capsule_b"], obs["capsule_radius"], strict=True):
-        ax.plot_surface(*_tube_mesh(a, b, float(radius)), gid="obstacle_capsule", **style)
-        for end in (a, b):
-            ax.plot_surface(*_sphere_mesh(end, float(radius)), gid="obstacle_capsule_cap", **style)
-    for pos, rot, box_half in zip(obs["box_pos"], obs["box_rot"], obs["box_half"], strict=True):
-        faces = Poly3DCollection(
-            _box_faces(pos, rot, box_half),
-            facecolor=(0.55, 0.45, 0.35, 0.18),
-            edgecolor=(0.3, 0.25, 0.2, 0.7),
-            linewidth=0.6,
-        )
-        faces.set_gid("obstacle_box")
-        ax.add_collection3d(faces)
-    for point, normal in zip(obs["plane_point"], obs["plane_normal"], strict=True):
-        normal = normal / np.linalg.norm(normal)
-        origin = centre - np.dot(centre - point, normal) * normal
-        e1, e2 = _orthonormal(normal)
-        ticks = np.linspace(-half, half, 9)
-        for t in ticks:
-            for u, v in ((e1, e2), (e2, e1)):
-                seg = np.stack([origin + t * u - half * v, origin + t * u + half * v])
-                ax.plot(*seg.T, color="0.75", linewidth=0.5, gid="obstacle_plane")
-
-
-def _tool_path_figure(
-    paths: dict[str, np.ndarray],
-    obs: dict[str, np.ndarray],
-    target_pos: np.ndarray | None,
-    title: str | None,
-) -> Figure:
-    """The 3D figure: ``paths`` are tool positions (T+1, 3) per planner."""
-    points = [*paths.values(), _obstacle_points(obs), np.zeros((1, 3))]
-    if target_pos is not None:
-        points.append(target_pos[None])
-    cloud = np.vstack(points)
-    centre = 0.5 * (cloud.min(axis=0) + cloud.max(axis=0))
-    half = 0.5 * float(np.max(cloud.max(axis=0) - cloud.min(axis=0))) * 1.05 + 1e-3
-
-    fig = _new_figure(7.5, 7.0)
-    ax = fig.add_subplot(projection="3d")
-    _draw_obstacles(ax, obs, centre, half)
-    ax.scatter([0.0], [0.0], [0.0], color="k", marker="^", s=40, label="robot base")
-    for j, (name, pos) in enumerate(paths.items()):
-        ax.plot(*pos.T, color=f"C{j}", linewidth=2.0, label=name, gid="path")
-        ax.scatter(*pos[0], color=f"C{j}", marker="o", s=40, edgecolor="k", depthshade=False)
-        ax.scatter(*pos[-1], color=f"C{j}", marker="s", s=30, edgecolor="k", depthshade=False)
-    if target_pos is not None:
-        ax.scatter(
-            *target_pos,
-            color="gold",
-            marker="*",
-            s=220,
-            edgecolor="k",
-            label="target",
-            depthshade=False,
-        )
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(centre[2] - half, centre[2] + half)
-    ax.set_box_aspect((1.0, 1.0, 1.0))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.legend(loc="upper left", fontsize="small", title="o start, \u25a0 end")
-    ax.set_title(title or "tool-centre paths")
-    return fig
-
-
-def _obstacle_arrays(obstacles: Obstacles) -> dict[str, np.ndarray]:
-    names = (
-        "sphere_pos",
-        "sphere_radius",
-        "capsule_a",
-        "capsule_b",
-        "capsule_radius",
-        "box_pos",
-        "box_rot",
-        "box_half",
-        "plane_point",
-        "plane_normal",
-    )
-    return {name: np.asarray(getattr(obstacles, name), np.float64) for name in names}
-
-
-def tool_path_3d(
-    env: ArmReachEnv,
-    trajectories: Mapping[str, np.ndarray] | np.ndarray,
-    out_path: PathLike,
-    obstacles: Obstacles | None = None,
-    target_pos: np.ndarray | None = None,
-    title: str | None = None,
-) -> Path:
-    """Plots the tool-centre paths of joint trajectories in 3D among the obstacles.
-
-    Positions are ``env.arm.tool_poses(q)`` (native MuJoCo forward kinematics). Spheres and capsules
-    draw as translucent surfaces, boxes as faces with edges, planes as a grid over the view; the
-    robot base (world origin) is a black triangle, each path's start a circle and its end a
-    square in the path's colour, the target a gold star. Axes share one scale.
-
-    Args:
-        env: the env whose robot and scene the trajectories belong to.
-        trajectories: planner name -> joint trajectory q (T+1, n), or one q (named "trajectory").
-        out_path: the picture file to write.
-        obstacles: the obstacle layout to draw; None draws ``env.obstacles``.
-        target_pos: the target position p_g (3,) in m, or None for no target marker.
-        title: axes title; None writes "tool-centre paths".
-
-    Returns:
-        ``out_path`` as a Path.
-
-    Raises:
-        ValueError: no trajectory, or one not of shape (T+1, env.action_size).
-    """
-    if not isinstance(trajectories, Mapping):
-        trajectories = {"trajectory": trajectories}
-    if not trajectories:
-        raise ValueError("tool_path_3d needs at least one trajectory")
-    paths = {}
-    for name, q in trajectories.items():
-        q = np.asarray(q, np.float64)
-        if q.ndim != 2 or q.shape[1] != env.action_size:
-            raise ValueError(
-                f"trajectory {name!r} must have shape (T+1, {env.action_size}), got {q.shape}"
-            )
-        paths[str(name)] = np.asarray(env.arm.tool_poses(q)[0], np.float64)
-    obs = _obstacle_arrays(env.obstacles if obstacles is None else obstacles)
-    target = None if target_pos is None else np.asarray(target_pos, np.float64).reshape(3)
-    return _save(_tool_path_figure(paths, obs, target, title), out_path)
+    return save(_joint_figure(q, float(dt), limits, title), out_path)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -572,7 +374,7 @@ def _bars_figure(
     planners = list(table)
     ncols = min(3, len(metrics))
     nrows = math.ceil(len(metrics) / ncols)
-    fig = _new_figure(max(3.2, 0.7 * len(planners) + 1.6) * ncols, 3.4 * nrows + 0.3)
+    fig = new_figure(max(3.2, 0.7 * len(planners) + 1.6) * ncols, 3.4 * nrows + 0.3)
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     x = np.arange(len(planners))
     colors = [f"C{i % 10}" for i in range(len(planners))]
@@ -634,4 +436,4 @@ def comparison_bars(
     missing = [m for m in chosen if m not in seen]
     if missing or not chosen:
         raise ValueError(f"metrics {missing or chosen} not in the table; it has {seen}")
-    return _save(_bars_figure(table, chosen, title), out_path)
+    return save(_bars_figure(table, chosen, title), out_path)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from td3x.evaluation import plots, policy_file, problems, render, trajectory
+from td3x.evaluation import plots, policy_file, problems, render, tool_paths, trajectory
 from td3x.evaluation import scoring as evaluate
 
 PROBLEM_FILE = "problems.npz"
@@ -119,7 +119,7 @@ def _export(env, problem_set, record, per_problem, out: Path, count: int) -> Non
         plots.joint_plot(
             q, env.dt, out / f"joints_{i:03d}.png", env.limits, f"problem {i} ({outcome})"
         )
-        plots.tool_path_3d(
+        tool_paths.tool_path_3d(
             env,
             {"policy": q},
             out / f"tool_path_{i:03d}.png",

@@ -41,7 +41,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from td3x.agent import noise, replay, td3
+from td3x.agent import noise, prioritized, replay, td3
 from td3x.agent.networks import (
     Networks,
     ObsNormalizer,
@@ -50,7 +50,7 @@ from td3x.agent.networks import (
     normalize,
     update_normalizer,
 )
-from td3x.agent.td3 import TD3State, Transition
+from td3x.agent.td3 import Transition
 from td3x.sim.wrappers import AutoResetWrapper, Env, State, brax_training
 from td3x.training.config import (
     Hparams,
@@ -60,6 +60,7 @@ from td3x.training.config import (
     example_transition,
     observation_size,
 )
+from td3x.training.state import RunMetrics, TrainState
 
 __all__ = [
     "Hparams",
@@ -71,47 +72,6 @@ __all__ = [
     "default_hparams",
     "make_train",
 ]
-
-# --- state ---
-
-
-@flax.struct.dataclass
-class TrainState:
-    """Everything a run carries from one epoch to the next (checkpoint this to resume)."""
-
-    agent: TD3State
-    """Networks, target networks, optimizer states and the TD3 update counter."""
-    buffer: replay.BufferState
-    """Replay buffer of raw (unnormalized) transitions, with PER priorities."""
-    env_state: State
-    """Batched brax state of the num_envs training envs (auto-reset wrapper, with final_obs)."""
-    normalizer: ObsNormalizer
-    """Running observation statistics (updated only when TrainConfig.normalize_obs)."""
-    noise_scales: jax.Array
-    """(num_envs,) float32 per-env exploration sigmas at step 0 (ones when per-env noise is
-    off; then the schedule alone sets sigma)."""
-    key: jax.Array
-    """Raw uint32 PRNG key data of shape (2,) (`jax.random.PRNGKey` style), split every step."""
-    iterations: jax.Array
-    """int32 count of vectorized env steps taken, prefill included; env steps are
-    iterations * num_envs (kept as iterations so that counts beyond 2**31 env steps fit)."""
-    epoch: jax.Array
-    """int32 count of epochs completed."""
-    episode_return: jax.Array
-    """(num_envs,) float32 undiscounted return of each env's current episode so far."""
-    episode_length: jax.Array
-    """(num_envs,) int32 steps of each env's current episode so far."""
-
-
-@flax.struct.dataclass
-class RunMetrics:
-    """What `train` returns besides the final state (device arrays; fetch once at the end)."""
-
-    train: dict[str, jax.Array]
-    """Per-epoch training metrics, each of shape (num_epochs,) (keys "train/...")."""
-    eval: dict[str, jax.Array]
-    """Per-evaluation metrics, each of shape (num_evals,) (keys "eval/..."); evaluation k runs
-    after epoch (k + 1) * eval_every."""
 
 
 @flax.struct.dataclass
@@ -264,7 +224,7 @@ def _sgd_step(
     """Samples a batch (PER or uniform), normalizes it and runs one TD3 update."""
     config = setup.config
     k_sample, k_update = jax.random.split(key)
-    beta = replay.beta_schedule(
+    beta = prioritized.beta_schedule(
         hparams.per_beta0, _env_steps(state, config.num_envs), hparams.per_beta_anneal_steps
     )
     sample = replay.sample(
@@ -384,7 +344,7 @@ def _epoch(
         length=setup.config.steps_per_epoch,
     )
     total = jax.tree.map(jnp.sum, stats)
-    beta = replay.beta_schedule(
+    beta = prioritized.beta_schedule(
         hparams.per_beta0,
         _env_steps(state, setup.config.num_envs),
         hparams.per_beta_anneal_steps,
