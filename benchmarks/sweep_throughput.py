@@ -49,15 +49,14 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import yaml
 from train_throughput import environment, peak_bytes, write_rows
 
 from td3x.search import population
 from td3x.search.members import group_members, load_space, member_spec
 from td3x.search.space import BASE_KEYS, SearchSpace, check_space, sample_member
 from td3x.sim.env import MODES
-from td3x.training.config import Hparams, check_config
-from td3x.training.settings import RunSpec
+from td3x.training.config import Hparams, check_config, default_hparams
+from td3x.training.settings import RunSpec, read_config_file
 
 ROOT = Path(__file__).resolve().parents[1]
 _TRAIN_FLAGS = (
@@ -112,7 +111,7 @@ def make_space(args: argparse.Namespace) -> SearchSpace:
     space = load_space(args.space)
     base = dict(space.base)
     if args.config:
-        data = yaml.safe_load(Path(args.config).read_text()) or {}
+        data = read_config_file(args.config)
         base = {k: data[k] for k in BASE_KEYS if k in data}
     sections = {s: dict(base.get(s) or {}) for s in ("train", "env", "reward")}
     for name in _TRAIN_FLAGS:
@@ -149,7 +148,7 @@ class Members:
 
 def stack_members(specs: list[RunSpec], seeds: int) -> Members:
     """The keys and hyperparameters of members `specs`, each repeated over its seeds."""
-    values = [s.hparams for s in specs for _ in range(seeds)]
+    values = [default_hparams(**s.hparams) for s in specs for _ in range(seeds)]
     keys = [k for s in specs for k in population.member_keys(s, seeds)]
     return Members(keys=jnp.stack(keys), hparams=population.stack_hparams(values))
 

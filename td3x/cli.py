@@ -31,7 +31,7 @@ from td3x.search import members, sweep
 from td3x.sim import env as env_lib
 from td3x.sim import reward, scenes
 from td3x.training import checkpoint, runner, sharding
-from td3x.training.config import Hparams, TrainConfig
+from td3x.training.config import HPARAM_FIELDS, Hparams, TrainConfig
 from td3x.training.presets import PRESETS
 from td3x.training.settings import SECTIONS, TOP_KEYS, RunSpec, layered, read_config_file
 
@@ -49,7 +49,6 @@ _ENV_FLAGS = (
     "start_curriculum",
     "kinematics",
 )
-_HPARAM_CLASSES = (td3.TD3Hparams, Hparams)
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -101,7 +100,7 @@ def add_dataclass_flags(
     docs = field_docs(cls)
     defaults = {f.name: f.default for f in dataclasses.fields(cls)}
     for name in names or [f.name for f in dataclasses.fields(cls)]:
-        if name == "td3" or name not in hints:
+        if name not in hints:
             continue
         hint, doc = hints[name], docs.get(name, "")
         default = defaults.get(name, dataclasses.MISSING)
@@ -204,8 +203,8 @@ def add_run_flags(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()
     group = parser.add_argument_group("training (static)")
     add_dataclass_flags(group, TrainConfig, "train.", names)
     hp = parser.add_argument_group("hyperparameters (vmappable)")
-    for cls in _HPARAM_CLASSES:
-        add_dataclass_flags(hp, cls, "hparams.")
+    add_dataclass_flags(hp, td3.TD3Hparams, "hparams.")
+    add_dataclass_flags(hp, Hparams, "hparams.", HPARAM_FIELDS)
     group = parser.add_argument_group("environment")
     add_dataclass_flags(group, env_lib.EnvConfig, "env.", _ENV_FLAGS)
     add_reward_flags(parser.add_argument_group("reward (eqs. 9-17)"))

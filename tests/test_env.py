@@ -512,3 +512,51 @@ def test_tree_and_mjx_kinematics_give_the_same_rollout():
         tree.metrics["R_a"], ref.metrics["R_a"], atol=2 * w_a * KINEMATICS_TOL
     )
     np.testing.assert_allclose(tree.reward, ref.reward, atol=2 * w_a * KINEMATICS_TOL)
+
+
+# --- env parameters a state carries ---
+
+PARAM_STEPS = 6
+
+
+def test_a_state_carrying_env_params_steps_as_an_env_built_with_them():
+    """Reward weights and the filter cutoff as arrays in the state (`params_with`) give the steps
+    of an env whose config holds them (to float32 rounding), and other values in the same compiled
+    step give other rewards: one program serves a population."""
+    weights = {"w_a": 300.0, "mu": 10.0, "w_t": 0.5}
+    own = small_env("open")
+    built = small_env("open", filter_cutoff_hz=2.0, reward=reward.RewardConfig(**weights))
+    params = own.params_with(weights, filter_cutoff_hz=2.0)
+    assert isinstance(params.reward.w_a, jax.Array) and float(params.reward.w_a) == 300.0
+    traces = []
+
+    def run(env, state, actions):
+        def body(s, a):
+            traces.append(env is own)
+            s = jax.vmap(env.step)(s, a)
+            return s, (s.reward, s.obs, s.metrics["R_a"])
+
+        return jax.lax.scan(body, state, actions)[1]
+
+    keys = jax.random.split(jax.random.PRNGKey(3), N_ENVS)
+    actions = jax.random.uniform(jax.random.PRNGKey(4), (PARAM_STEPS, N_ENVS, 6), minval=-1.0)
+    with_params = wrappers.with_env_params(jax.vmap(own.reset)(keys), params)
+    carried = jax.jit(functools.partial(run, own))
+    ours = carried(with_params, actions)
+    theirs = jax.jit(functools.partial(run, built))(jax.vmap(built.reset)(keys), actions)
+    for a, b in zip(ours, theirs, strict=True):
+        np.testing.assert_allclose(a, b, rtol=2e-5, atol=1e-5)
+    other = wrappers.with_env_params(jax.vmap(own.reset)(keys), own.params_with({"w_a": 1.0}))
+    rewards = carried(other, actions)[0]
+    assert traces.count(True) == 1  # the second parameter set reused the compiled step
+    assert not np.allclose(rewards, ours[0])
+
+
+def test_params_with_refuses_what_a_population_cannot_vary():
+    env = small_env("open")
+    with pytest.raises(ValueError, match=r"\['r_T'\] are not shaping constants"):
+        env.params_with({"r_T": 0.02})
+    with pytest.raises(ValueError, match="max_steps_one_episode"):
+        env.params_with({"max_steps_one_episode": 10})
+    with pytest.raises(ValueError, match="filter_order is 0"):
+        small_env("open", filter_order=0).params_with({}, filter_cutoff_hz=2.0)

@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import flax.struct
@@ -25,10 +26,12 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
+import td3x
 from td3x import cli
 from td3x.files import as_lists
 from td3x.search import genetic, members, population, sweep
 from td3x.search import space as search_space
+from td3x.sim.reward import RewardConfig
 from td3x.training.config import GIB, default_hparams
 from td3x.training.settings import RunSpec
 
@@ -237,7 +240,7 @@ def test_space_parsing_and_refusals():
     space = members.load_space(Path(__file__).parents[1] / "experiments/spaces/paper.yaml")
     names = {p.name for p in space.params}
     assert {"hparams.actor_lr", "env.filter_cutoff_hz", "reward.w_a"} <= names
-    assert [p.static for p in space.params if p.name == "reward.w_a"] == [True]
+    assert members.vmapped_names(space) == {"env.filter_cutoff_hz", "reward.w_a"}
     assert space.base["scene"] == "shelf" and space.heldout.pool_seed != 0
     lr = next(p for p in space.params if p.name == "hparams.actor_lr")
     assert lr.log and (lr.low, lr.high) == (1e-5, 1e-3)
@@ -396,6 +399,39 @@ def test_member_spec_groups_and_batch_width():
     assert list(members.group_members(specs).values()) == [[0, 2], [1], [3]]
     assert [population.batch_width(n, 32) for n in (1, 2, 3, 5, 17, 32)] == [1, 2, 4, 8, 32, 32]
     assert population.batch_width(20, 24) == 24
+
+
+def test_reward_weights_and_filter_cutoff_train_in_one_group_as_env_parameters():
+    space = members.space_from_mapping(
+        {
+            "scene": "open",
+            "reward": {"w_a": 500.0},
+            "space": {
+                "reward": {"w_a": {"low": 100.0, "high": 900.0}, "r_T": {"choices": [0.01, 0.05]}},
+                "env": {"filter_cutoff_hz": {"low": 1.5, "high": 5.0}},
+            },
+            "heldout": {"pool_seed": 1},
+        }
+    )
+    vmapped = members.vmapped_names(space)
+    assert vmapped == {"reward.w_a", "env.filter_cutoff_hz"}  # r_T is the task: compiled in
+    values = [
+        {"reward.w_a": 200.0, "reward.r_T": 0.05, "env.filter_cutoff_hz": 2.0},
+        {"reward.w_a": 800.0, "reward.r_T": 0.05, "env.filter_cutoff_hz": 4.0},
+        {"reward.w_a": 800.0, "reward.r_T": 0.01, "env.filter_cutoff_hz": 4.0},
+    ]
+    specs = [members.member_spec(space, v) for v in values]
+    assert list(members.group_members(specs, vmapped).values()) == [[0, 1], [2]]
+    assert len(members.group_members(specs)) == 3  # without: each value its own program
+    env = td3x.make_env("open", pool_size=16, reward=RewardConfig(r_T=0.05))
+    group = types.SimpleNamespace(env=env)
+    runs = [population.run_hparams(s, group, vmapped) for s in specs[:2]]
+    stacked = population.stack_hparams(runs)
+    np.testing.assert_array_equal(stacked.env.reward.w_a, [200.0, 800.0])
+    np.testing.assert_array_equal(stacked.env.reward.r_T, np.float32([0.05, 0.05]))  # the task
+    own = env.params_with({}, 2.0).filter.sos
+    np.testing.assert_array_equal(stacked.env.filter.sos[0], own)
+    assert population.run_hparams(specs[0], group, frozenset()).env is None
 
 
 def test_memory_plan_refuses_with_the_numbers():

@@ -18,6 +18,7 @@ from brax.envs.base import Env, State
 
 import td3x
 from td3x.sim import reward
+from td3x.sim.wrappers import ENV_PARAMS_KEY
 from td3x.training.config import Hparams, TrainConfig, check_config, default_hparams
 from td3x.training.loop import Trainer, make_train
 from td3x.training.presets import apply_preset
@@ -137,6 +138,15 @@ class ThreeStepEnv(PointMass):
             metrics={**state.metrics, "success": success},
             info={**state.info, "termination": success, "truncation": 0.0 * one},
         )
+
+
+class ScaledPointMass(PointMass):
+    """PointMass whose reward is scaled by the parameter its state carries (1 without one)."""
+
+    def step(self, state: State, action: jax.Array) -> State:
+        state = super().step(state, action)
+        scale = state.info.get(ENV_PARAMS_KEY, jnp.ones(()))
+        return state.replace(reward=state.reward * scale)
 
 
 SMALL_NETS = {"actor_hidden": (32, 32), "critic_hidden": (32, 32)}
@@ -336,6 +346,30 @@ def test_evaluate_runs_on_the_env_evaluation_env():
     metrics = jax.jit(trainer.evaluate)(state, jax.random.PRNGKey(1))
     assert float(metrics["eval/success_rate"]) == 1.0
     assert float(metrics["eval/episode_length"]) == 3.0
+
+
+def test_hparams_env_reaches_every_training_env_and_survives_resets():
+    """Per-run env parameters (`Hparams.env`) ride in the env states: two runs of one vmapped
+    program that differ only in them store rewards in that ratio; auto-resets keep them."""
+    trainer = make_train(PROBE_CONFIG, ScaledPointMass())
+    hparams = jax.tree.map(
+        lambda *xs: jnp.stack(xs),
+        PROBE_HPARAMS.replace(env=jnp.float32(1.0)),
+        PROBE_HPARAMS.replace(env=jnp.float32(3.0)),
+    )
+    keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
+    state = jax.jit(jax.vmap(trainer.init))(keys, hparams)
+    carried = np.asarray(state.env_state.info[ENV_PARAMS_KEY])
+    np.testing.assert_array_equal(carried, [[1.0] * 16, [3.0] * 16])
+    rewards = np.asarray(state.buffer.data.reward)[:, : int(state.buffer.size[0])]
+    assert trainer.prefill_iterations > PointMass.max_steps  # the prefill crossed auto-resets
+    np.testing.assert_allclose(rewards[1], 3.0 * rewards[0], rtol=1e-6)
+    assert np.abs(rewards[0]).max() > 0
+    # Without them the env steps with its own (unit scale: the first run's rewards, up to the
+    # float rounding vmap's batching may change).
+    plain = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
+    assert ENV_PARAMS_KEY not in plain.env_state.info
+    np.testing.assert_allclose(plain.buffer.data.reward, state.buffer.data.reward[0], rtol=1e-6)
 
 
 # --- determinism, vmap, compile once ---

@@ -8,11 +8,11 @@
 # The top-level keys are the base run, in the format of a `td3x train --config` file (see
 # experiments/configs/shelf_gpu.yaml); every member starts from it. `space` lists what is searched.
 #
-# Learning rates, gamma, tau, exploration and target noise and PER exponents are vmappable
-# hyperparameters: any range costs nothing extra. The `env`, `reward` and `train` entries are
-# compiled in (the Butterworth cutoff and the reward weights are constants of the env today;
-# network widths change array shapes): each distinct combination is a separate compiled group,
-# trained one after another. Keep them to a few discrete choices (here 2 x 2 x 2 = 8 groups).
+# Learning rates, gamma, tau, exploration and target noise, PER exponents, the reward's weights
+# and the Butterworth cutoff are vmappable: any range costs nothing extra (members differing only
+# in them train as one program). Other `env`, `reward` and `train` entries are compiled in
+# (network widths change array shapes): each distinct combination is a separate compiled group,
+# trained one after another. Keep them to a few discrete choices (here 2 groups).
 scene: shelf
 mode: kinematic
 preset: paper
@@ -74,8 +74,8 @@ space:
     per_alpha: {low: 0.3, high: 0.9}
     per_beta0: {low: 0.2, high: 0.7}
   env:
-    filter_cutoff_hz: {choices: [2.0, 4.0]}
+    filter_cutoff_hz: {low: 1.5, high: 5.0}
   reward:
-    w_a: {choices: [300.0, 600.0]}
+    w_a: {low: 300.0, high: 900.0, log: true}
   train:
     critic_hidden: {choices: [[256, 256], [512, 512]]}

@@ -20,7 +20,13 @@ from typing import Any
 
 from td3x.files import as_lists, as_tuples, read_mapping
 from td3x.search.space import SECTIONS, SearchSpace, parse_space
-from td3x.training.settings import SECTION_FIELDS, RunSpec, field_default, resolve_settings
+from td3x.training.settings import (
+    SECTION_FIELDS,
+    VMAPPED,
+    RunSpec,
+    field_default,
+    resolve_settings,
+)
 
 
 def space_from_mapping(data: Mapping[str, Any]) -> SearchSpace:
@@ -134,30 +140,44 @@ def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> RunSpec:
     return dataclasses.replace(spec, **overrides)
 
 
-def static_key(spec: RunSpec) -> str:
-    """The group of a run: its settings less the hyperparameters, as canonical JSON.
+def vmapped_names(space: SearchSpace) -> frozenset[str]:
+    """The space's ``env`` and ``reward`` dimensions a group varies in one program (`VMAPPED`)."""
+    return frozenset(p.name for p in space.params) & VMAPPED
+
+
+def static_key(spec: RunSpec, vmapped: frozenset[str] = frozenset()) -> str:
+    """The group of a run: its settings less the hyperparameters and ``vmapped``, as JSON.
 
     Args:
         spec: The run.
+        vmapped: ``section.field`` names of `VMAPPED` settings the group varies per run
+            (`vmapped_names`); left out of the key.
 
     Returns:
         Runs with equal keys share one compiled program.
     """
-    return json.dumps({**spec.to_json(), "hparams": {}}, sort_keys=True)
+    data = {**spec.to_json(), "hparams": {}}
+    for name in vmapped:
+        section, _, field = name.partition(".")
+        data[section] = {k: v for k, v in data[section].items() if k != field}
+    return json.dumps(data, sort_keys=True)
 
 
-def group_members(specs: Sequence[RunSpec]) -> dict[str, list[int]]:
+def group_members(
+    specs: Sequence[RunSpec], vmapped: frozenset[str] = frozenset()
+) -> dict[str, list[int]]:
     """Members by compiled group, groups in order of first appearance.
 
     Args:
         specs: The members' runs.
+        vmapped: The settings the groups vary per run (`static_key`).
 
     Returns:
         `static_key` -> indices into `specs`.
     """
     groups: dict[str, list[int]] = {}
     for i, spec in enumerate(specs):
-        groups.setdefault(static_key(spec), []).append(i)
+        groups.setdefault(static_key(spec, vmapped), []).append(i)
     return groups
 
 

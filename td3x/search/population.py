@@ -1,14 +1,16 @@
 """Populations of TD3 runs trained together in vmapped groups, their fitness and their memory.
 
-A member's run comes from `td3x.search.members.member_spec`. How a population trains. Values in `td3x.training.config.Hparams` (learning rates, gamma, tau, exploration
-noise, target noise, PER exponents) are arrays, so members that differ only in them share one
-compiled program: their `Hparams` are stacked along a leading axis and the whole group runs as
-``jax.jit(jax.vmap(member))`` on one device, ``member`` being ``trainer.train`` followed by the
-fitness evaluation. Values in the ``train``, ``env`` and ``reward`` sections are static (shapes, scan
-lengths, and constants the env closes over: the Butterworth cutoff ``env.filter_cutoff_hz`` and the
-reward weights ``reward.w_a``... are compiled into the env today), so each distinct combination of
-them is its own compiled group, trained after the previous one. Declare those as a few discrete
-``choices``: a continuous range would make nearly every member its own group and compile.
+A member's run comes from `td3x.search.members.member_spec`. How a population trains: values in
+`td3x.training.config.Hparams` (learning rates, gamma, tau, exploration noise, target noise, PER
+exponents) are arrays, and so are the reward's shaping constants and the filter's cutoff when the
+space searches them (`td3x.training.settings.VMAPPED`: each run's env parameters,
+`td3x.sim.env.ArmReachEnv.params_with`, ride in ``Hparams.env``). Members that differ only in
+those share one compiled program: their `Hparams` are stacked along a leading axis and the whole
+group runs as ``jax.jit(jax.vmap(member))`` on one device, ``member`` being ``trainer.train``
+followed by the fitness evaluation. Other ``train``, ``env`` and ``reward`` values are static
+(shapes, scan lengths, the task's tolerances), so each distinct combination of them is its own
+compiled group, trained after the previous one. Declare those as a few discrete ``choices``: a
+continuous range would make nearly every member its own group and compile.
 
 Fitness is measured on held-out problems, never on training return: each trained policy runs
 deterministically (`Trainer.evaluate`, the trainer's own evaluation) on ``heldout.episodes`` fresh
@@ -57,7 +59,7 @@ from td3x.training.config import (
     example_transition,
 )
 from td3x.training.loop import Trainer, make_train
-from td3x.training.settings import RunSpec, build_env
+from td3x.training.settings import RunSpec, build_env, field_default
 
 # --- training a population ---
 
@@ -150,18 +152,26 @@ class Groups:
     """The compiled groups of one sweep, each built once: its envs, trainers and population program.
 
     A sweep owns one (its groups live as long as it does); envs whose settings are equal are shared
-    between groups.
+    between groups. The ``vmapped`` env and reward settings (`td3x.search.members.vmapped_names`)
+    are left out of the groups' keys and given to each run as env parameters instead.
     """
 
-    def __init__(self, heldout: HeldOut, build_env: EnvBuilder = build_env):
+    def __init__(
+        self,
+        heldout: HeldOut,
+        build_env: EnvBuilder = build_env,
+        vmapped: frozenset[str] = frozenset(),
+    ):
         """An empty cache.
 
         Args:
             heldout: The held-out settings every group measures fitness with.
             build_env: The env builder.
+            vmapped: The `td3x.training.settings.VMAPPED` settings runs vary within a group.
         """
         self.heldout = heldout
         self.build_env = build_env
+        self.vmapped = vmapped
         self._envs: dict[str, Any] = {}
         self._groups: dict[str, Group] = {}
 
@@ -173,6 +183,10 @@ class Groups:
             env = {k: as_tuples(v) for k, v in spec.env.items()}
             self._envs[key] = self.build_env(dataclasses.replace(spec, env=env))
         return self._envs[key]
+
+    def group_of(self, spec: RunSpec) -> Group:
+        """The group a run trains in."""
+        return self.group(static_key(spec, self.vmapped))
 
     def group(self, key: str) -> Group:
         """The group of a `static_key`: its envs, trainers and jitted population function."""
@@ -202,17 +216,38 @@ class Groups:
         )
 
 
-def stack_hparams(values: Sequence[Mapping[str, float]]) -> Hparams:
+def run_hparams(spec: RunSpec, group: Group, vmapped: frozenset[str]) -> Hparams:
+    """A run's hyperparameters, with its values of the ``vmapped`` settings as env parameters.
+
+    Args:
+        spec: The run.
+        group: Its group (whose env turns the values into parameters).
+        vmapped: The `td3x.training.settings.VMAPPED` settings the group varies per run.
+
+    Returns:
+        ``default_hparams(**spec.hparams)``, its ``env`` set when ``vmapped`` is not empty.
+    """
+    hparams = default_hparams(**spec.hparams)
+    if not vmapped:
+        return hparams
+    fields = {name.partition(".")[2] for name in vmapped if name.startswith("reward.")}
+    rewards = {f: spec.reward.get(f, field_default("reward", f)) for f in sorted(fields)}
+    cutoff = None
+    if "env.filter_cutoff_hz" in vmapped and group.env.config.filter_order > 0:
+        cutoff = spec.env.get("filter_cutoff_hz", field_default("env", "filter_cutoff_hz"))
+    return hparams.replace(env=group.env.params_with(rewards, cutoff))
+
+
+def stack_hparams(runs: Sequence[Hparams]) -> Hparams:
     """Hyperparameters of several runs stacked along a new leading axis.
 
     Args:
-        values: Each run's `RunSpec.hparams`.
+        runs: Each run's `Hparams` (`run_hparams`).
 
     Returns:
-        An `Hparams` whose leaves have shape (len(values),).
+        An `Hparams` whose leaves have shape (len(runs),).
     """
-    members = [default_hparams(**v) for v in values]
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *members)
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *runs)
 
 
 def member_keys(spec: RunSpec, seeds: int) -> list[jax.Array]:
@@ -375,7 +410,7 @@ def plan_memory(  # noqa: PLR0913
     reference = sample_member(space, np.random.default_rng(0))
     for variant in shape_variants(space, extra):
         spec = member_spec(space, {**reference, **variant})
-        worst = max(worst, groups.group(static_key(spec)).member_bytes)
+        worst = max(worst, groups.group_of(spec).member_bytes)
     members = population * seeds
     plan = MemoryPlan(
         member_bytes=worst,
@@ -464,9 +499,11 @@ def evaluate_population(
             the budget.
     """
     records: list[dict[str, Any] | None] = [None] * len(specs)
-    for key, indices in group_members(specs).items():
+    for key, indices in group_members(specs, groups.vmapped).items():
         group = groups.group(key)
-        values = [specs[i].hparams for i in indices for _ in range(seeds)]
+        values = [
+            run_hparams(specs[i], group, groups.vmapped) for i in indices for _ in range(seeds)
+        ]
         keys = [k for i in indices for k in member_keys(specs[i], seeds)]
         width = len(values) if max_width is None else batch_width(len(values), max_width)
         devices = 1 if mesh is None else mesh.devices.size

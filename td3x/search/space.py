@@ -9,9 +9,11 @@ names checked against those the run settings take: `td3x.search.members.load_spa
 and `check_space` refuses a space that cannot be searched, before any work. Plain numpy: the GA
 (`td3x.search.genetic`) works on these without JAX.
 
-Values in the ``train``, ``env`` and ``reward`` sections are compiled in (`STATIC_SECTIONS`): each
-distinct combination of them is its own compiled group (`td3x.search.population`), so declare
-those as a few discrete ``choices``.
+``hparams`` values, the reward's shaping constants and the filter's cutoff are arrays
+(`td3x.training.settings.VMAPPED`): members that differ only in them train as one vmapped program.
+The other ``train``, ``env`` and ``reward`` values are compiled in: each distinct combination of
+them is its own compiled group (`td3x.search.population`), so declare those as a few discrete
+``choices``.
 
 A range value has a position in [0, 1] (`to_unit`, `from_unit`; in log10 space when ``log``), where
 sampling, crossover and mutation work. Values made from a position are rounded to
@@ -36,8 +38,6 @@ SELECTIONS: tuple[str, ...] = ("tournament", "rank")
 """GA parent selection: tournament, or linear ranking (roulette on ranks)."""
 SECTIONS: tuple[str, ...] = ("hparams", "train", "env", "reward")
 """Sections of a run's settings that a search dimension may name."""
-STATIC_SECTIONS: tuple[str, ...] = ("train", "env", "reward")
-"""Sections whose values are compiled in: each distinct combination is a separate group."""
 BASE_KEYS: tuple[str, ...] = ("scene", "mode", "preset", "checkpoint_every", *SECTIONS)
 """Keys of the base run in a space file (those of a ``td3x train --config`` file, less ``out``)."""
 SIGNIFICANT_DIGITS: int = 4
@@ -72,11 +72,6 @@ class Param:
     def field(self) -> str:
         """The field name within the section."""
         return self.name.partition(".")[2]
-
-    @property
-    def static(self) -> bool:
-        """Whether the value is compiled in (each distinct value is a separate group)."""
-        return self.section in STATIC_SECTIONS
 
 
 @dataclasses.dataclass(frozen=True)

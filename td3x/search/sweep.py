@@ -9,14 +9,15 @@ sections of a ``td3x train --config`` file (``scene``, ``mode``, ``preset``, ``t
         actor_lr: {low: 1.0e-5, high: 1.0e-3, log: true}   # a range, sampled in log10 space
         gamma: {low: 0.95, high: 0.995}                     # a range, sampled linearly
       env:
-        filter_cutoff_hz: {choices: [1.5, 3.0, 5.0]}        # a discrete choice
+        filter_cutoff_hz: {low: 1.5, high: 5.0}             # vmapped too (an env parameter)
       train:
-        batch_size: {choices: [4096, 8192]}
+        batch_size: {choices: [4096, 8192]}                 # a discrete choice: compiled in
 
-Members that differ only in `td3x.training.config.Hparams` values (learning rates, gamma, tau, noise, PER
-exponents) share one compiled program, the whole group vmapped on one device; each distinct
-combination of ``train``, ``env`` and ``reward`` values is compiled in, its own group, so declare
-those as a few discrete ``choices``. Fitness is measured on held-out problems (another problem
+Members that differ only in `td3x.training.config.Hparams` values (learning rates, gamma, tau,
+noise, PER exponents), the reward's shaping constants or the filter's cutoff
+(`td3x.training.settings.VMAPPED`) share one compiled program, the whole group vmapped on one
+device; each distinct combination of the other ``train``, ``env`` and ``reward`` values is compiled
+in, its own group, so declare those as a few discrete ``choices``. Fitness is measured on held-out problems (another problem
 pool), never on training return: the pair (success rate, -mean execution time of the successful
 episodes in s), compared lexicographically. Every member trains with the same seeds, so
 configurations already measured (GA elites, repeated children) are not trained again. A population
@@ -66,7 +67,13 @@ import numpy as np
 from td3x.agent.replay import format_bytes
 from td3x.files import as_lists, write_atomic
 from td3x.search.genetic import fitness_order, next_generation
-from td3x.search.members import base_member, config_yaml, member_spec, space_from_mapping
+from td3x.search.members import (
+    base_member,
+    config_yaml,
+    member_spec,
+    space_from_mapping,
+    vmapped_names,
+)
 from td3x.search.population import (
     EnvBuilder,
     Groups,
@@ -171,7 +178,7 @@ class Sweep:
         self.space = space
         self.settings = settings
         self.out = Path(out)
-        self.groups = Groups(space.heldout, build_env)
+        self.groups = Groups(space.heldout, build_env, vmapped_names(space))
         # The base configuration's values when the sweep measures it (`measures_base`).
         self.base_values = base_member(space) if self.measures_base() else None
 

@@ -29,6 +29,7 @@ import dataclasses
 import functools
 import io
 import os
+from collections.abc import Mapping
 
 import jax
 import jax.numpy as jnp
@@ -40,7 +41,7 @@ from td3x.sim import filters, geometry, limits, observation, problem_pool, rewar
 from td3x.sim.arm import Arm
 from td3x.sim.kinematics import ArmKinematics
 from td3x.sim.problem_pool import Problem
-from td3x.sim.wrappers import Env, State
+from td3x.sim.wrappers import ENV_PARAMS_KEY, Env, State
 
 with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when optional warp is absent
     from mujoco import mjx
@@ -140,6 +141,22 @@ class ArmState:
     path_length: jax.Array
     step: jax.Array
     data: mjx.Data | None
+
+
+@struct.dataclass
+class EnvParams:
+    """The constants a step reads that a population may vary within one compiled program.
+
+    An env steps with its own (`ArmReachEnv.params`, the config's values) unless the state
+    carries others in ``info[td3x.sim.wrappers.ENV_PARAMS_KEY]`` (`ArmReachEnv.params_with`).
+
+    Attributes:
+      reward: the composite reward's constants (its float fields may be arrays).
+      filter: the Butterworth filter's coefficients (its order is the env's).
+    """
+
+    reward: reward.RewardConfig
+    filter: filters.ButterworthFilter
 
 
 @struct.dataclass
@@ -276,6 +293,50 @@ class ArmReachEnv(Env):
         """The episode step limit (the reward's ``max_steps_one_episode``)."""
         return int(self.config.reward.max_steps_one_episode)
 
+    @property
+    def params(self) -> EnvParams:
+        """The env's own reward constants and filter (`EnvConfig.reward`, the designed filter)."""
+        return EnvParams(reward=self.config.reward, filter=self.filter)
+
+    def params_with(
+        self, reward_values: Mapping[str, float], filter_cutoff_hz: float | None = None
+    ) -> EnvParams:
+        """This env's parameters with other reward constants and filter cutoff, as arrays.
+
+        Stack those of several runs along a leading axis to train them in one program (they go
+        into the env states' ``info``, `td3x.sim.wrappers.with_env_params`).
+
+        Args:
+          reward_values: `reward.SHAPING_FIELDS` to replace; the task's own fields
+            (`reward.TASK_FIELDS`) and the static ones stay the env's.
+          filter_cutoff_hz: the Butterworth cutoff (Hz) at the env's order and control period;
+            None keeps the env's.
+
+        Returns:
+          The parameters, every float a float32 array.
+
+        Raises:
+          ValueError: a field that is not a shaping constant, a cutoff for an env without a
+            filter, or a value `RewardConfig` or `filters.make_butterworth` refuses.
+        """
+        fixed = sorted(set(reward_values) - set(reward.SHAPING_FIELDS))
+        if fixed:
+            raise ValueError(
+                f"reward fields {fixed} are not shaping constants (`reward.SHAPING_FIELDS`): "
+                "they are the env's own, build an env with them"
+            )
+        cfg = self.config.reward.replace(**reward_values)
+        filt = self.filter
+        if filter_cutoff_hz is not None:
+            if self.config.filter_order == 0:
+                raise ValueError("filter_cutoff_hz needs a filter: this env's filter_order is 0")
+            filt = filters.make_butterworth(
+                self.config.filter_order, filter_cutoff_hz, self.config.control_dt
+            )
+        return jax.tree.map(
+            lambda x: jnp.asarray(x, jnp.float32), EnvParams(reward=cfg, filter=filt)
+        )
+
     def reset(self, rng: jax.Array) -> State:
         """Starts an episode on a problem drawn from the pool, obstacles jittered if configured.
 
@@ -395,8 +456,9 @@ class ArmReachEnv(Env):
                 f"joint), got shape {action.shape}"
             )
         prev: ArmState = state.pipeline_state
+        params: EnvParams = state.info.get(ENV_PARAMS_KEY, self.params)
         increment = jnp.clip(action, -1.0, 1.0) * self._max_increment
-        filtered, filter_state = filters.apply(self.filter, prev.filter_state, increment)
+        filtered, filter_state = filters.apply(params.filter, prev.filter_state, increment)
         dt = self.config.control_dt
         q_cmd, qd_cmd = limits.step_positions(
             self.limits, prev.q_cmd, prev.qd_cmd, filtered / dt, dt
@@ -431,7 +493,7 @@ class ArmReachEnv(Env):
         d_o, d_self = self.arm.distances(kin.capsules, prev.obstacles)
         hit_self = d_self <= self.config.self_collision_margin
         d_eff = jnp.where(hit_self, 0.0, d_o)
-        cfg = self.config.reward
+        cfg = params.reward
         total, terms = reward.composite_reward(
             cfg,
             d_prev=prev.d_t,

@@ -4,8 +4,9 @@ R = R_a + R_s + R_t + R_l + R_o + R_suc (eq. 9), plus td3x's arrival-speed term 
 default, so the sum is the paper's). Each term is its own small function of arrays,
 so it can be tested alone and logged as a metric; `composite_reward` adds them up. Every function
 is jittable, broadcasts over leading batch dimensions and takes a `RewardConfig`, whose float
-fields are pytree leaves: a stacked population of configs can be vmapped (reward weights as GA
-genes or sweep values) without recompiling.
+fields are pytree leaves: the env steps with an env state's own config when the state carries one
+(`td3x.sim.env.EnvParams`), so a stacked population of them (`SHAPING_FIELDS` as GA genes or sweep
+values) trains in one compiled program.
 
 Thresholds: the paper's text says "less than" (collision when d_o < 0.05 m, position reached
 when d_t < 0.01 m, pose reached when the angle < 0.01 rad), while eqs. 16 and 17 print "<=". We
@@ -22,6 +23,7 @@ length travelled so far in the episode (m).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -40,6 +42,11 @@ OBSTACLE_FORMS: tuple[str, ...] = ("proximity", "literal")
 
 PAPER_SMOOTHNESS_JOINTS: int = 2
 """Eq. 13 as printed sums k = 1..2, i.e. the first two joints."""
+
+TASK_FIELDS: tuple[str, ...] = ("r_D", "r_T", "theta_T", "v_T")
+"""The float fields that say what the task is (a collision, the target reached, at rest), not how
+it is rewarded. A population of runs shares them: they decide what its evaluation counts as a
+success, so a sweep compiles each value in; it varies the `SHAPING_FIELDS` in one program."""
 
 
 @flax.struct.dataclass
@@ -486,3 +493,15 @@ def composite_reward(  # noqa: PLR0913
     terms = {name: jnp.broadcast_to(term, batch_shape) for name, term in terms.items()}
     total = sum(terms.values(), start=jnp.zeros(batch_shape, jnp.float32))
     return total, terms
+
+
+STATIC_FIELDS: tuple[str, ...] = tuple(
+    f.name for f in dataclasses.fields(RewardConfig) if not f.metadata.get("pytree_node", True)
+)
+"""`RewardConfig`'s static fields (the episode length and the form selectors)."""
+SHAPING_FIELDS: tuple[str, ...] = tuple(
+    f.name
+    for f in dataclasses.fields(RewardConfig)
+    if f.name not in STATIC_FIELDS and f.name not in TASK_FIELDS
+)
+"""The weights and shaping constants: float fields a vmapped population may vary per run."""

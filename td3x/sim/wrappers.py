@@ -1,5 +1,11 @@
 """Generic brax-Env wrappers td3x's trainer and rollouts rely on (no MJX, no scene).
 
+An env state may carry its own parameters in ``state.info[ENV_PARAMS_KEY]`` (a pytree the env
+defines, e.g. `td3x.sim.env.EnvParams`: reward weights, filter coefficients); an env that finds
+them there steps with them instead of its own, so a vmapped population of runs can differ in them
+within one compiled program. `with_env_params` puts them into a batch of states; `info` survives
+auto-resets, so they stay for the whole run.
+
 Importing brax through this module also keeps MJX's notice about its optional warp backend off the
 console.
 """
@@ -8,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +23,36 @@ with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when opti
     from brax.envs.base import Env, State, Wrapper
     from brax.envs.wrappers import training as brax_training
 
-__all__ = ["AutoResetWrapper", "Env", "State", "Wrapper", "brax_training"]
+__all__ = [
+    "ENV_PARAMS_KEY",
+    "AutoResetWrapper",
+    "Env",
+    "State",
+    "Wrapper",
+    "brax_training",
+    "with_env_params",
+]
+
+ENV_PARAMS_KEY = "env_params"
+"""The ``state.info`` key of an env state's own parameters (see the module docstring)."""
+
+
+def with_env_params(state: State, params: Any) -> State:
+    """A batch of env states (leading axis: envs) that carry ``params``, the same for every env.
+
+    Args:
+      state: batched env states.
+      params: the env's parameter pytree for one env (broadcast over the batch).
+    """
+    batch = state.reward.shape
+
+    def broadcast(leaf):
+        leaf = jnp.asarray(leaf)
+        return jnp.broadcast_to(leaf, batch + leaf.shape)
+
+    info = dict(state.info)
+    info[ENV_PARAMS_KEY] = jax.tree.map(broadcast, params)
+    return state.replace(info=info)
 
 
 class AutoResetWrapper(Wrapper):

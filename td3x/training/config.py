@@ -106,6 +106,11 @@ class Hparams:
     """PER priority offset eps > 0: p_i = |delta_i| + eps."""
     per_beta_anneal_steps: jax.Array
     """Env steps over which beta rises linearly from per_beta0 to 1, >= 1."""
+    env: Any = None
+    """Per-run env parameters (the env's, e.g. `td3x.sim.env.EnvParams`: reward weights, filter
+    coefficients) that `init` puts into every training env's state
+    (`td3x.sim.wrappers.with_env_params`), so a population can vary them; None: the env steps
+    with its own. Evaluation always runs on the env's own (its task is the yardstick)."""
 
 
 _HPARAM_DEFAULTS: dict[str, float] = {
@@ -120,12 +125,15 @@ _HPARAM_DEFAULTS: dict[str, float] = {
     "per_beta_anneal_steps": 1_000_000.0,
 }
 _TD3_FIELDS: frozenset[str] = frozenset(f.name for f in dataclasses.fields(TD3Hparams))
+HPARAM_FIELDS: tuple[str, ...] = tuple(_HPARAM_DEFAULTS)
+"""The trainer's own float hyperparameters (a run's ``hparams`` section also takes TD3's)."""
 
 
 def default_hparams(**overrides: Any) -> Hparams:
     """Hyperparameters as float32 scalars, with overrides.
 
-    TD3 fields may be given by name (`actor_lr=1e-3`) or whole (`td3=td3.default_hparams(...)`).
+    TD3 fields may be given by name (`actor_lr=1e-3`) or whole (`td3=td3.default_hparams(...)`);
+    ``env`` takes the env's per-run parameters (default None: the env's own).
     Defaults: TD3's (`td3x.agent.td3.TD3Hparams`), sigma 0.1 (floor 0.05, decayed over 1e6 env steps
     when the schedule is not "constant"), FastTD3's per-env range [0.001, 0.4], PER alpha 0.6,
     beta0 0.4 (annealed over 1e6 env steps), eps 1e-6.
@@ -139,7 +147,7 @@ def default_hparams(**overrides: Any) -> Hparams:
     Raises:
         ValueError: On a name that is neither an `Hparams` nor a `TD3Hparams` field.
     """
-    unknown = sorted(set(overrides) - set(_HPARAM_DEFAULTS) - _TD3_FIELDS - {"td3"})
+    unknown = sorted(set(overrides) - set(_HPARAM_DEFAULTS) - _TD3_FIELDS - {"td3", "env"})
     if unknown:
         known = sorted(set(_HPARAM_DEFAULTS) | _TD3_FIELDS)
         raise ValueError(f"unknown hyperparameter(s) {unknown}; known: {known}")
@@ -147,7 +155,8 @@ def default_hparams(**overrides: Any) -> Hparams:
     td3_hparams = overrides.get("td3", td3.TD3Hparams())
     td3_hparams = td3.default_hparams(**{**dataclasses.asdict(td3_hparams), **td3_overrides})
     values = {**_HPARAM_DEFAULTS, **{k: v for k, v in overrides.items() if k in _HPARAM_DEFAULTS}}
-    return Hparams(td3=td3_hparams, **{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+    floats = {k: jnp.asarray(v, jnp.float32) for k, v in values.items()}
+    return Hparams(td3=td3_hparams, env=overrides.get("env"), **floats)
 
 
 # --- checks, in Python before jit ---

@@ -51,7 +51,7 @@ from td3x.agent.networks import (
     update_normalizer,
 )
 from td3x.agent.td3 import Transition
-from td3x.sim.wrappers import AutoResetWrapper, Env, State, brax_training
+from td3x.sim.wrappers import AutoResetWrapper, Env, State, brax_training, with_env_params
 from td3x.training.config import (
     Hparams,
     TrainConfig,
@@ -301,6 +301,12 @@ def _safe_div(total: jax.Array, count: jax.Array) -> jax.Array:
 # --- the trainer's functions ---
 
 
+def _reset(setup: _Setup, key: jax.Array, hparams: Hparams) -> State:
+    """The training envs' first states, carrying ``hparams.env`` when it is given."""
+    state = setup.venv.reset(jax.random.split(key, setup.config.num_envs))
+    return state if hparams.env is None else with_env_params(state, hparams.env)
+
+
 def _init(setup: _Setup, key: jax.Array, hparams: Hparams) -> TrainState:
     """`Trainer.init`: fresh networks, buffer, envs and per-env noise, then the prefill scan."""
     config, networks = setup.config, setup.networks
@@ -318,7 +324,7 @@ def _init(setup: _Setup, key: jax.Array, hparams: Hparams) -> TrainState:
         buffer=replay.init_buffer(
             config.buffer_capacity, example_transition(networks.obs_size, networks.action_size)
         ),
-        env_state=setup.venv.reset(jax.random.split(k_reset, config.num_envs)),
+        env_state=_reset(setup, k_reset, hparams),
         normalizer=init_normalizer(networks.obs_size),
         noise_scales=scales,
         key=k_run,

@@ -31,7 +31,7 @@ from td3x.agent.td3 import TD3Hparams
 from td3x.files import as_tuples, read_mapping
 from td3x.sim import env as env_lib
 from td3x.sim import reward
-from td3x.training.config import Hparams, TrainConfig, default_hparams
+from td3x.training.config import HPARAM_FIELDS, Hparams, TrainConfig, default_hparams
 from td3x.training.presets import apply_preset
 
 TOP_KEYS: tuple[str, ...] = ("scene", "mode", "preset", "out", "checkpoint_every")
@@ -40,15 +40,18 @@ SECTIONS: tuple[str, ...] = ("train", "hparams", "env", "reward")
 """Sections of a config file: `TrainConfig` fields, hyperparameters, `td3x.make_env` options and
 `td3x.sim.reward.RewardConfig` fields."""
 SECTION_FIELDS: dict[str, frozenset[str]] = {
-    "hparams": frozenset(
-        {f.name for f in dataclasses.fields(Hparams) if f.name != "td3"}
-        | {f.name for f in dataclasses.fields(TD3Hparams)}
-    ),
+    "hparams": frozenset(set(HPARAM_FIELDS) | {f.name for f in dataclasses.fields(TD3Hparams)}),
     "train": frozenset(f.name for f in dataclasses.fields(TrainConfig)),
     "env": frozenset(f.name for f in dataclasses.fields(env_lib.EnvConfig)) - {"mode", "reward"},
     "reward": frozenset(f.name for f in dataclasses.fields(reward.RewardConfig)),
 }
 """The fields each section takes (the env's mode and reward are set by their own keys)."""
+VMAPPED: frozenset[str] = frozenset(
+    {*(f"reward.{name}" for name in reward.SHAPING_FIELDS), "env.filter_cutoff_hz"}
+)
+"""``env`` and ``reward`` settings a population may vary within one compiled program, as
+``section.field``: the reward's shaping constants and the filter's cutoff, which a run's
+env takes as arrays (`td3x.sim.env.ArmReachEnv.params_with`). The others are compiled in."""
 _RUN_FORMAT = 1
 
 
@@ -182,9 +185,8 @@ def _hparam_values(hparams: Hparams) -> dict[str, float]:
         return float(np.format_float_positional(np.float32(v), unique=True, trim="-"))
 
     flat = {k: short(v) for k, v in dataclasses.asdict(hparams.td3).items()}
-    for f in dataclasses.fields(hparams):
-        if f.name != "td3":
-            flat[f.name] = short(getattr(hparams, f.name))
+    for name in HPARAM_FIELDS:
+        flat[name] = short(getattr(hparams, name))
     return flat
 
 
