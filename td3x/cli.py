@@ -1,10 +1,11 @@
 """The ``td3x`` command line: ``train``, ``eval``, ``demo`` and ``sweep``.
 
-``td3x train`` takes every `td3x.training.config.TrainConfig` field, every hyperparameter, the env options and
-the reward constants as flags (``--num-envs 4096``, ``--actor-lr 1e-3``, ``--filter-cutoff-hz 2``,
-``--reward-r-T 0.05``); their help text is the field's docstring. Settings resolve as: defaults, then
-``--preset``, then ``--config FILE`` (YAML or JSON with sections ``train``, ``hparams``, ``env``,
-``reward`` and top-level ``scene``, ``mode``, ``preset``, ``out``, ``checkpoint_every``), then flags.
+``td3x train`` takes every `td3x.training.config.TrainConfig` field, every hyperparameter, the env
+options and the reward constants as flags (``--num-envs 4096``, ``--actor-lr 1e-3``,
+``--filter-cutoff-hz 2``, ``--reward-r-T 0.05``); their help text is the field's docstring. Settings
+resolve as: defaults, then ``--preset``, then ``--config FILE`` (YAML or JSON with sections
+``train``, ``hparams``, ``env``, ``reward`` and top-level ``scene``, ``mode``, ``preset``, ``out``,
+``checkpoint_every``), then flags.
 """
 
 from __future__ import annotations
@@ -173,8 +174,8 @@ def _add_train_parser(sub) -> None:
         "--devices",
         default="1",
         metavar="N|all",
-        help="devices to split the envs and the replay buffer over (td3x.training.sharding); num_envs and "
-        "buffer_capacity must divide by it; default 1",
+        help="devices to split the envs and the replay buffer over (td3x.training.sharding); "
+        "num_envs and buffer_capacity must divide by it; default 1",
     )
     p.add_argument(
         "--distributed",
@@ -265,7 +266,8 @@ def _train(args: argparse.Namespace) -> int:
     limit = None if args.time_limit_min is None else 60.0 * args.time_limit_min
     state = run.run(console=not args.quiet, time_limit_s=limit)
     print(
-        f"done in {time.perf_counter() - t0:.0f} s: epoch {int(state.epoch)}; policy in {run.out / policy_file.POLICY_FILE}"
+        f"done in {time.perf_counter() - t0:.0f} s: epoch {int(state.epoch)}; "
+        f"policy in {run.out / policy_file.POLICY_FILE}"
     )
     best = run.best_evaluation()
     if best is not None:
@@ -465,7 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--problems",
         metavar="FILE",
-        help="a problem set (.npz from td3x.evaluation.problems); made and saved to --out when absent",
+        help="a problem set (.npz from td3x.evaluation.problems); made and saved to --out when "
+        "absent",
     )
     ev.add_argument(
         "--export", type=int, default=4, metavar="K", help="trajectories exported and plotted"

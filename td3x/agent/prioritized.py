@@ -21,13 +21,14 @@ drawn); in two levels the error is ~ulp relative to a block sum, about sqrt(capa
 smaller. The expected count of slot i in a batch is still batch_size * P(i) (up to float32
 rounding); only the stratification is at block rather than slot granularity.
 
-Why our own implementation and not flashbax's prioritised buffer (flashbax 0.1.3, sum tree).
-Speed does not decide it on CPU: flashbax is as fast at capacity 1e4-1e5 and 2-10x faster at 1e6,
-because its sum tree is updated incrementally (O((N + B) log C) per cycle) while this sampler
-re-derives p^alpha and both CDF levels from all C priorities on every draw (O(C): ~8 ms at 1e6 on
-2 CPU cores; `benchmarks/RESULTS.md`, "Replay buffer cycle", has the table). On a GPU the O(C) passes are memory-bound elementwise and
-scan work (4 MB each at 1e6) while flashbax's tree walk is 20 dependent gather levels; not
-measured yet: rerun the script there with `--impls td3x-per td3x-uniform` (flashbax is not on the
+Why our own implementation and not flashbax's prioritised buffer (flashbax 0.1.3, sum tree). Speed
+does not decide it on CPU: flashbax is as fast at capacity 1e4-1e5 and 2-10x faster at 1e6, because
+its sum tree is updated incrementally (O((N + B) log C) per cycle) while this sampler re-derives
+p^alpha and both CDF levels from all C priorities on every draw (O(C): ~8 ms at 1e6 on 2 CPU cores;
+`benchmarks/RESULTS.md`, "Replay buffer cycle", has the table). On a GPU the O(C) passes are
+memory-bound elementwise and scan work (4 MB each at 1e6) while flashbax's tree walk is 20 dependent
+gather levels; not measured yet: rerun the script there with `--impls td3x-per td3x-uniform`
+(flashbax is not on the
 GPU host) before tuning. What decides it is what td3x needs and flashbax 0.1.3 cannot give:
 
 - Masked insert: flashbax's `add` writes and advances by all N rows. NaN-flagged rows could at

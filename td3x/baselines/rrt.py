@@ -15,12 +15,11 @@ between two checked configurations. The points of one segment go to the env in o
 large batches are far cheaper than many single calls); a coarse subset goes first, so a blocked
 segment, the common case while the trees try to connect, usually costs one small batch.
 
-Path shortcutting uses OMPL's `PathSimplifier` with the same motion validator, in a fixed number
-of passes (random vertex shortcuts `reduceVertices`, per-joint partial shortcuts
-`partialShortcutPath`, `collapseCloseVertices`), not its time-bounded `simplify`, so the result
-depends on the seed only, not on the machine's speed. No B-spline smoothing: the result stays a
-short polyline of waypoints whose straight segments were all checked; `td3x.baselines.retime` turns it into
-a timed trajectory.
+Path shortcutting uses OMPL's `PathSimplifier` with the same motion validator, in a fixed number of
+passes (random vertex shortcuts `reduceVertices`, per-joint partial shortcuts `partialShortcutPath`,
+`collapseCloseVertices`), not its time-bounded `simplify`, so the result depends on the seed only,
+not on the machine's speed. No B-spline smoothing: the result stays a short polyline of waypoints
+whose straight segments were all checked; `td3x.baselines.retime` turns it into a timed trajectory.
 
 OMPL 2.0.1 details this relies on: ``ompl.util.RNG.setSeed`` reseeds the global seed generator
 even after sampling has started (it logs a misleading "Random number generation already started"

@@ -1,11 +1,11 @@
 """The "manual teaching" baseline: a teach-pendant via-point program of point-to-point moves.
 
-The paper compares its learned trajectories with manual teaching. An operator teaching a pick in
-a confined cell records a few via points and plays them back as PTP moves: each move a straight
-line in joint space, all joints synchronized, at the controller's velocity and acceleration
-limits, coming to rest at every taught point (a "fine" point, no blending). This module builds
-that program: start -> via point(s) -> goal, each move a `td3x.baselines.retime.trapezoidal_segment`, the
-whole trajectory sampled at the env's control period.
+The paper compares its learned trajectories with manual teaching. An operator teaching a pick in a
+confined cell records a few via points and plays them back as PTP moves: each move a straight line
+in joint space, all joints synchronized, at the controller's velocity and acceleration limits,
+coming to rest at every taught point (a "fine" point, no blending). This module builds that program:
+start -> via point(s) -> goal, each move a `td3x.baselines.retime.trapezoidal_segment`, the whole
+trajectory sampled at the env's control period.
 
 Via points follow the operator's rule of thumb, "retreat, traverse, approach". The approach is
 taught as a pre-approach point: the goal pose jogged back along the tool's approach axis (its z

@@ -1,4 +1,4 @@
-"""The comparison's geometric planners: RRT-Connect + TOPP-RA, manual teaching, td3x's path + TOPP-RA.
+"""The comparison's geometric planners: RRT-Connect, manual teaching, td3x's path, retimed.
 
 Each plans every problem of the set for every seed with the scoring env's collision test and
 joint limits, and is scored alike (`td3x.compare.runs.scored_run`). Their packages (OMPL,
@@ -18,7 +18,8 @@ from td3x.evaluation import problems
 def run_rrt(ctx: Context) -> PlannerRun:
     """RRT-Connect start_q -> target_q, retimed by TOPP-RA at env.dt, per seed and problem.
 
-    OMPL is seeded with `planner_seed`. Planning time is RRT's (shortcutting included) plus the retiming's.
+    OMPL is seeded with `planner_seed`. Planning time is RRT's (shortcutting included) plus the
+    retiming's.
 
     Args:
       ctx: the comparison (its ``rrt`` and ``toppra`` sections; the scoring env's collision test

@@ -1,11 +1,11 @@
 """The statistics and markdown tables of a comparison (`td3x.compare`): pure functions of scores.
 
-Statistics: for each seed, `td3x.evaluation.scoring.summarize` over the problem set (execution time and jerk
-over successes only); a table cell is the mean over seeds of those per-seed means, +- their
+Statistics: for each seed, `td3x.evaluation.scoring.summarize` over the problem set (execution time
+and jerk over successes only); a table cell is the mean over seeds of those per-seed means, +- their
 standard deviation over seeds (numpy's, ddof 0). Execution-time reductions of td3x against a
 baseline use only the problems both solved (by at least one seed each): per problem, the mean
-execution time over the seeds that solved it; the reduction is 100 (T_td3x - T_base) / T_base of
-the means over those problems, negative when td3x is faster, as the paper's figures are.
+execution time over the seeds that solved it; the reduction is 100 (T_td3x - T_base) / T_base of the
+means over those problems, negative when td3x is faster, as the paper's figures are.
 """
 
 from __future__ import annotations

@@ -80,8 +80,9 @@ def save(fig: Figure, out_path: PathLike) -> Path:
 def read_metrics(run_dir: PathLike) -> list[dict[str, Any]]:
     """Reads a run's metrics.jsonl: one dict per step, sorted by step, the last row of each step.
 
-    A resumed run repeats the steps between its checkpoint and the kill (see `td3x.training.progress`);
-    the later row wins. A last line cut short (a run still writing, or killed) is dropped.
+    A resumed run repeats the steps between its checkpoint and the kill (see
+    `td3x.training.progress`); the later row wins. A last line cut short (a run still writing, or
+    killed) is dropped.
 
     Args:
         run_dir: the run's output folder (holding ``metrics.jsonl``) or the file itself.

@@ -1,6 +1,7 @@
 """The evaluation report of a trained policy (``td3x eval RUN --out DIR``): files a person reads.
 
-Scores the exported policy on a saved problem set with `td3x.evaluation.scoring` (every trajectory metric,
+Scores the exported policy on a saved problem set with `td3x.evaluation.scoring` (every trajectory
+metric,
 the env's own checks), then writes into the output directory:
 
 - ``problems.npz``: the problem set (when it was made here), so other planners score the same ones;

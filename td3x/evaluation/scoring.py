@@ -2,18 +2,18 @@
 
 `score_trajectory` replays a joint trajectory q (T+1, n), sampled at the set's dt, on one problem:
 forward kinematics and distances come from the env itself (``env.arm.tool_poses`` and
-``env.arm.configuration_distances`` against that problem's obstacle layout), and the success, reach and
-collision comparisons are `td3x.sim.reward`'s, so a planner's path and the learned policy's are judged
-by the very tests the MDP uses. It returns every metric of DOMAIN.md's "Trajectory quality".
-`rollout_policy` records the learned policy's deterministic episodes on the whole set at once
-(vmap over ``env.reset_to_problem``, ``lax.scan`` over ``env.step``), and `evaluate_policy` scores
-them and cross-checks the scores against the env's own step metrics.
+``env.arm.configuration_distances`` against that problem's obstacle layout), and the success, reach
+and collision comparisons are `td3x.sim.reward`'s, so a planner's path and the learned policy's are
+judged by the very tests the MDP uses. It returns every metric of DOMAIN.md's "Trajectory quality".
+`rollout_policy` records the learned policy's deterministic episodes on the whole set at once (vmap
+over ``env.reset_to_problem``, ``lax.scan`` over ``env.step``), and `evaluate_policy` scores them
+and cross-checks the scores against the env's own step metrics.
 
-Replay accuracy: the env's step runs forward kinematics in float32 (`td3x.sim.env.EnvConfig.kinematics`:
-its joint-tree recursion or MJX), the replay in native MuJoCo (float64, rounded to float32); they
-agree to float32 rounding (measured on pillars: d_o and d_t within 3e-7 m, the velocities of
-`trajectory` within 3e-6 rad/s of the env's qd), so only a sample that close to r_T, theta_T or r_D
-could be judged differently.
+Replay accuracy: the env's step runs forward kinematics in float32
+(`td3x.sim.env.EnvConfig.kinematics`: its joint-tree recursion or MJX), the replay in native MuJoCo
+(float64, rounded to float32); they agree to float32 rounding (measured on pillars: d_o and d_t
+within 3e-7 m, the velocities of `trajectory` within 3e-6 rad/s of the env's qd), so only a sample
+that close to r_T, theta_T or r_D could be judged differently.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from td3x.sim.problem_pool import Problem
 from td3x.sim.wrappers import State
 
 DeterministicPolicy = Callable[[jax.Array], jax.Array]
-"""``policy(obs (obs_size,)) -> action (n,)`` in [-1, 1], jittable (e.g. `policy_file.load_policy`'s).
+"""``policy(obs (obs_size,)) -> action (n,)`` in [-1, 1], jittable (`policy_file.load_policy`'s).
 A pytree of arrays (`networks.ActorPolicy`, `jax.tree_util.Partial`) is traced by the rollouts, so
 one compile serves every policy of its structure; any other callable is compiled in, once per
 object."""

@@ -57,16 +57,17 @@ def load_space(path: str | os.PathLike) -> SearchSpace:
 def base_member(space: SearchSpace) -> dict[str, Any]:
     """The base run's own value of every dimension: the base configuration as a member.
 
-    ``hparams`` values come from the resolved base run (preset included; ``noise_floor`` lowered
-    to ``noise_start`` as `td3x.search.population.member_spec` does), ``train`` values from its
-    `td3x.training.config.TrainConfig`, ``env`` and ``reward`` values from its resolved overrides (the
-    preset's ``env`` included), else the `td3x.sim.env.EnvConfig` / `td3x.sim.reward.RewardConfig`
-    default. ``member_spec(space, base_member(space))`` is the base run, ``member_spec(space, {})``.
+    ``hparams`` values come from the resolved base run (preset included; ``noise_floor`` lowered to
+    ``noise_start`` as `td3x.search.members.member_spec` does), ``train`` values from its
+    `td3x.training.config.TrainConfig`, ``env`` and ``reward`` values from its resolved overrides
+    (the preset's ``env`` included), else the `td3x.sim.env.EnvConfig` /
+    `td3x.sim.reward.RewardConfig` default. ``member_spec(space, base_member(space))`` is the base
+    run, ``member_spec(space, {})``.
 
     The values need not lie within a range or among the choices (the base is a reference, not a
     sample): `to_unit` puts an out-of-range value at the nearer bound, and a choice gene off the
-    list mutates to one of the choices. Children that copy such a gene from the base carry it
-    (a compiled-in one is then another group; `td3x.search.population.plan_memory` counts its shapes).
+    list mutates to one of the choices. Children that copy such a gene from the base carry it (a
+    compiled-in one is then another group; `td3x.search.population.plan_memory` counts its shapes).
 
     Args:
         space: The space.
@@ -100,7 +101,7 @@ def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> RunSpec:
     schedule requires floor <= start; ranges sampled independently may cross). One
     normalization: an ``env`` or ``reward`` value equal to the field's default, where the base
     run sets no override, is left out of the overrides (the run is the same), so that the base
-    configuration spelled out (`td3x.search.space.base_member`) is the base run and shares its
+    configuration spelled out (`base_member`) is the base run and shares its
     compiled group.
 
     Args:
@@ -108,7 +109,7 @@ def member_spec(space: SearchSpace, values: Mapping[str, Any]) -> RunSpec:
         values: The member's values by qualified name.
 
     Returns:
-        The resolved `td3x.training.runner.RunSpec`.
+        The resolved `td3x.training.settings.RunSpec`.
 
     Raises:
         ValueError: On a value the run refuses (unknown name).

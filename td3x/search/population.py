@@ -15,10 +15,10 @@ continuous range would make nearly every member its own group and compile.
 Fitness is measured on held-out problems, never on training return: each trained policy runs
 deterministically (`Trainer.evaluate`, the trainer's own evaluation) on ``heldout.episodes`` fresh
 episodes of the env rebuilt with another problem pool (``heldout.pool_seed``, distinct from the
-training pool's seed), all members with the same episode key. Fitness is the pair
-(success rate, -mean execution time of the successful episodes in s), compared lexicographically
-(`td3x.search.genetic.fitness_order`). A member with no success has execution time +inf. This module does
-not use `td3x.evaluation.problems` / `td3x.evaluation.scoring`.
+training pool's seed), all members with the same episode key. Fitness is the pair (success rate,
+-mean execution time of the successful episodes in s), compared lexicographically
+(`td3x.search.genetic.fitness_order`). A member with no success has execution time +inf. This module
+does not use `td3x.evaluation.problems` / `td3x.evaluation.scoring`.
 
 Every member trains with the same seeds (``seeds_per_member`` keys from the base run's
 ``train.seed``: common random numbers), so a configuration's fitness is a deterministic function of
@@ -64,7 +64,7 @@ from td3x.training.settings import RunSpec, build_env, field_default
 # --- training a population ---
 
 EnvBuilder = Callable[[RunSpec], Any]
-"""Builds a run's (unbatched brax) env from its spec; `td3x.training.settings.build_env` by default."""
+"""Builds a run's (unbatched brax) env from its spec (`td3x.training.settings.build_env`)."""
 
 
 @flax.struct.dataclass
@@ -487,7 +487,8 @@ def evaluate_population(
         seeds: Seeds per member (metrics averaged over them).
         budget: (bytes, source) to check each group against, or None for no check.
         max_width: The largest vmapped batch (population * seeds), or None for no padding.
-        mesh: Devices to split each group's runs over (`td3x.training.sharding.make_mesh`); None: one.
+        mesh: Devices to split each group's runs over (`td3x.training.sharding.make_mesh`);
+            None: one.
 
     Returns:
         One record per member, in order: ``success_rate``, ``execution_time_s`` (mean over
@@ -495,8 +496,8 @@ def evaluate_population(
         and final training-evaluation metrics, seed means).
 
     Raises:
-        ValueError: A group whose settings `td3x.training.config.check_config` refuses, or that exceeds
-            the budget.
+        ValueError: A group whose settings `td3x.training.config.check_config` refuses, or that
+            exceeds the budget.
     """
     records: list[dict[str, Any] | None] = [None] * len(specs)
     for key, indices in group_members(specs, groups.vmapped).items():

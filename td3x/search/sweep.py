@@ -17,11 +17,11 @@ Members that differ only in `td3x.training.config.Hparams` values (learning rate
 noise, PER exponents), the reward's shaping constants or the filter's cutoff
 (`td3x.training.settings.VMAPPED`) share one compiled program, the whole group vmapped on one
 device; each distinct combination of the other ``train``, ``env`` and ``reward`` values is compiled
-in, its own group, so declare those as a few discrete ``choices``. Fitness is measured on held-out problems (another problem
-pool), never on training return: the pair (success rate, -mean execution time of the successful
-episodes in s), compared lexicographically. Every member trains with the same seeds, so
-configurations already measured (GA elites, repeated children) are not trained again. A population
-that does not fit the memory budget is refused before any training.
+in, its own group, so declare those as a few discrete ``choices``. Fitness is measured on held-out
+problems (another problem pool), never on training return: the pair (success rate, -mean execution
+time of the successful episodes in s), compared lexicographically. Every member trains with the same
+seeds, so configurations already measured (GA elites, repeated children) are not trained again. A
+population that does not fit the memory budget is refused before any training.
 
 The base configuration is measured too (`SweepSettings.include_base`, ``td3x sweep --no-base`` to
 leave it out): for the random search and the GA, generation 0's member 0 is the space's base run
@@ -31,9 +31,9 @@ held-out problems as every other member, so a sweep says by how much its best be
 dashed line in ``fitness.png``). The GA selects and breeds it like any other member.
 
 The pieces: `td3x.search.space` (the space file, value encoding, sampling, the grid),
-`td3x.search.genetic` (fitness order and the GA operators), `td3x.search.population` (members as runs, training
-a population in vmapped groups, held-out fitness, the memory check). This module runs the
-generations, writes the outputs and resumes.
+`td3x.search.genetic` (fitness order and the GA operators), `td3x.search.population` (members as
+runs, training a population in vmapped groups, held-out fitness, the memory check). This module runs
+the generations, writes the outputs and resumes.
 
 Layout of a sweep directory::
 
@@ -113,8 +113,8 @@ class SweepSettings:
     """Device memory (GiB) the population may use; None: the device's limit, else the base
     run's ``train.memory_budget_gb``."""
     devices: int | None = 1
-    """Devices the population is split over along its member axis (`td3x.training.sharding`); None: all.
-    Each group's width is padded to a multiple of it; the budget applies per device."""
+    """Devices the population is split over along its member axis (`td3x.training.sharding`);
+    None: all. Each group's width is padded to a multiple of it; the budget applies per device."""
     include_base: bool = True
     """Random search and GA: generation 0's member 0 is the base configuration
     (`td3x.search.members.base_member`), the other P - 1 sampled; its record is marked ``base``.

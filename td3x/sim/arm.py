@@ -137,7 +137,7 @@ class Arm:
         return jac.transpose(0, 2, 1) / _JACOBIAN_EPS
 
     def shoulder(self) -> np.ndarray:
-        """The shoulder's position (the body of the second joint) at the model's default pose (m)."""
+        """The shoulder's position (the second joint's body) at the model's default pose (m)."""
         model, data = self.scene.model, mujoco.MjData(self.scene.model)
         mujoco.mj_kinematics(model, data)
         return data.xpos[model.jnt_bodyid[self.scene.joint_ids[1]]].copy()

@@ -1,16 +1,16 @@
 """Butterworth low-pass filter for the action (the paper's improvement 1, motion generation).
 
 The policy's action a_t = [Delta a_1, ..., Delta a_6] (eq. 2) is a vector of joint-angle increments.
-Before the kinematic constraints of eq. 3 are applied (`td3x.sim.limits`), the increments pass a causal
-Butterworth low-pass filter, one sample per control step, so that high-frequency chatter from the
-actor and its exploration noise never reaches the joints.
+Before the kinematic constraints of eq. 3 are applied (`td3x.sim.limits`), the increments pass a
+causal Butterworth low-pass filter, one sample per control step, so that high-frequency chatter from
+the actor and its exploration noise never reaches the joints.
 
-The coefficients are designed once in numpy (`scipy.signal.butter`, second-order sections) and
-held as float32 array leaves. Filters of equal order therefore share one pytree structure: a
-population with different cutoffs can be stacked and vmapped without recompiling (the env steps
-with an env state's own coefficients when it carries them, `td3x.sim.env.EnvParams`). The per-episode
-delay lines are a `FilterState` that lives in the env state and resets with the episode; episodes
-start at rest with zero increments, for which zero delay lines are the exact steady state.
+The coefficients are designed once in numpy (`scipy.signal.butter`, second-order sections) and held
+as float32 array leaves. Filters of equal order therefore share one pytree structure: a population
+with different cutoffs can be stacked and vmapped without recompiling (the env steps with an env
+state's own coefficients when it carries them, `td3x.sim.env.EnvParams`). The per-episode delay
+lines are a `FilterState` that lives in the env state and resets with the episode; episodes start at
+rest with zero increments, for which zero delay lines are the exact steady state.
 
 Typical use inside an env step (batch with `jax.vmap`, the filter broadcast)::
 
@@ -66,7 +66,8 @@ def make_butterworth(order: int, cutoff_hz: float, control_dt: float) -> Butterw
     and the response is maximally flat below the cutoff. Order n has ceil(n / 2) sections. The
     float32 coefficients keep the DC gain within about 1e-5 of one for cutoff_hz * control_dt >=
     0.01; far lower cutoff-to-rate ratios (below about 1e-3) lose accuracy in float32. A step input
-    overshoots by about 5% (order 2) to 12% (order 4); `td3x.sim.limits` is applied after the filter.
+    overshoots by about 5% (order 2) to 12% (order 4); `td3x.sim.limits` is applied after the
+    filter.
 
     Args:
       order: filter order n >= 1 (the roll-off is 20 n dB per decade above the cutoff).

@@ -1,4 +1,4 @@
-"""What a trainer is built from: the static `TrainConfig`, the vmappable `Hparams`, and their checks.
+"""What a trainer is built from: the static `TrainConfig`, the vmappable `Hparams`, their checks.
 
 `TrainConfig` holds shapes, scan lengths and switches (changing one recompiles); `Hparams` holds
 float32 arrays (learning rates, noise, PER exponents) that `jax.vmap` can stack for seeds or a

@@ -1,10 +1,10 @@
 """A training run on disk: the epoch loop, checkpoints, resume, progress, policy export.
 
-A run's `td3x.training.settings.RunSpec` is written to ``<out>/run.json`` before the first epoch,
-so ``td3x train --resume <out>`` rebuilds the very same run. The loop jits `Trainer.epoch` once, reports
-metrics once per epoch and saves the whole `TrainState` every ``checkpoint_every`` epochs; a resumed
-run continues from the latest complete checkpoint and ends bit-identical (on CPU) to one that was
-never interrupted.
+A run's `td3x.training.settings.RunSpec` is written to ``<out>/run.json`` before the first epoch, so
+``td3x train --resume <out>`` rebuilds the very same run. The loop jits `Trainer.epoch` once,
+reports metrics once per epoch and saves the whole `TrainState` every ``checkpoint_every`` epochs; a
+resumed run continues from the latest complete checkpoint and ends bit-identical (on CPU) to one
+that was never interrupted.
 
 Layout of a run directory::
 
@@ -48,9 +48,9 @@ class Run:
         Args:
           spec: the run's settings.
           out: the run directory.
-          num_devices: devices to split the env batch and the buffer over (`td3x.training.sharding`);
-            None means all. The results do not depend on it (up to float summation order), so a
-            run may be resumed on another device count.
+          num_devices: devices to split the env batch and the buffer over
+            (`td3x.training.sharding`); None means all. The results do not depend on it (up to
+            float summation order), so a run may be resumed on another device count.
         """
         self.spec = spec
         self.out = Path(out)
