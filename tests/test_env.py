@@ -560,3 +560,27 @@ def test_params_with_refuses_what_a_population_cannot_vary():
         env.params_with({"max_steps_one_episode": 10})
     with pytest.raises(ValueError, match="filter_order is 0"):
         small_env("open", filter_order=0).params_with({}, filter_cutoff_hz=2.0)
+
+
+def test_a_scene_without_any_obstacle_steps(tmp_path):
+    """No obstacle at all (not even a floor): d_o is +inf, which is no NaN, so steps go on."""
+    from td3x.sim import scenes
+
+    text = (scenes.MJCF_DIR / "scenes" / "open.xml").read_text()
+    fr5 = (scenes.MJCF_DIR / "fr5.xml").resolve()
+    floorless = tmp_path / "void.xml"
+    floorless.write_text(
+        text.replace('file="../fr5.xml"', f'file="{fr5}"').replace(
+            '<geom name="floor" type="plane" size="3 3 0.05" material="floor"/>', ""
+        )
+    )
+    env = td3x.make_env(floorless, pool_size=16)
+    assert all(np.size(x) == 0 for x in jax.tree.leaves(env.obstacles))
+    reset, step = batched(env)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), N_ENVS))
+    for k in range(3):
+        action = jax.random.uniform(jax.random.PRNGKey(k), (N_ENVS, 6), minval=-1.0)
+        state = step(state, action)
+        assert np.all(np.asarray(state.metrics["nan"]) == 0)
+        assert np.all(np.isinf(state.metrics["d_o"])) and np.all(np.isfinite(state.reward))
+        assert np.all(np.asarray(state.done) == 0)

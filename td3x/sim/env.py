@@ -509,7 +509,8 @@ class ArmReachEnv(Env):
         collision = reward.in_collision(cfg, d_eff)
         pos_ok, pose_ok = reward.reached_flags(cfg, arm.d_t, arm.angle)
         obs = self._observe(arm, observation.Flags(collision, pos_ok, pose_ok))
-        finite = _all_finite((obs, total, q, qd, d_eff))
+        # d_o is +inf in a cell without obstacles: only a NaN distance is a broken simulation.
+        finite = _all_finite((obs, total, q, qd)) & ~jnp.isnan(d_eff)
         success = pos_ok & pose_ok & reward.arrived_flag(cfg, qd) & ~collision
         terminated = success | collision | ~finite
         truncated = (arm.step >= self.max_steps) & ~terminated
