@@ -489,7 +489,8 @@ def reward_scalar(  # noqa: PLR0913
     else:
         r_o = -cfg.mu + intrusion
     arrived = np.abs(qdot).max() <= cfg.v_T
-    r_suc = cfg.success_reward if d_t <= cfg.r_T and angle_t <= cfg.theta_T and arrived else 0.0
+    reached = d_t <= cfg.r_T and angle_t <= cfg.theta_T and arrived and d_o > cfg.r_D
+    r_suc = cfg.success_reward if reached else 0.0
     r_v = -cfg.w_v * max(1.0 - d_t / cfg.d_v, 0.0) * float(np.dot(qdot, qdot))
     return r_a + r_s + r_t + r_l + r_o + r_suc + r_v
 

@@ -63,7 +63,8 @@ def test_urdf_has_one_link_per_capsule_and_the_joints():
     [
         (0.30, 0.25, 1.0, {}),  # far
         (0.15, 0.10, 0.08, {"w_v": 0.5}),  # warning zone, inside d_v: R_v charges the speed
-        (0.05, 0.005, 0.02, {}),  # collision, on target: R_suc
+        (0.05, 0.005, 0.02, {}),  # collision, on target: no R_suc
+        (0.05, 0.005, 0.5, {}),  # on target, clear: R_suc
         (0.05, 0.005, 0.5, {"v_T": 0.4, "w_v": 0.1}),  # on target, too fast: no R_suc
     ],
 )

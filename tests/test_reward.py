@@ -28,6 +28,7 @@ ATOL = 1e-5
 
 CFG = RewardConfig()
 STILL = jnp.zeros(6)  # joint velocities at rest
+FAR = 1.0  # d_o (m): far from every obstacle
 
 # Joint state used by the smoothness tests (6 joints).
 Q = jnp.array([0.5, -1.0, 2.0, 0.0, 0.0, 0.1])
@@ -201,15 +202,28 @@ def test_collision_flag_matches_obstacle_penalty():
 
 def test_success_exactly_at_tolerance():
     # d_t == r_T and angle == theta_T, both inclusive -> 2000
-    close(success_reward_term(CFG, 0.01, 0.01, STILL), 2000.0)
-    close(success_reward_term(CFG, 0.0, 0.0, STILL), 2000.0)
+    close(success_reward_term(CFG, 0.01, 0.01, STILL, FAR), 2000.0)
+    close(success_reward_term(CFG, 0.0, 0.0, STILL, FAR), 2000.0)
 
 
 def test_success_slightly_above_either_tolerance():
     above = np.nextafter(np.float32(0.01), np.float32(1))  # one float32 ulp above 0.01
-    close(success_reward_term(CFG, above, 0.01, STILL), 0.0)
-    close(success_reward_term(CFG, 0.01, above, STILL), 0.0)
-    close(success_reward_term(CFG, 0.0101, 0.0, STILL), 0.0)
+    close(success_reward_term(CFG, above, 0.01, STILL, FAR), 0.0)
+    close(success_reward_term(CFG, 0.01, above, STILL, FAR), 0.0)
+    close(success_reward_term(CFG, 0.0101, 0.0, STILL, FAR), 0.0)
+
+
+def test_no_success_reward_on_a_colliding_step():
+    # At the target and at rest, but 4 cm from the shelf (r_D = 5 cm): no R_suc, only R_o's -100.
+    close(success_reward_term(CFG, 0.0, 0.0, STILL, 0.04), 0.0)
+    close(success_reward_term(CFG, 0.0, 0.0, STILL, 0.05), 0.0)  # d_o == r_D collides (eq. 16)
+    close(success_reward_term(CFG, 0.0, 0.0, STILL, 0.0501), 2000.0)
+    inputs = {**INPUTS, "d_prev": 0.0, "d_t": 0.0, "angle_prev": 0.0, "angle_t": 0.0}
+    total, terms = composite_reward(CFG, **{**inputs, "d_o": 0.04})
+    close(terms["R_suc"], 0.0)
+    close(terms["R_o"], -100.0)
+    others = sum(float(terms[k]) for k in ("R_a", "R_s", "R_t", "R_l", "R_v"))
+    close(total, others - 100.0)
 
 
 def test_reached_flags_match_success():
@@ -219,7 +233,7 @@ def test_reached_flags_match_success():
     pos, pose = reached_flags(CFG, d_t, angle)
     np.testing.assert_array_equal(np.asarray(pos), [True, True, False, True, False])
     np.testing.assert_array_equal(np.asarray(pose), [True, True, True, False, True])
-    success = success_reward_term(CFG, d_t, angle, jnp.zeros((5, 6))) == 2000.0
+    success = success_reward_term(CFG, d_t, angle, jnp.zeros((5, 6)), FAR) == 2000.0
     np.testing.assert_array_equal(np.asarray(success), np.asarray(pos & pose))
 
 
@@ -227,14 +241,14 @@ def test_arrival_speed_tolerance_gates_success_only_when_finite():
     fast = jnp.array([0.0, 0.0, 3.0, 0.0, 0.0, 0.0])  # one joint at 3 rad/s
     # The paper's eq. 17 (v_T = inf): reaching at full speed counts.
     assert bool(arrived_flag(CFG, fast)) and arrived_flag(CFG, jnp.zeros((4, 6))).shape == (4,)
-    close(success_reward_term(CFG, 0.0, 0.0, fast), 2000.0)
+    close(success_reward_term(CFG, 0.0, 0.0, fast, FAR), 2000.0)
     stop = RewardConfig(v_T=0.1)
     slow = jnp.array([0.1, -0.1, 0.0, 0.05, 0.0, 0.0])  # at v_T exactly: inclusive
     np.testing.assert_array_equal(
         np.asarray(arrived_flag(stop, jnp.stack([fast, slow]))), [False, True]
     )
-    close(success_reward_term(stop, 0.0, 0.0, fast), 0.0)
-    close(success_reward_term(stop, 0.0, 0.0, slow), 2000.0)
+    close(success_reward_term(stop, 0.0, 0.0, fast, FAR), 0.0)
+    close(success_reward_term(stop, 0.0, 0.0, slow, FAR), 2000.0)
     with pytest.raises(ValueError, match="v_T must be > 0"):
         RewardConfig(v_T=0.0)
 

@@ -401,25 +401,29 @@ def success_reward_term(
     d_t: jax.typing.ArrayLike,
     angle_t: jax.typing.ArrayLike,
     qdot: jax.typing.ArrayLike,
+    d_o: jax.typing.ArrayLike,
 ) -> jax.Array:
-    """Success reward R_suc (eq. 17).
+    """Success reward R_suc (eq. 17), paid only without a collision.
 
-    R_suc = success_reward if d_t <= r_T and theta <= theta_T (both inclusive, `reached_flags`)
-    and every joint's speed is within v_T (`arrived_flag`; always, as printed, for v_T = inf),
-    else 0. As printed, it does not look at collisions; R_o does.
+    R_suc = success_reward if d_t <= r_T and theta <= theta_T (both inclusive, `reached_flags`),
+    every joint's speed is within v_T (`arrived_flag`; always, as printed, for v_T = inf) and the
+    arm is not in collision (`in_collision`), else 0. Eq. 17 as printed does not look at
+    collisions, but the text rewards "reaching the target without collision": without the
+    condition a crash inside the tolerance earned success_reward - collision_penalty (+1900).
 
     Args:
-        cfg: reward constants (success_reward, r_T, theta_T, v_T).
+        cfg: reward constants (success_reward, r_T, theta_T, v_T, r_D).
         d_t: end-effector-to-target distance (m).
         angle_t: axis-angle orientation error theta (rad), broadcastable with d_t.
         qdot: joint velocities (rad/s), shape (..., n_joints), its batch shape broadcastable too.
+        d_o: robot-to-obstacle distance (m), broadcastable with d_t; +inf without obstacles.
 
     Returns:
         R_suc, float32 array of the broadcast shape.
     """
     position_reached, pose_reached = reached_flags(cfg, d_t, angle_t)
     reached = position_reached & pose_reached & arrived_flag(cfg, qdot)
-    return jnp.where(reached, _f32(cfg.success_reward), 0.0)
+    return jnp.where(reached & ~in_collision(cfg, d_o), _f32(cfg.success_reward), 0.0)
 
 
 def arrival_speed_reward(
@@ -486,7 +490,7 @@ def composite_reward(  # noqa: PLR0913
         "R_t": time_reward(cfg, step),
         "R_l": path_length_reward(cfg, path_length),
         "R_o": obstacle_reward(cfg, d_o),
-        "R_suc": success_reward_term(cfg, d_t, angle_t, qdot),
+        "R_suc": success_reward_term(cfg, d_t, angle_t, qdot, d_o),
         "R_v": arrival_speed_reward(cfg, d_t, qdot),
     }
     batch_shape = jnp.broadcast_shapes(*(term.shape for term in terms.values()))
