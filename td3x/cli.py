@@ -44,7 +44,8 @@ _ENV_FLAGS = (
     "self_collision_margin",
     "min_target_distance",
     "obstacle_jitter",
-    "observe_filter",
+    "observation",
+    "filter_anti_windup",
     "pool_size",
     "pool_seed",
     "start_curriculum",
@@ -109,6 +110,8 @@ def add_dataclass_flags(
         shown = "" if default is dataclasses.MISSING else f" (default: {default})"
         if hint is bool:
             kwargs["action"] = argparse.BooleanOptionalAction
+        elif "tuple[str" in str(hint):
+            kwargs.update(nargs="+", type=str, metavar="NAME")
         elif "tuple" in str(hint):
             kwargs.update(nargs="+", type=float if "float" in str(hint) else int, metavar="N")
         elif hint is int:

@@ -157,3 +157,46 @@ def test_invalid_state_and_sample_shapes_raise():
         filters.identity_filter(-1)
     with pytest.raises(ValueError, match="x must have shape"):
         filters.apply(filt, filters.init_state(filt, N_CHANNELS), jnp.zeros(5))
+
+
+def test_saturated_state_feeds_the_applied_output_back_by_hand():
+    # One section [b0, b1, b2, 1, a1, a2] = [0.5, 0.25, 0.125, 1, -0.5, 0.25], one channel.
+    filt = filters.ButterworthFilter(sos=jnp.array([[0.5, 0.25, 0.125, 1.0, -0.5, 0.25]]))
+    state = filters.FilterState(z=jnp.array([[[0.2], [0.1]]]))
+    x = jnp.array([1.0])
+    y, plain = filters.apply(filt, state, x)
+    np.testing.assert_allclose(y, [0.5 * 1.0 + 0.2])  # y = b0 x + z0 = 0.7
+    np.testing.assert_allclose(plain.z[0, :, 0], [0.25 + 0.5 * 0.7 + 0.1, 0.125 - 0.25 * 0.7])
+    # Only 0.3 could be applied: the recursion sees 0.3, the input terms stay.
+    held = filters.saturated(filt, state, x, jnp.array([0.3]))
+    np.testing.assert_allclose(held.z[0, :, 0], [0.25 + 0.5 * 0.3 + 0.1, 0.125 - 0.25 * 0.3])
+    # Applying the filter's own output changes nothing; no sections, no state.
+    same = filters.saturated(filt, state, x, y)
+    np.testing.assert_allclose(same.z, plain.z)
+    off = filters.identity_filter()
+    empty = filters.init_state(off, 1)
+    assert filters.saturated(off, empty, x, jnp.array([0.0])).z.shape == (0, 2, 1)
+
+
+def test_anti_windup_releases_a_held_command_without_the_backswing():
+    """A filtered step clipped to a limit for a while, then dropped to zero: the wound-up filter
+    swings back past zero (it integrated the unclipped input); the anti-windup one settles from
+    the applied value, with less back-swing and less total variation."""
+    filt = filters.make_butterworth(2, 3.0, 0.05)
+    limit = 0.2
+
+    def run(anti_windup: bool) -> np.ndarray:
+        state, applied = filters.init_state(filt, 1), []
+        for k in range(40):
+            x = jnp.array([1.0 if k < 20 else 0.0])
+            y, new = filters.apply(filt, state, x)
+            out = jnp.clip(y, -limit, limit)
+            state = filters.saturated(filt, state, x, out) if anti_windup else new
+            applied.append(float(out[0]))
+        return np.array(applied)
+
+    wound, fixed = run(False), run(True)
+    np.testing.assert_allclose(wound[:20], fixed[:20])  # both held at the limit
+    assert wound[20:].min() < -0.05 and fixed[20:].min() > -0.02
+    variation = [np.abs(np.diff(a[19:])).sum() for a in (wound, fixed)]
+    assert variation[1] < 0.8 * variation[0]

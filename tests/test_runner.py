@@ -193,6 +193,6 @@ def test_start_refuses_an_existing_run_and_resume_takes_no_settings(tmp_path, ca
 def test_flag_help_comes_from_attribute_sections_and_field_docstrings():
     env_docs = cli.field_docs(env_lib.EnvConfig)
     assert env_docs["pool_seed"] == "seed of that draw."
-    assert env_docs["observe_filter"].startswith("append the Butterworth filter's delay lines,")
-    assert env_docs["observe_filter"].endswith("No effect with the filter off.")
+    assert env_docs["observation"].startswith("the fields of the observation, in order")
+    assert env_docs["observation"].endswith("so a policy cannot tell how to stop.")
     assert "Paper: 0.01 m." in cli.field_docs(reward.RewardConfig)["r_T"]

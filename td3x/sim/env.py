@@ -68,9 +68,15 @@ class EnvConfig:
       min_target_distance: least tool distance (m) between an episode's start and its target.
       obstacle_jitter: half-width (m) of the uniform per-episode shift of each obstacle (domain
         randomization); 0 keeps the scene fixed.
-      observe_filter: append the Butterworth filter's delay lines, divided by the full-action
-        increment, to the observation (after eq. 1's 20 floats), so that the policy sees the lag
-        the filter adds; eq. 1 alone does not hold it. No effect with the filter off.
+      observation: the fields of the observation, in order (`td3x.sim.observation.FIELDS`), or
+        one of the named sets: ``("eq1",)``, the paper's s_t = [A, P, D, T] (20 floats), or
+        ``("markov",)``, eq. 1 plus what the next state also depends on: the joint velocities,
+        the Butterworth filter's delay lines (over the full-action increment; none with the
+        filter off) and the previous action. Eq. 1 alone hides the velocity and the filter's
+        lag, so a policy cannot tell how to stop.
+      filter_anti_windup: feed the filter's recursion with the increment actually applied after
+        eq. 3's projection instead of its own output (`filters.saturated`), so that a clipped
+        step does not wind the filter up; False keeps the plain filter-then-project chain.
       pool_size: number of (start, target) problems drawn at construction.
       pool_seed: seed of that draw.
       start_curriculum: fraction of the training pool whose starts are moved near their
@@ -99,7 +105,8 @@ class EnvConfig:
     self_collision_margin: float = 0.0
     min_target_distance: float = 0.15
     obstacle_jitter: float = 0.0
-    observe_filter: bool = False
+    observation: tuple[str, ...] = ("eq1",)
+    filter_anti_windup: bool = True
     pool_size: int = 4096
     pool_seed: int = 0
     start_curriculum: float = 0.0
@@ -116,6 +123,7 @@ class ArmState:
       q_cmd: the commanded joint angles after the constraint projection (rad).
       qd_cmd: the commanded joint velocities (rad/s), which the acceleration limit acts on.
       filter_state: the Butterworth filter's delay lines.
+      action: the last action taken, clipped to [-1, 1] (zeros at the start).
       problem: the episode's start and target.
       obstacles: the episode's obstacles (jittered when domain randomization is on).
       tool_pos: tool position (m).
@@ -132,6 +140,7 @@ class ArmState:
     q_cmd: jax.Array
     qd_cmd: jax.Array
     filter_state: filters.FilterState
+    action: jax.Array
     problem: Problem
     obstacles: geometry.Obstacles
     tool_pos: jax.Array
@@ -234,9 +243,7 @@ class ArmReachEnv(Env):
             if config.filter_order > 0
             else filters.identity_filter()
         )
-        self.observation_fields = observation.EQ1 + (
-            ("filter_state",) if config.observe_filter else ()
-        )
+        self.observation_fields = observation.expand(config.observation)
         self.kinematics = ArmKinematics(scene, self._mjx_model, config.kinematics)
         self.arm = Arm(
             self.kinematics, self.limits, config.reward.r_D, config.self_collision_margin
@@ -267,8 +274,9 @@ class ArmReachEnv(Env):
     def observation_size(self) -> int:
         """The length of the observation: 20 floats for eq. 1 (`td3x.sim.observation`).
 
-        A (6 angles), P (3 position + 4 quaternion), D (3 + 1), T (3 flags); with
-        ``observe_filter``, the filter's delay lines follow (2 per section and joint).
+        A (6 angles), P (3 position + 4 quaternion), D (3 + 1), T (3 flags); the other fields of
+        `EnvConfig.observation` follow (``"markov"``: 6 velocities, 2 filter lines per section and
+        joint, 6 previous increments).
         """
         sections = self.filter.sos.shape[0]
         return observation.observation_size(self.observation_fields, self.action_size, sections)
@@ -463,6 +471,10 @@ class ArmReachEnv(Env):
         q_cmd, qd_cmd = limits.step_positions(
             self.limits, prev.q_cmd, prev.qd_cmd, filtered / dt, dt
         )
+        if self.config.filter_anti_windup:
+            filter_state = filters.saturated(
+                params.filter, prev.filter_state, increment, qd_cmd * dt
+            )
         if self.config.mode == "kinematic":
             q, qd, data = q_cmd, qd_cmd, None
             kin = self.kinematics.forward(q)
@@ -480,6 +492,7 @@ class ArmReachEnv(Env):
             q_cmd=q_cmd,
             qd_cmd=qd_cmd,
             filter_state=filter_state,
+            action=jnp.clip(action, -1.0, 1.0),
             problem=prev.problem,
             obstacles=prev.obstacles,
             tool_pos=kin.tool_pos,
@@ -560,6 +573,7 @@ class ArmReachEnv(Env):
             q_cmd=problem.start_q,
             qd_cmd=zeros,
             filter_state=filters.init_state(self.filter, n),
+            action=zeros,
             problem=problem,
             obstacles=obstacles,
             tool_pos=problem.start_pos,

@@ -167,13 +167,46 @@ def apply(
     Raises:
       ValueError: when x's shape does not match the state's channel count (checked at trace time).
     """
+    return _run(filt, state, x, None)
+
+
+def saturated(
+    filt: ButterworthFilter, state: FilterState, x: jax.Array, y_applied: jax.Array
+) -> FilterState:
+    """The delay lines after ``x`` when the output actually applied was ``y_applied`` (anti-windup).
+
+    The eq. 3 projection after the filter may clip its output. Fed back unclipped, the delay lines
+    keep integrating what the joints never did (wind-up): after the arm was held at a limit, the
+    filter goes on pushing and releases late. Here the last section's feedback terms use the
+    applied output, ``z0' = b1 x - a1 y_applied + z1``, ``z1' = b2 x - a2 y_applied``, so the
+    state follows the motion; with ``y_applied`` equal to `apply`'s output it is `apply`'s state.
+
+    Args:
+      filt: the filter.
+      state: the delay lines before ``x`` (those `apply` was given).
+      x: the raw sample `apply` filtered.
+      y_applied: what was applied instead of its output, shape (n_channels,).
+
+    Returns:
+      The corrected delay lines (unchanged for a filter of zero sections).
+    """
+    return _run(filt, state, x, y_applied)[1]
+
+
+def _run(
+    filt: ButterworthFilter, state: FilterState, x: jax.Array, last_output: jax.Array | None
+) -> tuple[jax.Array, FilterState]:
+    """The cascade of sections; the last one's feedback uses ``last_output`` when given."""
     if x.shape != state.z.shape[2:]:
         raise ValueError(f"x must have shape {state.z.shape[2:]} (n_channels,), got {x.shape}")
     y = x
     new_z = []
-    for i in range(filt.sos.shape[0]):
+    sections = filt.sos.shape[0]
+    for i in range(sections):
         b0, b1, b2, _, a1, a2 = (filt.sos[i, j] for j in range(_SECTION_WIDTH))
         out = b0 * y + state.z[i, 0]
+        if last_output is not None and i == sections - 1:
+            out = last_output
         new_z.append(jnp.stack([b1 * y - a1 * out + state.z[i, 1], b2 * y - a2 * out]))
         y = out
     z = jnp.stack(new_z) if new_z else state.z

@@ -72,6 +72,16 @@ FIELDS: dict[str, Field] = {
             [flags.collision, flags.position_reached, flags.pose_reached]
         ).astype(jnp.float32),
     ),
+    "joint_velocities": Field(
+        "the joint velocities (rad/s)",
+        lambda joints, sections: joints,
+        lambda arm, flags, inc: arm.qd,
+    ),
+    "previous_action": Field(
+        "the previous action, in [-1, 1] (zeros at the start)",
+        lambda joints, sections: joints,
+        lambda arm, flags, inc: arm.action,
+    ),
     "filter_state": Field(
         "the Butterworth filter's delay lines over the full-action increment (2 per section and "
         "joint; none with the filter off)",
@@ -83,6 +93,27 @@ FIELDS: dict[str, Field] = {
 
 EQ1: tuple[str, ...] = ("joint_angles", "tool_pose", "pose_error", "flags")
 """The paper's observation, eq. 1: 20 floats for six joints."""
+MARKOV: tuple[str, ...] = (*EQ1, "joint_velocities", "filter_state", "previous_action")
+"""Eq. 1 and what else the next state depends on: 38 floats for six joints and a 2nd-order filter
+(20 without the filter: its delay lines are empty)."""
+NAMED: dict[str, tuple[str, ...]] = {"eq1": EQ1, "markov": MARKOV}
+"""Named observations, usable where a field name is."""
+
+
+def expand(names: Sequence[str]) -> tuple[str, ...]:
+    """The fields of an observation given by field names and named sets (`NAMED`), in order.
+
+    Raises:
+      ValueError: an unknown or repeated name, naming the known ones.
+    """
+    fields = tuple(f for name in names for f in NAMED.get(name, (name,)))
+    unknown = [f for f in fields if f not in FIELDS]
+    if unknown or not fields or len(set(fields)) != len(fields):
+        raise ValueError(
+            f"observation must name distinct fields of {sorted(FIELDS)} or the sets "
+            f"{sorted(NAMED)}, got {list(names)}"
+        )
+    return fields
 
 
 def observation_size(names: Sequence[str], joints: int, sections: int) -> int:
