@@ -98,6 +98,22 @@ def test_precision_reward_moving_away_is_negative():
     close(precision_reward(CFG, 0.25, 0.30, 0.4, 0.4), -24.0, atol=1e-3)
 
 
+def test_precision_reward_as_an_exact_potential_difference():
+    cfg = RewardConfig(precision_form="potential")
+    # alpha(0.10) = 0.48, alpha(0.12) = 0.8 * (0.2 + 0.8 * 0.6) = 0.544
+    # phi_t = -(0.48 * 0.10 + 0.52 * 0.25) = -0.178; phi_prev = -(0.544 * 0.12 + 0.456 * 0.30)
+    # = -0.20208; R_a = 600 * (-0.178 + 0.20208) = 14.448
+    close(precision_reward(cfg, 0.12, 0.10, 0.30, 0.25), 14.448, atol=1e-3)
+    # Far from the target alpha is constant and both forms agree.
+    close(precision_reward(cfg, 0.30, 0.25, 0.5, 0.4), 36.0, atol=1e-3)
+    # A loop there and back: as printed it earns 21.36 - 20.208 = 1.152; as a potential, nothing.
+    there, back = (0.12, 0.10, 0.30, 0.25), (0.10, 0.12, 0.25, 0.30)
+    close(precision_reward(CFG, *there) + precision_reward(CFG, *back), 1.152, atol=1e-3)
+    close(precision_reward(cfg, *there) + precision_reward(cfg, *back), 0.0, atol=1e-3)
+    with pytest.raises(ValueError, match="precision_form"):
+        RewardConfig(precision_form="exact")
+
+
 # --- R_s (eq. 13) ---------------------------------------------------------------------------
 
 

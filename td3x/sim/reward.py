@@ -40,6 +40,9 @@ TERMS: tuple[str, ...] = ("R_a", "R_s", "R_t", "R_l", "R_o", "R_suc", "R_v")
 OBSTACLE_FORMS: tuple[str, ...] = ("proximity", "literal")
 """Allowed values of `RewardConfig.obstacle_form` (eq. 16)."""
 
+PRECISION_FORMS: tuple[str, ...] = ("paper", "potential")
+"""Allowed values of `RewardConfig.precision_form` (eq. 12)."""
+
 PAPER_SMOOTHNESS_JOINTS: int = 2
 """Eq. 13 as printed sums k = 1..2, i.e. the first two joints."""
 
@@ -146,6 +149,12 @@ class RewardConfig:
     """Eq. 16 outside the danger zone: "proximity" (default; -mu * max(r_W - d_o, 0), a penalty that
     grows as the arm nears the obstacle, which is what the text describes) or "literal" (the printed
     -mu + max(r_W - d_o, 0), which rises toward the obstacle)."""
+    precision_form: str = flax.struct.field(pytree_node=False, default="paper")
+    """Eq. 12: "paper" (default; as printed, both differences weighted by alpha_dis at the current
+    d_t) or "potential" (the exact difference phi(s_t) - phi(s_{t-1}) of eq. 10's potential, each
+    side with its own alpha_dis). As printed, R_a is not a potential difference where alpha_dis
+    changes (d_t < d_threshold), so a loop there can earn reward; "potential" sums to
+    phi(end) - phi(start) over any path."""
 
     def __post_init__(self) -> None:
         """Check the static fields, and the numeric leaves when they are plain Python numbers.
@@ -160,6 +169,11 @@ class RewardConfig:
             raise ValueError(
                 f"RewardConfig.smoothness_joints must be one of {SMOOTHNESS_JOINTS_FORMS}, "
                 f"got {self.smoothness_joints!r}"
+            )
+        if self.precision_form not in PRECISION_FORMS:
+            raise ValueError(
+                f"RewardConfig.precision_form must be one of {PRECISION_FORMS}, "
+                f"got {self.precision_form!r}"
             )
         if self.obstacle_form not in OBSTACLE_FORMS:
             raise ValueError(
@@ -282,11 +296,14 @@ def precision_reward(
 ) -> jax.Array:
     """Precision reward R_a (eq. 12), the potential difference of eq. 10.
 
+    ``precision_form="paper"`` (as printed):
     R_a = w_a * [alpha_dis * (d_{t-1} - d_t) + (1 - alpha_dis) * (angle_{t-1} - angle_t)],
-    with alpha_dis evaluated at the current d_t.
+    with alpha_dis evaluated at the current d_t. ``"potential"``: R_a = w_a * (phi(s_t) -
+    phi(s_{t-1})) with phi(s) = -(alpha_dis(d) d + (1 - alpha_dis(d)) angle) (eq. 10), each state
+    with its own alpha_dis. The two agree where alpha_dis is constant (d_t >= d_threshold).
 
     Args:
-        cfg: reward constants (w_a, alpha_initial, d_threshold).
+        cfg: reward constants (w_a, alpha_initial, d_threshold, precision_form).
         d_prev: d_{t-1}, previous end-effector-to-target distance (m).
         d_t: current end-effector-to-target distance (m).
         angle_prev: angle_{t-1}, previous axis-angle orientation error (rad).
@@ -295,9 +312,28 @@ def precision_reward(
     Returns:
         R_a, float32 array of the inputs' broadcast shape.
     """
+    if cfg.precision_form == "potential":
+        return cfg.w_a * (potential(cfg, d_t, angle_t) - potential(cfg, d_prev, angle_prev))
     a = alpha_dis(cfg, d_t)
     progress = a * (_f32(d_prev) - _f32(d_t)) + (1.0 - a) * (_f32(angle_prev) - _f32(angle_t))
     return cfg.w_a * progress
+
+
+def potential(
+    cfg: RewardConfig, d_t: jax.typing.ArrayLike, angle_t: jax.typing.ArrayLike
+) -> jax.Array:
+    """Eq. 10's potential phi(s) = -(alpha_dis * d_t + (1 - alpha_dis) * angle_t).
+
+    Args:
+        cfg: reward constants (alpha_initial, d_threshold).
+        d_t: end-effector-to-target distance (m).
+        angle_t: axis-angle orientation error (rad), broadcastable with d_t.
+
+    Returns:
+        phi, float32 array of the broadcast shape.
+    """
+    a = alpha_dis(cfg, d_t)
+    return -(a * _f32(d_t) + (1.0 - a) * _f32(angle_t))
 
 
 def smoothness_reward(
