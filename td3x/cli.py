@@ -26,7 +26,7 @@ import jax
 import numpy as np
 
 from td3x.agent import td3
-from td3x.evaluation import policy_file, report, rollout
+from td3x.evaluation import policy_file, report, rollout, scoring
 from td3x.files import as_tuples
 from td3x.search import members, sweep
 from td3x.sim import env as env_lib
@@ -274,29 +274,41 @@ def _train(args: argparse.Namespace) -> int:
     )
     best = run.best_evaluation()
     if best is not None:
+        task = scoring.criteria_labels(run.env)["success_task"]
         print(
-            f"best evaluation: success {best['success_rate']:.4f} at {best['env_steps']:,} env steps; "
-            f"that policy in {run.out / runner.BEST_POLICY_FILE}"
+            f"best evaluation: success {best['success_rate']:.4f} under {task}, at "
+            f"{best['env_steps']:,} env steps; that policy in {run.out / runner.BEST_POLICY_FILE}"
         )
-    stats = policy_file.first_episode_stats(
-        run.out, episodes=min(256, max(16, run.spec.train.eval_envs))
-    )
-    _print_stats(stats)
+    episodes = min(256, max(16, run.spec.train.eval_envs))
+    print(f"the final policy ({policy_file.POLICY_FILE}) on {episodes} fresh problems:")
+    _print_scores(*policy_file.score_policy(run.out, num_problems=episodes))
     return 0
 
 
-def _print_stats(stats: dict[str, float]) -> None:
-    for name, value in stats.items():
-        print(
-            f"  {name:18s} {value:10.4g}" if not math.isnan(value) else f"  {name:18s} {'-':>10s}"
-        )
+_SCORES = (
+    ("collision_rate", "collision rate"),
+    ("execution_time_s_mean", "execution time s (executable successes)"),
+    ("execution_time_eq17_s_mean", "execution time s (eq. 17 successes)"),
+    ("final_position_error_m_mean", "final position error m"),
+    ("final_orientation_error_rad_mean", "final orientation error rad"),
+    ("final_joint_speed_mean", "final joint speed rad/s"),
+)
+
+
+def _print_scores(summary: dict[str, float], labels: dict[str, str]) -> None:
+    """The three success rates, each with its criterion, then the few numbers that matter."""
+    for flag, label in labels.items():
+        print(f"  {summary[f'{flag}_rate']:7.4f}  success, {label}")
+    for key, label in _SCORES:
+        value = summary.get(key, math.nan)
+        print(f"  {'-' if math.isnan(value) else f'{value:.4g}':>7s}  {label}")
 
 
 def _eval(args: argparse.Namespace) -> int:
     if args.out is None and args.problems is None:
-        stats = policy_file.first_episode_stats(args.policy, episodes=args.episodes, seed=args.seed)
-        print(f"{args.policy}: {args.episodes} episodes")
-        _print_stats(stats)
+        scores = policy_file.score_policy(args.policy, num_problems=args.episodes, seed=args.seed)
+        print(f"{args.policy}: {args.episodes} fresh problems")
+        _print_scores(*scores)
         return 0
     return report.evaluate_run(
         args.policy,

@@ -77,13 +77,13 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     # Two seeds trained in one vmapped program, then each rolled out.
     assert results["planners"]["td3x"]["info"]["env_steps"] >= 256
     assert len(results["planners"]["td3x"]["info"]["final_eval_success_rate"]) == 2
-    # RRT-Connect has no obstacle to avoid in the open scene and lands on target_q exactly.
+    # RRT-Connect has no obstacle to avoid in the open scene and lands on target_q exactly, at
+    # rest: an executable arrival, so eq. 17's success too; every executable success is one.
     assert results["planners"]["rrt"]["summary"]["success_rate"]["mean"] == 1.0
-    # It ends at rest, so braking changes nothing; a learned trajectory may fail once braked.
-    assert results["planners"]["rrt"]["summary"]["success_at_rest_rate"]["mean"] == 1.0
+    assert results["planners"]["rrt"]["summary"]["success_eq17_rate"]["mean"] == 1.0
     for name, planner in results["planners"].items():
         for seed in planner["scores"]:
-            assert all(s["success"] or not s["success_at_rest"] for s in seed), name
+            assert all(s["success_eq17"] or not s["success"] for s in seed), name
     report = (tmp_path / "report.md").read_text()
     for name in ("td3x", "RRT-Connect + TOPP-RA", "Manual teaching", "td3x path + TOPP-RA"):
         assert f"| {name} | 2 | 4 |" in report
@@ -99,7 +99,7 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     # ... and scored again by this code: a score that is wrong or lacks a column is recomputed.
     for score in saved["td3x"].scores[0]:
         score["success"] = not score["success"]
-        del score["success_at_rest"]
+        del score["success_eq17"]
     partials = []
     again = run_comparison(
         config_from_mapping({**TINY, "planners": ["td3x", "td3x_toppra"]}),
@@ -114,7 +114,7 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
             for a, b in zip(ours, theirs, strict=True):
                 for key in (
                     "success",
-                    "success_at_rest",
+                    "success_eq17",
                     "execution_time_s",
                     "joint_path_length_rad",
                     "jerk_max",

@@ -60,7 +60,7 @@ def test_tables_print_the_numbers():
     ours_row = next(line for line in text.splitlines() if line.startswith("| td3x |"))
     assert "| 2 | 3 | 0.5 ± 0.167 |" in ours_row and "2.25 ± 0.75 (n=3)" in ours_row
     metric_row, reduction_row = [line for line in text.splitlines() if line.startswith("| RRT")]
-    assert "| 1 | 3 | 0.667 ± 0 | n/a | 0 ± 0 | 4.5 ± 0 (n=2) |" in metric_row  # no success_at_rest
+    assert "| 1 | 3 | 0.667 ± 0 | n/a | 0 ± 0 | 4.5 ± 0 (n=2) |" in metric_row  # no success_eq17
     assert "| 1/3 | 2 | 4 | -50.00% | -57.03% |" in reduction_row
 
 

@@ -590,3 +590,22 @@ def test_a_scene_without_any_obstacle_steps(tmp_path):
         assert np.all(np.asarray(state.metrics["nan"]) == 0)
         assert np.all(np.isinf(state.metrics["d_o"])) and np.all(np.isfinite(state.reward))
         assert np.all(np.asarray(state.done) == 0)
+
+
+def test_step_flags_an_executable_arrival_and_eq17_apart_from_the_task():
+    """At the target and at rest: executable and eq. 17; leaving it at speed: not executable (and
+    eq. 17 only while inside 1 cm and 0.01 rad); the env's own loose task succeeds on both."""
+    task = reward.RewardConfig(r_T=0.05, theta_T=3.2)
+    env = small_env("open", filter_order=0, reward=task)
+    problem = jax.tree.map(lambda x: x[0], env.pool)
+    at_start = problem.replace(target_pos=problem.start_pos, target_quat=problem.start_quat)
+    reset, step = batched(env)
+    starts = tile(jax.jit(env.reset_to_problem)(at_start), N_ENVS)
+    moving = jnp.zeros((N_ENVS, 6)).at[1].set(0.05)  # env 1: 5 % of full speed, 0.16 rad/s
+    state = step(starts, moving)
+    m = {k: np.asarray(v)[:2] for k, v in state.metrics.items()}
+    np.testing.assert_array_equal(m["success"], [1.0, 1.0])
+    np.testing.assert_array_equal(m["executable"], [1.0, 0.0])
+    assert float(jnp.max(jnp.abs(state.pipeline_state.qd[1]))) > 0.05
+    inside = (m["d_t"][1] <= 0.01) & (m["angle"][1] <= 0.01)
+    np.testing.assert_array_equal(m["eq17"], [1.0, float(inside)])

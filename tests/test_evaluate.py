@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import td3x
 from td3x.agent import networks
@@ -93,7 +94,7 @@ def test_random_policy_scores_agree_with_the_env_step_metrics():
     per_problem, summary = random_run()
     assert len(per_problem) == NUM
     for s in per_problem:
-        assert s["success"] == s["env_success"], s
+        assert s["success_task"] == s["env_success"], s
         assert s["collision"] == s["env_collision"], s
         assert s["starts_at_start"] and not s["limit_violation"], s
         if s["collision"]:
@@ -121,12 +122,16 @@ def test_policy_that_reaches_its_target_is_a_success_for_both():
     moved = with_target(ps, i, q[i, k])
     results, summary = evaluate.evaluate_policy(env, moved, mixing_policy)
     s = results[i]
-    assert s["env_success"] and s["success"], s
+    # The env's task is the paper's eq. 17 (1 cm, 0.01 rad, speed free): it ends the episode
+    # there; the arm passes the target moving, so it is no executable arrival.
+    assert s["env_success"] and s["success_task"] and s["success_eq17"], s
+    assert not s["success"] and s["final_joint_speed"] > 0.05
     assert s["steps"] <= k
-    assert s["execution_time_s"] <= k * env.dt + 1e-9
+    assert s["execution_time_eq17_s"] <= k * env.dt + 1e-9
     assert s["final_position_error_m"] <= env.config.reward.r_T
     assert summary["env_agreement_rate"] == 1.0
-    assert summary["num_success"] >= 1 and summary["execution_time_s_mean"] <= k * env.dt + 1e-9
+    assert summary["num_success_eq17"] >= 1
+    assert summary["execution_time_eq17_s_mean"] <= k * env.dt + 1e-9
 
 
 def test_an_arrival_speed_tolerance_asks_env_and_scorer_alike_for_a_stop():
@@ -141,7 +146,7 @@ def test_an_arrival_speed_tolerance_asks_env_and_scorer_alike_for_a_stop():
     assert np.abs(q[i, k] - q[i, k - 1]).max() / env.dt > 0.05  # it passes the target moving
     moved = with_target(ps, i, q[i, k])
     results, summary = evaluate.evaluate_policy(stop, moved, mixing_policy)
-    assert not results[i]["env_success"] and not results[i]["success"], results[i]
+    assert not results[i]["env_success"] and not results[i]["success_task"], results[i]
     assert summary["env_agreement_rate"] == 1.0
     # A collision-free move that ends at rest on its goal still succeeds.
     j, goal, rest = free_small_move(env, ps)
@@ -209,7 +214,8 @@ def test_limits_start_and_settling_decide_success():
     jump = q.copy()
     jump[20:] = goal  # half-way, jump to the goal in one step: 1.6 rad/s out of 0.3 rad/s
     s = evaluate.score_trajectory(env, moved, i, jump)
-    assert s["reached"] and s["limit_violation"] and not s["success"]
+    assert s["position_reached"] and s["pose_reached"] and s["limit_violation"]
+    assert not s["success"] and not s["success_eq17"]
     assert s["velocity_violations"] == 0 and s["acceleration_violations"] >= 1
     assert s["acceleration_max_ratio"] > 2.0  # about 26 rad/s^2 against 10
 
@@ -217,6 +223,43 @@ def test_limits_start_and_settling_decide_success():
     assert not evaluate.score_trajectory(env, moved, i, shifted)["starts_at_start"]
     with pytest.raises(ValueError, match=r"shape \(T\+1, 6\)"):
         evaluate.score_trajectory(env, moved, i, q[:, :3])
+
+
+def test_the_executable_arrival_against_hand_made_trajectories():
+    """At rest inside the paper's tolerances passes; through the target at speed, 1.01 cm or
+    0.0101 rad off, or a collision anywhere fails (the last two fail eq. 17 too)."""
+    env, ps = pillars_env(), pool_set()
+    i, goal, q = free_small_move(env, ps)
+    at_goal = with_target(ps, i, goal)
+    s = evaluate.score_trajectory(env, at_goal, i, q)
+    assert s["success"] and s["success_eq17"] and s["final_joint_speed"] == 0.0
+    # Through the target at speed: the tolerances hold at the end (eq. 17), the speed does not.
+    middle = with_target(ps, i, q[20])
+    s = evaluate.score_trajectory(env, middle, i, q[:21])
+    assert s["success_eq17"] and not s["success"] and s["final_joint_speed"] > 0.05
+    # Off by just over the tolerances: the target moved 1.01 cm, or turned 0.0101 rad.
+    pos, quat = env.arm.tool_poses(goal[None])
+    for shift, turn in ((0.0101, 0.0), (0.0, 0.0101), (0.0099, 0.0), (0.0, 0.0099)):
+        tasks = at_goal.problems
+        rotation = Rotation.from_rotvec([0.0, 0.0, turn]) * Rotation.from_quat(quat[0])
+        tasks = tasks.replace(
+            target_pos=tasks.target_pos.copy(), target_quat=tasks.target_quat.copy()
+        )
+        tasks.target_pos[i] = pos[0] + np.array([shift, 0.0, 0.0], np.float32)
+        tasks.target_quat[i] = rotation.as_quat().astype(np.float32)
+        s = evaluate.score_trajectory(env, at_goal.replace(problems=tasks), i, q)
+        inside = shift < 0.01 and turn < 0.01
+        assert s["success"] is inside and s["success_eq17"] is inside, (shift, turn, s)
+    # A collision anywhere: one pillar of this problem shrunk to a 2 cm ball on the path.
+    layout = at_goal.obstacles
+    a, b, radius = (x.copy() for x in (layout.capsule_a, layout.capsule_b, layout.capsule_radius))
+    mid_pos, _ = env.arm.tool_poses(q[10][None])
+    a[i, 0], b[i, 0], radius[i, 0] = mid_pos[0], mid_pos[0], 0.02
+    blocked = at_goal.replace(
+        obstacles=layout.replace(capsule_a=a, capsule_b=b, capsule_radius=radius)
+    )
+    s = evaluate.score_trajectory(env, blocked, i, q)
+    assert s["collision"] and not s["success"] and not s["success_eq17"]
 
 
 def test_summarize_takes_time_and_jerk_over_successes_only():

@@ -38,8 +38,10 @@ def test_eval_report_files_and_reproducible_problem_set(run, tmp_path, capsys):
     args = ["eval", str(run), "--out", str(report), "--episodes", "5", "--export", "2"]
     assert cli.main(args) == 0
     printed = capsys.readouterr().out
-    assert "success_rate" in printed and "problem 0:" in printed
+    assert "success, executable (1 cm, 0.01 rad, at rest <= 0.05 rad/s)" in printed
+    assert "success, eq. 17 (1 cm, 0.01 rad, speed free)" in printed and "problem 0:" in printed
     summary = json.loads((report / "summary.json").read_text())
+    assert summary["criteria"]["success_task"].startswith("the env's own task = eq. 17")
     assert summary["num_problems"] == 5 and summary["env_agreement_rate"] == 1.0
     with open(report / "per_problem.csv", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))

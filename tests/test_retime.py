@@ -37,8 +37,8 @@ def test_trapezoidal_duration_hand_computed(distance, expected):
 def test_trapezoidal_segment_trapezoid_reaches_top_speed_and_known_duration():
     dt = 0.01
     q = retime.trapezoidal_segment([0.0], [3.0], V, A, dt)
-    assert q.shape == (201, 1)  # 2.0 s / 0.01 s
-    assert q[0, 0] == 0.0 and q[-1, 0] == 3.0
+    assert q.shape == (202, 1)  # 2.0 s / 0.01 s, then the period at rest on the goal
+    assert q[0, 0] == 0.0 and q[-2, 0] == q[-1, 0] == 3.0
     velocity, acceleration = _finite_differences(q, dt)
     assert np.max(np.abs(velocity)) <= V * (1 + 1e-9)
     assert np.max(np.abs(velocity)) >= 0.999 * V  # cruises at the limit
@@ -51,7 +51,7 @@ def test_trapezoidal_segment_trapezoid_reaches_top_speed_and_known_duration():
 def test_trapezoidal_segment_triangle_stays_below_top_speed():
     dt = 0.01
     q = retime.trapezoidal_segment([0.0], [0.25], V, A, dt)
-    assert q.shape == (51, 1)  # 0.5 s
+    assert q.shape == (52, 1)  # 0.5 s and the period at rest
     velocity, _ = _finite_differences(q, dt)
     # Peak speed a * t_half = 4 * 0.25 = 1 rad/s, below v = 2.
     assert np.max(velocity) == pytest.approx(1.0, abs=A * dt)
@@ -61,18 +61,18 @@ def test_trapezoidal_segment_triangle_stays_below_top_speed():
 def test_trapezoidal_segment_synchronizes_joints_on_a_straight_line():
     q0, q1 = np.array([0.0, 1.0, 0.5]), np.array([3.0, -0.5, 0.5])
     q = retime.trapezoidal_segment(q0, q1, V, A, 0.01)
-    assert q.shape == (201, 3)  # joint 1 (3 rad) is the slowest: 2.0 s
+    assert q.shape == (202, 3)  # joint 1 (3 rad) is the slowest: 2.0 s, then at rest
     phase = (q[:, 0] - q0[0]) / (q1[0] - q0[0])
     np.testing.assert_allclose(q, q0 + phase[:, None] * (q1 - q0), atol=1e-12)
     # Joint 2 (1.5 rad) finishes with joint 1, not at its own 1.25 s.
-    assert q[-2, 1] != q1[1] and q[-1, 1] == q1[1]
+    assert q[-3, 1] != q1[1] and q[-2, 1] == q[-1, 1] == q1[1]
     assert q[-1, 2] == 0.5
 
 
 def test_trapezoidal_segment_slowest_joint_with_per_joint_limits():
     # Joint 2 has the lower speed limit: 1 rad at v = 0.5, a = 4 takes 1 / 0.5 + 0.5 / 4 = 2.125 s.
     q = retime.trapezoidal_segment([0.0, 0.0], [1.0, 1.0], [2.0, 0.5], 4.0, 0.125)
-    assert q.shape == (18, 2)  # 2.125 / 0.125 = 17 steps
+    assert q.shape == (19, 2)  # 2.125 / 0.125 = 17 steps, then one at rest
     assert retime.within_limits(q, [2.0, 0.5], 4.0, 0.125)
 
 

@@ -685,3 +685,28 @@ def test_cli_no_base_flag_and_old_sweep_files(tmp_path, monkeypatch):
     assert resumed.settings.include_base and resumed.base_values is not None
     grid = sweep.Sweep(probe_space(), sweep.SweepSettings(method="grid"), tmp_path / "c")
     assert grid.base_values is None
+
+
+def test_fitness_reads_the_held_out_criterion():
+    rows = [
+        {
+            "heldout/success_rate": 0.9,
+            "heldout/execution_time_s": 1.0,
+            "heldout/executable_rate": 0.25,
+            "heldout/executable_time_s": 1.5,
+            "heldout/eq17_rate": 0.5,
+            "heldout/eq17_time_s": 1.2,
+        }
+    ]
+    executable = population._reduce_seeds(rows, "executable")
+    assert executable["fitness"] == [0.25, -1.5]
+    assert population._reduce_seeds(rows, "eq17")["fitness"] == [0.5, -1.2]
+    assert population._reduce_seeds(rows, "task")["fitness"] == [0.9, -1.0]
+    assert search_space.HeldOut().criterion == "executable"
+    with pytest.raises(ValueError, match="heldout.criterion must be one of"):
+        members.space_from_mapping(
+            {
+                "space": {"hparams": {"gamma": {"low": 0.9, "high": 0.99}}},
+                "heldout": {"criterion": "x"},
+            }
+        )

@@ -70,6 +70,9 @@ reward:
 # Fitness: success rate, then mean execution time of the successes, of the deterministic policy
 # on problems of another pool (seed 1), the same 512 episodes for every member.
 heldout:
+  # Fitness counts successes of the recipe's loose task (5 cm, orientation free, speed free):
+  # few of these runs arrive executably (1 cm, 0.01 rad, at rest), the default criterion.
+  criterion: task
   episodes: 512
   pool_seed: 1
   pool_size: 2048

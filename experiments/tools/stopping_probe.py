@@ -5,7 +5,7 @@
 An episode of td3x (the paper's criterion) succeeds when the tool enters the tolerance, often at
 full joint speed, while RRT, teaching and TOPP-RA trajectories come to rest on the target. Here
 every successful trajectory of the given planners (default td3x and td3) is extended by the
-fastest stop within the joint limits (`braked_to_rest`: each joint brakes from its final
+fastest stop within the joint limits (`trajectory.braking_tail`: each joint brakes from its final
 velocity at its acceleration limit until all are at rest). The extended trajectory is scored by
 `evaluate.score_trajectory` on the same problem (so success needs the tool still within the
 tolerance at rest, no collision and no limit violation along the tail) and the table prints, per
@@ -22,8 +22,7 @@ import numpy as np
 from td3x.compare.config import config_from_mapping
 from td3x.compare.learners import run_spec
 from td3x.compare.results import load_results
-from td3x.compare.runs import braked_to_rest
-from td3x.evaluation import problems
+from td3x.evaluation import problems, trajectory
 from td3x.evaluation import scoring as evaluate
 from td3x.training.settings import build_env
 
@@ -40,15 +39,16 @@ def main(folder: str, planners: list[str]) -> None:
         moving, stopped, times, tails = [], [], [], []
         for seed_scores, seed_q in zip(run.scores, run.trajectories, strict=True):
             for score, q in zip(seed_scores, seed_q, strict=True):
-                moving.append(bool(score["success"]))
-                if not score["success"]:
+                moving.append(bool(score["success_task"]))
+                if not score["success_task"]:
                     stopped.append(False)
                     continue
-                braked = braked_to_rest(env, ps, q)
+                tail = trajectory.braking_tail(q, np.asarray(env.limits.qdd_max), ps.dt)
+                braked = np.concatenate([q, tail])
                 at_rest = evaluate.score_trajectory(env, ps, score["problem"], braked)
-                stopped.append(bool(at_rest["success"]))
+                stopped.append(bool(at_rest["success_task"]))
                 tails.append((len(braked) - len(q)) * ps.dt)
-                if at_rest["success"]:
+                if at_rest["success_task"]:
                     times.append((score["execution_time_s"], at_rest["execution_time_s"]))
         t = np.asarray(times).reshape(-1, 2)
         print(

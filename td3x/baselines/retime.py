@@ -3,7 +3,8 @@
 Every planner is timed the same way (DOMAIN.md, "Trajectory quality"): its geometric path is
 retimed under the same joint velocity and acceleration limits theta_max', theta_max'', then
 sampled at the control period dt into the shared trajectory format, ``q`` of shape (T+1, n) with
-q[0] the start, at rest at both ends.
+q[0] the start, at rest at both ends (the last sample repeats the goal: the period spent at rest
+there, so the sampled trajectory's final speed is 0).
 
 `retime_toppra` gives the time-optimal timing along a path with TOPP-RA (`toppra` 0.6.10). A
 waypoint polyline has corners that no finite acceleration can turn, so the path is first
@@ -121,11 +122,16 @@ def within_limits(
 
 
 def _sample(trajectory, duration: float, dt: float, q_start: np.ndarray, q_end: np.ndarray):
-    """Samples a trajectory at t = k dt, k = 0..ceil(duration / dt), held at rest after the end."""
+    """Samples a trajectory at t = k dt, k = 0..ceil(duration / dt), then one more sample at rest.
+
+    The last period of a rest-to-rest move still moves (a sampled velocity is the mean over the
+    period); the repeated final sample is the period the arm spends at rest on the goal, so the
+    sampled trajectory ends at rest, as an executable arrival must (`td3x.sim.criteria`).
+    """
     steps = max(1, math.ceil(duration / dt - 1e-9))
-    ts = np.minimum(np.arange(steps + 1) * dt, duration)
-    q = np.asarray(trajectory(ts), np.float64).reshape(steps + 1, -1)
-    q[0], q[-1] = q_start, q_end
+    ts = np.minimum(np.arange(steps + 2) * dt, duration)
+    q = np.asarray(trajectory(ts), np.float64).reshape(steps + 2, -1)
+    q[0], q[-2:] = q_start, q_end
     return q
 
 
@@ -187,8 +193,8 @@ def retime_toppra(
         on how far (per joint) the rounded corners leave the polyline.
 
     Returns:
-      q, shape (T+1, n), float64, sampled at dt: q[0] = path[0] and q[-1] = path[-1] exactly,
-      finite-difference velocities and accelerations within the limits (`within_limits`). A path
+      q, shape (T+1, n), float64, sampled at dt: q[0] = path[0] and q[-2] = q[-1] = path[-1]
+      exactly (the final period at rest), finite-difference velocities and accelerations within the limits (`within_limits`). A path
       that never moves gives shape (1, n).
 
     Raises:
@@ -277,8 +283,9 @@ def trapezoidal_segment(
       dt: sampling period, s, > 0.
 
     Returns:
-      q, shape (T+1, n), float64, T = ceil(duration / dt): q[k] the profile at min(k dt,
-      duration); q[0] = q0 and q[-1] = q1 exactly. Shape (1, n) if q0 == q1.
+      q, shape (T+1, n), float64, T = ceil(duration / dt) + 1: q[k] the profile at min(k dt,
+      duration), the last sample the period at rest on q1; q[0] = q0 and q[-1] = q1 exactly.
+      Shape (1, n) if q0 == q1.
     """
     q0 = np.asarray(q0, np.float64)
     q1 = np.asarray(q1, np.float64)

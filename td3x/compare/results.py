@@ -111,7 +111,7 @@ def rescored(
 
     Its trajectories, planning times and statuses are kept; every score is recomputed by this
     version's scoring code, so all rows of a report are scored alike even when the run was
-    scored by an older one (a column added since, such as ``success_at_rest``). ``scored_on`` is
+    scored by an older one (a column added since, such as ``success_eq17``). ``scored_on`` is
     ``ps``'s `problems.fingerprint`; the run must carry the same.
     """
     if run.info.get("problem_set") != scored_on:

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from td3x.evaluation import scoring, trajectory
+from td3x.evaluation import scoring
 from td3x.evaluation.problems import ProblemSet
 from td3x.sim import env as env_lib
 
@@ -123,36 +123,14 @@ def score_planned(  # noqa: PLR0913
 ) -> dict:
     """Problem i's score of the trajectory q a planner gave (None: it gave none), with its labels.
 
-    Beside `score_trajectory`'s keys: ``problem``, ``seed``, ``planned``, ``status`` and
-    ``success_at_rest`` (the success still holds once the trajectory is braked to rest).
+    Beside `score_trajectory`'s keys: ``problem``, ``seed``, ``planned`` and ``status``.
     """
     if q is None:
         score = failure_score(env, ps, i, planning_time_s)
     else:
         score = scoring.score_trajectory(env, ps, i, q, planning_time_s=planning_time_s)
-    score.update(
-        problem=i,
-        seed=seed,
-        planned=q is not None,
-        status=status,
-        success_at_rest=bool(score["success"]) and bool(score_at_rest(env, ps, i, q)["success"]),
-    )
+    score.update(problem=i, seed=seed, planned=q is not None, status=status)
     return score
-
-
-def braked_to_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, q: np.ndarray) -> np.ndarray:
-    """The trajectory followed by its fastest stop at the acceleration limits (`braking_tail`).
-
-    A learned policy may enter the tolerance at full speed (the paper's eq. 17 allows it); the
-    planners end at rest. Scoring the braked trajectory says where the arm would really stop.
-    """
-    q = np.asarray(q, np.float64)
-    return np.concatenate([q, trajectory.braking_tail(q, np.asarray(env.limits.qdd_max), ps.dt)])
-
-
-def score_at_rest(env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, q: np.ndarray) -> dict:
-    """`scoring.score_trajectory` of problem i's trajectory q braked to rest (`braked_to_rest`)."""
-    return scoring.score_trajectory(env, ps, i, braked_to_rest(env, ps, q))
 
 
 Plan = Callable[[int, int, int], tuple[np.ndarray | None, float, str]]

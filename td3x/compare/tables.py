@@ -18,6 +18,7 @@ import numpy as np
 
 from td3x.compare import registry
 from td3x.evaluation import scoring as evaluate
+from td3x.sim.criteria import EQ17, EXECUTABLE
 
 PAPER_REDUCTIONS_PERCENT: dict[str, float] = {
     "rrt": -57.03,
@@ -29,8 +30,8 @@ PAPER_REDUCTIONS_PERCENT: dict[str, float] = {
 REDUCTION_BASELINES: tuple[str, ...] = ("rrt", "teaching", "td3", "sac", "ppo", "td3x_toppra")
 """Planners td3x's execution time is compared against, in table order (the paper's four first)."""
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
-    ("success_rate", "success"),
-    ("success_at_rest_rate", "success at rest"),
+    ("success_rate", "executable success"),
+    ("success_eq17_rate", "eq. 17 success"),
     ("collision_rate", "collision"),
     ("execution_time_s", "exec. time s (n)"),
     ("joint_path_length_rad", "joint path rad"),
@@ -288,11 +289,13 @@ def report_markdown(
         f"# {title}",
         "",
         "Each cell: mean over seeds of the per-seed mean over the problem set ± the standard "
-        "deviation over seeds. Execution time and jerk are over successful problems only; n is "
-        "the number of successful (problem, seed) pairs. A planner that found no trajectory is "
-        "scored as a failure (success 0, its measured values left out). Success at rest: the "
-        "trajectory still succeeds after the fastest stop at the joint limits is appended (a "
-        "policy may reach the tolerance at full speed; the planners end at rest).",
+        "deviation over seeds. Executable success: " + EXECUTABLE.label() + ", no collision and "
+        "no limit violation anywhere on the trajectory; eq. 17 success: the paper's criterion, "
+        + EQ17.label()
+        + ", no collision, no limit violation. Execution time (until the "
+        "executable arrival) and jerk are over the executable successes only; n is the number of "
+        "those (problem, seed) pairs. A planner that found no trajectory is scored as a failure "
+        "(success 0, its measured values left out).",
         "",
         metrics_table(results),
         "",

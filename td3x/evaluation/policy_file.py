@@ -3,7 +3,7 @@
 Training runs write it (`td3x.training.runner`: ``policy.msgpack`` whenever a call ends,
 ``policy_best.msgpack`` for the best evaluation); everything that scores a policy reads it here,
 with no training loop: `load_policy` rebuilds the deterministic actor pi(s), `env_for_policy` the
-env it was trained on (on the scene's own starts), `first_episode_stats` a quick score.
+env it was trained on (on the scene's own starts), `score_policy` a quick score.
 
 The file is ``flax.serialization`` msgpack of ``{"format", "metadata", "params"}``: the params a
 flax state dict of numpy arrays (``{"actor": ..., "normalizer": ...}``), the metadata a JSON
@@ -27,7 +27,7 @@ from flax import serialization
 
 from td3x import files
 from td3x.agent import networks
-from td3x.evaluation import rollout
+from td3x.evaluation import problems, scoring
 from td3x.files import as_tuples
 from td3x.sim import env as env_lib
 from td3x.sim import reward
@@ -151,20 +151,24 @@ def env_for_policy(meta: Mapping[str, Any], **overrides) -> env_lib.ArmReachEnv:
     return env_lib.make_env(meta["scene"], mode=meta["mode"], **options)
 
 
-def first_episode_stats(
-    path: str | os.PathLike, episodes: int = 64, seed: int = 0
-) -> dict[str, float]:
-    """Scores an exported policy on fresh episodes of its own scene (`rollout.first_episode_stats`).
+def score_policy(
+    path: str | os.PathLike, num_problems: int = 64, seed: int = 0
+) -> tuple[dict[str, float], dict[str, str]]:
+    """Scores an exported policy on fresh problems of its own scene, by `scoring.score_record`.
 
     Args:
       path: the policy file or its run directory.
-      episodes: episodes to run, one per env, all at once.
-      seed: key of the problem draw.
+      num_problems: problems drawn (`problems.make_problem_set`), all rolled out at once.
+      seed: seed of the draw.
 
     Returns:
-      success and collision rates, mean episode length and execution time of successes (s),
-      mean final position (m) and orientation (rad) errors.
+      ``(summary, criteria)``: `scoring.summarize`'s rates and means (``success_rate`` the
+      executable arrival, ``success_eq17_rate`` the paper's, ``success_task_rate`` the policy's
+      training task) and the label of each of the three (`scoring.criteria_labels`).
     """
     policy, meta = load_policy(path)
     env = env_for_policy(meta)
-    return rollout.first_episode_stats(env, lambda obs, _key: policy(obs), episodes, seed)
+    problem_set = problems.make_problem_set(env, num_problems, seed)
+    record, seconds = scoring.record_episodes(env, problem_set, policy)
+    _, summary = scoring.score_record(env, problem_set, record, seconds)
+    return summary, scoring.criteria_labels(env)

@@ -5,7 +5,8 @@ metric,
 the env's own checks), then writes into the output directory:
 
 - ``problems.npz``: the problem set (when it was made here), so other planners score the same ones;
-- ``summary.json`` and ``per_problem.csv``: the summary and one row per problem;
+- ``summary.json`` and ``per_problem.csv``: the summary (with ``criteria``: what each success
+  rate means) and one row per problem;
 - ``trajectories/problem_NNN.csv`` and ``.json``: timestamped joint positions, velocities and
   accelerations of the first K problems, each checked by `trajectory.validate` against the robot's
   limits (the verdict is printed and stored in ``validation.txt``);
@@ -30,10 +31,11 @@ from td3x.evaluation import scoring as evaluate
 PROBLEM_FILE = "problems.npz"
 """The problem set written next to the report when none was given."""
 _SHOWN = (
-    "num_problems", "success_rate", "collision_rate", "limit_violation_rate",
-    "execution_time_s_mean", "joint_path_length_rad_mean", "cartesian_path_length_m_mean",
-    "jerk_mean_mean", "min_clearance_m_mean", "final_position_error_m_mean",
-    "final_orientation_error_rad_mean", "inference_time_s", "env_agreement_rate",
+    "collision_rate", "limit_violation_rate", "execution_time_s_mean",
+    "execution_time_eq17_s_mean", "joint_path_length_rad_mean", "cartesian_path_length_m_mean",
+    "jerk_mean_mean", "jerk_max_mean", "min_clearance_m_mean", "final_position_error_m_mean",
+    "final_orientation_error_rad_mean", "final_joint_speed_mean", "inference_time_s",
+    "env_agreement_rate",
 )  # fmt: skip
 
 
@@ -79,9 +81,13 @@ def evaluate_run(
     problem_set = _problem_set(env, problems, num_problems, seed, out)
     record, seconds = evaluate.record_episodes(env, problem_set, policy)
     per_problem, summary = evaluate.score_record(env, problem_set, record, seconds)
+    labels = evaluate.criteria_labels(env)
+    summary["criteria"] = labels
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     _write_csv(out / "per_problem.csv", per_problem)
     print(f"{policy_path}: {problem_set.num_problems} problems of scene '{problem_set.scene}'")
+    for flag, label in labels.items():
+        print(f"  {summary[f'{flag}_rate']:7.4f}  success, {label}")
     for key in _SHOWN:
         value = summary.get(key, float("nan"))
         text = "-" if isinstance(value, float) and math.isnan(value) else f"{value:.4g}"
@@ -116,7 +122,7 @@ def _export(env, problem_set, record, per_problem, out: Path, count: int) -> Non
         trajectory.save_json(folder / f"problem_{i:03d}.json", traj, meta={"problem": i})
         check = trajectory.validate(traj, env.limits)
         verdicts.append(f"problem {i}: {check}")
-        outcome = "success" if per_problem[i]["success"] else "failure"
+        outcome = "executable" if per_problem[i]["success"] else "not executable"
         plots.joint_plot(
             q, env.dt, out / f"joints_{i:03d}.png", env.limits, f"problem {i} ({outcome})"
         )

@@ -2,9 +2,12 @@
 
 `score_trajectory` replays a joint trajectory q (T+1, n), sampled at the set's dt, on one problem:
 forward kinematics and distances come from the env itself (``env.arm.tool_poses`` and
-``env.arm.configuration_distances`` against that problem's obstacle layout), and the success, reach
-and collision comparisons are `td3x.sim.reward`'s, so a planner's path and the learned policy's are
-judged by the very tests the MDP uses. It returns every metric of DOMAIN.md's "Trajectory quality".
+``env.arm.configuration_distances`` against that problem's obstacle layout), and the collision
+comparison is `td3x.sim.reward`'s, so a planner's path and the learned policy's are judged by the
+very tests the MDP uses. Success is judged three ways (`td3x.sim.criteria`): ``success``, the
+executable arrival (the paper's tolerances, at rest, no collision or limit violation anywhere);
+``success_eq17``, the paper's eq. 17; ``success_task``, the env's own task (what its episodes end
+on). It returns every metric of DOMAIN.md's "Trajectory quality".
 `rollout_policy` records the learned policy's deterministic episodes on the whole set at once (vmap
 over ``env.reset_to_problem``, ``lax.scan`` over ``env.step``), and `evaluate_policy` scores them
 and cross-checks the scores against the env's own step metrics.
@@ -29,7 +32,8 @@ from flax import struct
 
 from td3x.evaluation import problems, trajectory
 from td3x.evaluation.problems import ProblemSet
-from td3x.sim import geometry, reward, rotations
+from td3x.sim import criteria, geometry, reward, rotations
+from td3x.sim.criteria import EQ17, EXECUTABLE, Criterion
 from td3x.sim.env import ArmReachEnv
 from td3x.sim.problem_pool import Problem
 from td3x.sim.wrappers import State
@@ -40,13 +44,20 @@ A pytree of arrays (`networks.ActorPolicy`, `jax.tree_util.Partial`) is traced b
 one compile serves every policy of its structure; any other callable is compiled in, once per
 object."""
 
+_SUCCESSES = ("success", "success_eq17", "success_task")
 START_TOL = 1e-5
 """A trajectory must start within this (rad, per joint) of the problem's start_q."""
-SUCCESS_ONLY = ("execution_time_s", "jerk_mean", "jerk_max", "jerk_integrated_sq")
-"""Metrics `summarize` averages over successful problems only."""
+SUCCESS_ONLY: dict[str, str] = {
+    "execution_time_s": "success",
+    "execution_time_eq17_s": "success_eq17",
+    "jerk_mean": "success",
+    "jerk_max": "success",
+    "jerk_integrated_sq": "success",
+}
+"""Metrics `summarize` averages over the successful problems only, and which success counts."""
 _NOT_SUMMARIZED = ("problem",)
 _MEASURED = (
-    "execution_time_s", "joint_path_length_rad", "cartesian_path_length_m", "jerk_mean",
+    "execution_time_s", "execution_time_eq17_s", "joint_path_length_rad", "cartesian_path_length_m", "jerk_mean",
     "jerk_max", "jerk_integrated_sq", "min_clearance_m", "min_self_distance_m",
     "first_collision_time_s", "final_position_error_m", "final_orientation_error_rad",
     "final_joint_speed", "velocity_max_ratio", "acceleration_max_ratio",
@@ -55,22 +66,16 @@ _MEASURED = (
 
 @struct.dataclass
 class SampleChecks:
-    """The env's per-sample tests along a replayed trajectory, each of shape (T+1,).
+    """The env's per-sample measures along a replayed trajectory, each of shape (T+1,).
 
     Attributes:
       d_t: tool-to-target distance d_t, m (eq. 4).
       angle: orientation error theta, rad (eqs. 5-7).
-      position_reached: d_t <= r_T.
-      pose_reached: theta <= theta_T.
-      arrived: every joint's speed within v_T (`reward.arrived_flag`; always for v_T = inf).
       collision: d_o <= r_D, or the self-distance <= the env's self-collision margin.
     """
 
     d_t: np.ndarray
     angle: np.ndarray
-    position_reached: np.ndarray
-    pose_reached: np.ndarray
-    arrived: np.ndarray
     collision: np.ndarray
 
 
@@ -81,23 +86,14 @@ def _judge(
     task: Problem,
     tool_pos: jax.Array,
     tool_quat: jax.Array,
-    qd: jax.Array,
     d_o: jax.Array,
     d_self: jax.Array,
 ) -> SampleChecks:
-    """The step's comparisons (td3x.sim.reward, td3x.sim.geometry) on a batch of samples."""
+    """The step's measures (td3x.sim.reward, td3x.sim.rotations) on a batch of samples."""
     d_t = jnp.linalg.norm(tool_pos - task.target_pos, axis=-1)
     angle = rotations.orientation_error(tool_quat, task.target_quat)
-    pos_ok, pose_ok = reward.reached_flags(cfg, d_t, angle)
     collision = reward.in_collision(cfg, jnp.where(d_self <= margin, 0.0, d_o))
-    return SampleChecks(
-        d_t=d_t,
-        angle=angle,
-        position_reached=pos_ok,
-        pose_reached=pose_ok,
-        arrived=reward.arrived_flag(cfg, qd),
-        collision=collision,
-    )
+    return SampleChecks(d_t=d_t, angle=angle, collision=collision)
 
 
 def _sample_checks(
@@ -106,7 +102,6 @@ def _sample_checks(
     task: Problem,
     tool_pos: np.ndarray,
     tool_quat: np.ndarray,
-    qd: np.ndarray,
     d_o: np.ndarray,
     d_self: np.ndarray,
 ) -> SampleChecks:
@@ -118,16 +113,19 @@ def _sample_checks(
         return np.concatenate([x, np.repeat(x[:1], size - count, axis=0)]).astype(np.float32)
 
     out = _judge(
-        cfg,
-        np.float32(margin),
-        task,
-        pad(tool_pos),
-        pad(tool_quat),
-        pad(qd),
-        pad(d_o),
-        pad(d_self),
+        cfg, np.float32(margin), task, pad(tool_pos), pad(tool_quat), pad(d_o), pad(d_self)
     )
     return jax.tree.map(lambda x: np.asarray(x)[:count], out)
+
+
+def _arrived(checks: SampleChecks, speed: np.ndarray, criterion: Criterion) -> np.ndarray:
+    """Per sample: inside the criterion's tolerances and speed (float32, inclusive as eq. 17)."""
+    f32 = np.float32
+    return (
+        (checks.d_t.astype(f32) <= f32(criterion.r_T))
+        & (checks.angle.astype(f32) <= f32(criterion.theta_T))
+        & (speed.astype(f32) <= f32(criterion.v_rest))
+    )
 
 
 def score_trajectory(
@@ -141,11 +139,12 @@ def score_trajectory(
 ) -> dict[str, bool | int | float]:
     """Scores one joint trajectory on problem i with the env's own checks.
 
-    Success: the final sample has d_t <= r_T and theta <= theta_T (and, for a finite arrival speed
-    tolerance v_T, every joint's finite-difference speed <= v_T), no sample is in collision
-    (d_o <= r_D, or self-distance <= the env's margin), no joint breaks a position, velocity or
-    acceleration limit (`trajectory.limit_violations` with ``limit_tol``), q[0] is the problem's
-    start and every value is finite.
+    Success (`td3x.sim.criteria`): the final sample meets the criterion's tolerances (d_t, theta
+    and every joint's finite-difference speed), no sample is in collision (d_o <= r_D, or
+    self-distance <= the env's margin), no joint breaks a position, velocity or acceleration limit
+    (`trajectory.limit_violations` with ``limit_tol``), q[0] is the problem's start and every value
+    is finite; ``success`` under `EXECUTABLE`, ``success_eq17`` under `EQ17`, ``success_task``
+    under the env's own task (`criteria.of_task`).
 
     Args:
       env: the env the set was made for (`problems.check_compatible` is enforced).
@@ -156,17 +155,19 @@ def score_trajectory(
       limit_tol: relative slack on the velocity and acceleration limits.
 
     Returns:
-      Flags ``success``, ``collision`` (any sample), ``reached`` (final sample, both tolerances),
-      ``position_reached``, ``pose_reached``, ``limit_violation``, ``starts_at_start``,
-      ``finite``; counts ``steps`` (T) and ``position/velocity/acceleration_violations``; and
-      ``execution_time_s`` (with success: the time of the first sample from which both tolerances
-      hold to the end; else T dt), ``duration_s`` (T dt), ``joint_path_length_rad``,
-      ``cartesian_path_length_m``, ``jerk_mean``, ``jerk_max`` (rad/s^3), ``jerk_integrated_sq``
-      (rad^2/s^5), ``min_clearance_m`` (min d_o), ``min_self_distance_m``,
-      ``first_collision_time_s`` (NaN if none), ``final_position_error_m`` (d_t),
-      ``final_orientation_error_rad`` (theta), ``final_joint_speed`` (max |qd| at the end, rad/s),
-      ``velocity_max_ratio``, ``acceleration_max_ratio`` (max |qd| / qd_max, |qdd| / qdd_max) and
-      ``planning_time_s`` (NaN if not given).
+      Flags ``success``, ``success_eq17``, ``success_task``, ``collision`` (any sample),
+      ``position_reached`` and ``pose_reached`` (final sample, the paper's tolerances),
+      ``limit_violation``, ``starts_at_start``, ``finite``; counts ``steps`` (T) and
+      ``position/velocity/acceleration_violations``; and ``execution_time_s`` (with success: the
+      time of the first sample from which the executable arrival holds to the end; else T dt),
+      ``execution_time_eq17_s`` (the same under eq. 17), ``duration_s`` (T dt),
+      ``joint_path_length_rad``, ``cartesian_path_length_m``, ``jerk_mean``, ``jerk_max``
+      (rad/s^3), ``jerk_integrated_sq`` (rad^2/s^5), ``min_clearance_m`` (min d_o),
+      ``min_self_distance_m``, ``first_collision_time_s`` (NaN if none),
+      ``final_position_error_m`` (d_t), ``final_orientation_error_rad`` (theta),
+      ``final_joint_speed`` (max |qd| at the end, rad/s), ``velocity_max_ratio``,
+      ``acceleration_max_ratio`` (max |qd| / qd_max, |qdd| / qdd_max) and ``planning_time_s``
+      (NaN if not given).
 
     Raises:
       ValueError: q is not (T+1, n), or the set does not match the env.
@@ -187,9 +188,9 @@ def score_trajectory(
     starts = bool(np.abs(q[0] - np.asarray(task.start_q)).max() <= START_TOL)
     limit_violation = any(counts[k] > 0 for k in counts if k.endswith("violations"))
     if not np.isfinite(q).all():
-        flags = dict.fromkeys(("success", "collision", "reached", "position_reached"), False)
-        flags.update(pose_reached=False, limit_violation=limit_violation)
-        flags.update(starts_at_start=starts, finite=False)
+        flags = dict.fromkeys(_SUCCESSES, False)
+        flags.update(collision=False, position_reached=False, pose_reached=False)
+        flags.update(limit_violation=limit_violation, starts_at_start=starts, finite=False)
         values = dict.fromkeys(_MEASURED, float("nan"))
         values.update(duration_s=duration, planning_time_s=planning)
         return {**flags, **counts, **values}
@@ -197,34 +198,32 @@ def score_trajectory(
     d_o, d_self = env.arm.configuration_distances(q, layout)
     tool_pos, tool_quat = env.arm.tool_poses(q)
     checks = _sample_checks(
-        env.config.reward,
-        env.config.self_collision_margin,
-        task,
-        tool_pos,
-        tool_quat,
-        traj.qd,
-        d_o,
-        d_self,
+        env.config.reward, env.config.self_collision_margin, task, tool_pos, tool_quat, d_o, d_self
     )
-    reached = checks.position_reached & checks.pose_reached & checks.arrived
+    speed = np.abs(traj.qd).max(axis=1)
     collision = bool(checks.collision.any())
-    success = bool(reached[-1]) and not collision and not limit_violation and starts
-    # First sample from which the tool stays inside both tolerances to the end.
-    misses = np.flatnonzero(~reached)
-    settled = int(misses[-1]) + 1 if misses.size else 0
-    jerk = trajectory.jerk_stats(q, dt)
-    flags = {
-        "success": success,
-        "collision": collision,
-        "reached": bool(reached[-1]),
-        "position_reached": bool(checks.position_reached[-1]),
-        "pose_reached": bool(checks.pose_reached[-1]),
-        "limit_violation": limit_violation,
-        "starts_at_start": starts,
-        "finite": True,
+    clean = not collision and not limit_violation and starts
+    judged = {
+        "success": EXECUTABLE,
+        "success_eq17": EQ17,
+        "success_task": task_criterion(env),
     }
+    arrived = {flag: _arrived(checks, speed, c) for flag, c in judged.items()}
+    flags = {flag: bool(a[-1]) and clean for flag, a in arrived.items()}
+    jerk = trajectory.jerk_stats(q, dt)
+    flags.update(
+        collision=collision,
+        position_reached=bool(np.float32(checks.d_t[-1]) <= np.float32(EXECUTABLE.r_T)),
+        pose_reached=bool(np.float32(checks.angle[-1]) <= np.float32(EXECUTABLE.theta_T)),
+        limit_violation=limit_violation,
+        starts_at_start=starts,
+        finite=True,
+    )
     values = {
-        "execution_time_s": trajectory.execution_time(settled, dt) if success else duration,
+        "execution_time_s": _settled_time(arrived["success"], dt, duration, flags["success"]),
+        "execution_time_eq17_s": _settled_time(
+            arrived["success_eq17"], dt, duration, flags["success_eq17"]
+        ),
         "duration_s": duration,
         "joint_path_length_rad": trajectory.joint_path_length(q),
         "cartesian_path_length_m": trajectory.cartesian_path_length(tool_pos),
@@ -238,12 +237,33 @@ def score_trajectory(
         else float("nan"),
         "final_position_error_m": float(checks.d_t[-1]),
         "final_orientation_error_rad": float(checks.angle[-1]),
-        "final_joint_speed": float(np.abs(traj.qd[-1]).max()),
+        "final_joint_speed": float(speed[-1]),
         "velocity_max_ratio": violations["velocity_max_ratio"],
         "acceleration_max_ratio": violations["acceleration_max_ratio"],
         "planning_time_s": planning,
     }
     return {**flags, **counts, **values}
+
+
+def task_criterion(env: ArmReachEnv) -> Criterion:
+    """The env's own task (its episodes end on it) as a criterion (`criteria.of_task`)."""
+    cfg = env.config.reward
+    return criteria.of_task(cfg.r_T, cfg.theta_T, cfg.v_T)
+
+
+def criteria_labels(env: ArmReachEnv) -> dict[str, str]:
+    """What each success flag of `score_trajectory` means, in words, for this env."""
+    task = task_criterion(env)
+    own = task.label() if task.name == criteria.TASK else f"{criteria.TASK} = {task.label()}"
+    return {"success": EXECUTABLE.label(), "success_eq17": EQ17.label(), "success_task": own}
+
+
+def _settled_time(arrived: np.ndarray, dt: float, duration: float, success: bool) -> float:
+    """With success, the time of the first sample from which ``arrived`` holds to the end."""
+    if not success:
+        return duration
+    misses = np.flatnonzero(~arrived)
+    return trajectory.execution_time(int(misses[-1]) + 1 if misses.size else 0, dt)
 
 
 # -- policy rollouts -------------------------------------------------------------------------------
@@ -410,7 +430,7 @@ def evaluate_policy(
       ``(per_problem, summary)``: one score dict per problem, plus ``problem`` (its index),
       ``env_success`` and ``env_collision`` (the env's step metrics at the episode's end); and
       `summarize` of those, plus ``env_agreement_rate`` (fraction of problems where the score's
-      success and collision equal the env's) and ``inference_time_s`` (the whole batch).
+      success under the env's task and its collision equal the env's) and ``inference_time_s`` (the whole batch).
     """
     record, seconds = record_episodes(env, problem_set, policy, max_steps)
     return score_record(env, problem_set, record, seconds, limit_tol)
@@ -450,7 +470,7 @@ def score_record(
         per_problem.append(score)
     summary = summarize(per_problem)
     agree = [
-        s["success"] == s["env_success"] and s["collision"] == s["env_collision"]
+        s["success_task"] == s["env_success"] and s["collision"] == s["env_collision"]
         for s in per_problem
     ]
     summary.update(env_agreement_rate=float(np.mean(agree)), inference_time_s=seconds)
@@ -468,24 +488,27 @@ def _mean_std(values: np.ndarray) -> tuple[float, float]:
 def summarize(per_problem: Sequence[dict]) -> dict[str, float]:
     """Mean and std of every metric over a set's scores.
 
-    Flags become rates (``success_rate``, ``collision_rate``...); every other metric gets
-    ``{name}_mean`` and ``{name}_std`` over the problems where it is finite, except those in
-    `SUCCESS_ONLY` (execution time and jerk), taken over successful problems only.
+    Flags become rates (``success_rate``, ``success_eq17_rate``, ``collision_rate``...); every
+    other metric gets ``{name}_mean`` and ``{name}_std`` over the problems where it is finite,
+    except those in `SUCCESS_ONLY` (execution times and jerk), taken over the problems that succeed
+    under their criterion only.
 
     Args:
       per_problem: score dicts of `score_trajectory` (all with the same keys).
 
     Returns:
-      ``num_problems``, ``num_success`` (the count the success-only metrics rest on), the rates,
-      and the means and stds.
+      ``num_problems``, ``num_success`` and ``num_success_eq17`` (the counts the success-only
+      metrics rest on), the rates, and the means and stds.
     """
     if not per_problem:
         raise ValueError("nothing to summarize: no scores")
-    success = np.asarray([s["success"] for s in per_problem], bool)
-    out: dict[str, float] = {
-        "num_problems": len(per_problem),
-        "num_success": int(success.sum()),
+    gates = {
+        flag: np.asarray([s[flag] for s in per_problem], bool)
+        for flag in sorted(set(SUCCESS_ONLY.values()))
+        if flag in per_problem[0]
     }
+    out: dict[str, float] = {"num_problems": len(per_problem)}
+    out.update({f"num_{flag}": int(gate.sum()) for flag, gate in gates.items()})
     for name, first in per_problem[0].items():
         if name in _NOT_SUMMARIZED:
             continue
@@ -493,6 +516,7 @@ def summarize(per_problem: Sequence[dict]) -> dict[str, float]:
         if isinstance(first, bool):
             out[f"{name}_rate"] = float(values.mean())
             continue
-        mean, std = _mean_std(values[success] if name in SUCCESS_ONLY else values)
-        out[f"{name}_mean"], out[f"{name}_std"] = mean, std
+        if SUCCESS_ONLY.get(name) in gates:
+            values = values[gates[SUCCESS_ONLY[name]]]
+        out[f"{name}_mean"], out[f"{name}_std"] = _mean_std(values)
     return out

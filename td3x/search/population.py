@@ -440,11 +440,20 @@ def _scalar_metrics(result: MemberResult, row: int) -> dict[str, float]:
     return out
 
 
-def _reduce_seeds(rows: Sequence[dict[str, float]]) -> dict[str, Any]:
+FITNESS_METRICS: dict[str, tuple[str, str]] = {
+    "executable": ("heldout/executable_rate", "heldout/executable_time_s"),
+    "eq17": ("heldout/eq17_rate", "heldout/eq17_time_s"),
+    "task": ("heldout/success_rate", "heldout/execution_time_s"),
+}
+"""`HeldOut.criterion` -> the held-out (success rate, execution time) metrics fitness reads."""
+
+
+def _reduce_seeds(rows: Sequence[dict[str, float]], criterion: str) -> dict[str, Any]:
     """One member's record from its seeds: mean metrics; fitness from the held-out metrics."""
     metrics = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
-    success = [r["heldout/success_rate"] for r in rows]
-    times = [r["heldout/execution_time_s"] for r in rows if r["heldout/success_rate"] > 0]
+    rate, time_key = FITNESS_METRICS[criterion]
+    success = [r[rate] for r in rows]
+    times = [r[time_key] for r in rows if r[rate] > 0]
     execution_time = float(np.mean(times)) if times else math.inf
     return {
         "success_rate": float(np.mean(success)),
@@ -525,5 +534,5 @@ def evaluate_population(
         result = jax.device_get(group.population(keys, hparams))
         for n, i in enumerate(indices):
             rows = [_scalar_metrics(result, n * seeds + s) for s in range(seeds)]
-            records[i] = _reduce_seeds(rows)
+            records[i] = _reduce_seeds(rows, groups.heldout.criterion)
     return records  # type: ignore[return-value]

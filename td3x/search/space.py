@@ -34,6 +34,8 @@ import numpy as np
 
 from td3x.files import as_lists, as_tuples
 
+CRITERIA: tuple[str, ...] = ("executable", "eq17", "task")
+"""The success criteria a held-out set may measure fitness under (`HeldOut.criterion`)."""
 SELECTIONS: tuple[str, ...] = ("tournament", "rank")
 """GA parent selection: tournament, or linear ranking (roulette on ranks)."""
 SECTIONS: tuple[str, ...] = ("hparams", "train", "env", "reward")
@@ -86,6 +88,10 @@ class HeldOut:
     """Seed of the episode draw (one key, the same for every member and generation)."""
     pool_size: int | None = None
     """Problems in the held-out pool; None: the training pool's ``env.pool_size``."""
+    criterion: str = "executable"
+    """What fitness counts as a success (`CRITERIA`): ``executable`` (the paper's tolerances, at
+    rest: `td3x.sim.criteria.EXECUTABLE`), ``eq17`` (the paper's eq. 17) or ``task`` (each run's
+    own training task, however loose)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,6 +242,8 @@ def check_space(space: SearchSpace) -> None:
     if len(set(names)) != len(names):
         raise ValueError(f"space: repeated dimensions in {names}")
     ga, heldout = space.ga, space.heldout
+    if heldout.criterion not in CRITERIA:
+        raise ValueError(f"heldout.criterion must be one of {CRITERIA}, got {heldout.criterion!r}")
     if ga.selection not in SELECTIONS:
         raise ValueError(f"ga.selection must be one of {SELECTIONS}, got {ga.selection!r}")
     checks = [

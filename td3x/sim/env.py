@@ -37,7 +37,17 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from td3x.sim import filters, geometry, limits, observation, problem_pool, reward, rotations, scenes
+from td3x.sim import (
+    criteria,
+    filters,
+    geometry,
+    limits,
+    observation,
+    problem_pool,
+    reward,
+    rotations,
+    scenes,
+)
 from td3x.sim.arm import Arm
 from td3x.sim.kinematics import ArmKinematics
 from td3x.sim.problem_pool import Problem
@@ -180,8 +190,11 @@ class StepStatus:
       collision: 1 when d_o <= r_D or d_self <= the self-collision margin.
       position_reached: 1 when d_t <= r_T.
       pose_reached: 1 when the orientation error <= theta_T.
-      success: 1 when the target is reached (at the arrival speed, see `reward.arrived_flag`)
-        without a collision; the episode terminates.
+      success: 1 when the env's task is met: the target reached (at its arrival speed, see
+        `reward.arrived_flag`) without a collision; the episode terminates.
+      executable: 1 when this step is an executable arrival (`criteria.EXECUTABLE`: the
+        paper's tolerances, every joint at rest, no collision), whatever the env's task.
+      eq17: 1 when this step meets the paper's eq. 17 (`criteria.EQ17`) without a collision.
       nan: 1 when the simulation went non-finite; the episode terminates with zero reward.
       path_length: tool path length travelled so far in the episode (m).
     """
@@ -194,6 +207,8 @@ class StepStatus:
     position_reached: jax.Array
     pose_reached: jax.Array
     success: jax.Array
+    executable: jax.Array
+    eq17: jax.Array
     nan: jax.Array
     path_length: jax.Array
 
@@ -536,6 +551,8 @@ class ArmReachEnv(Env):
             position_reached=pos_ok,
             pose_reached=pose_ok,
             success=success,
+            executable=_meets(criteria.EXECUTABLE, arm.d_t, arm.angle, qd) & ~collision,
+            eq17=_meets(criteria.EQ17, arm.d_t, arm.angle, qd) & ~collision,
             nan=~finite,
             path_length=arm.path_length,
         )
@@ -609,6 +626,12 @@ class ArmReachEnv(Env):
 
         data, _ = jax.lax.scan(substep, data, None, length=self._substeps)
         return mjx.kinematics(self._mjx_model, data)
+
+
+def _meets(criterion: criteria.Criterion, d_t, angle, qd) -> jax.Array:
+    """Whether a state is inside a criterion's tolerances and speed (inclusive, as eq. 17)."""
+    speed = jnp.max(jnp.abs(qd), axis=-1)
+    return (d_t <= criterion.r_T) & (angle <= criterion.theta_T) & (speed <= criterion.v_rest)
 
 
 def _all_finite(tree) -> jax.Array:

@@ -382,8 +382,10 @@ class _EvalCarry:
         alive: (eval_envs,) bool, the env's first episode has not ended yet.
         episode_return: (eval_envs,) return of the first episode so far.
         episode_length: (eval_envs,) length of the first episode so far.
-        success: (eval_envs,) 1 if the first episode ended in success.
+        success: (eval_envs,) 1 if the first episode ended in success (the env's task).
         collision: (eval_envs,) 1 if the first episode ended in a collision.
+        executable: (eval_envs,) the env's "executable" metric at the first episode's end.
+        eq17: (eval_envs,) the env's "eq17" metric there.
     """
 
     env_state: State
@@ -392,6 +394,8 @@ class _EvalCarry:
     episode_length: jax.Array
     success: jax.Array
     collision: jax.Array
+    executable: jax.Array
+    eq17: jax.Array
 
 
 def _eval_step(
@@ -411,6 +415,8 @@ def _eval_step(
         episode_length=carry.episode_length + alive.astype(jnp.float32),
         success=jnp.where(ended, _metric(env_state, "success"), carry.success),
         collision=jnp.where(ended, _metric(env_state, "collision"), carry.collision),
+        executable=jnp.where(ended, _metric(env_state, "executable"), carry.executable),
+        eq17=jnp.where(ended, _metric(env_state, "eq17"), carry.eq17),
     )
     return carry, None
 
@@ -426,19 +432,26 @@ def _evaluate(setup: _Setup, state: TrainState, key: jax.Array) -> dict[str, jax
         episode_length=zeros,
         success=zeros,
         collision=zeros,
+        executable=zeros,
+        eq17=zeros,
     )
     carry, _ = jax.lax.scan(
         functools.partial(_eval_step, setup, state), carry, None, length=setup.eval_steps
     )
-    successes = jnp.sum(carry.success)
+
+    def mean_time(ended: jax.Array) -> jax.Array:
+        return _safe_div(jnp.sum(ended * carry.episode_length) * setup.dt, jnp.sum(ended))
+
     metrics = {
         "eval/success_rate": jnp.mean(carry.success),
         "eval/collision_rate": jnp.mean(carry.collision),
         "eval/episode_return": jnp.mean(carry.episode_return),
         "eval/episode_length": jnp.mean(carry.episode_length),
-        "eval/execution_time_s": _safe_div(
-            jnp.sum(carry.success * carry.episode_length) * setup.dt, successes
-        ),
+        "eval/execution_time_s": mean_time(carry.success),
+        "eval/executable_rate": jnp.mean(carry.executable),
+        "eval/executable_time_s": mean_time(carry.executable),
+        "eval/eq17_rate": jnp.mean(carry.eq17),
+        "eval/eq17_time_s": mean_time(carry.eq17),
     }
     return {k: v.astype(jnp.float32) for k, v in metrics.items()}
 
@@ -498,10 +511,13 @@ class Trainer:
     evaluate: Callable[[TrainState, jax.Array], dict[str, jax.Array]]
     """`evaluate(state, key) -> metrics`: the deterministic policy pi(s) on eval_envs fresh
     episodes for eval_steps steps, each env's first episode only (masked after it ends).
-    Metrics, float32 scalars: "eval/success_rate", "eval/collision_rate",
-    "eval/episode_return", "eval/episode_length" (episodes still running at the end count
-    eval_steps) and "eval/execution_time_s" (mean length * env.dt over successful episodes, 0
-    if none; env.dt defaults to 1.0 when the env has none)."""
+    Metrics, float32 scalars: "eval/success_rate" (the env's "success" metric: its own task),
+    "eval/collision_rate", "eval/episode_return", "eval/episode_length" (episodes still running
+    at the end count eval_steps), "eval/execution_time_s" (mean length * env.dt over successful
+    episodes, 0 if none; env.dt defaults to 1.0 when the env has none), and from the env's
+    "executable" and "eq17" metrics at each first episode's end (zeros for an env without them,
+    `td3x.sim.criteria`): "eval/executable_rate", "eval/executable_time_s" (as
+    execution_time_s, over the executable arrivals), "eval/eq17_rate", "eval/eq17_time_s"."""
     train: Callable[[jax.Array, Hparams], tuple[TrainState, RunMetrics]]
     """`train(key, hparams) -> (state, RunMetrics)`: the whole run."""
     prefill_iterations: int
