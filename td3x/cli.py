@@ -211,6 +211,14 @@ def add_run_flags(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()
     add_dataclass_flags(hp, Hparams, "hparams.", HPARAM_FIELDS)
     group = parser.add_argument_group("environment")
     add_dataclass_flags(group, env_lib.EnvConfig, "env.", _ENV_FLAGS)
+    group.add_argument(
+        "--servo",
+        dest="env.servo",
+        default=argparse.SUPPRESS,
+        action=argparse.BooleanOptionalAction,
+        help="the terminal fine-positioning phase (td3x.sim.servo) with its default capture "
+        "region and gain; a config file's env.servo may set its fields",
+    )
     add_reward_flags(parser.add_argument_group("reward (eqs. 9-17)"))
 
 

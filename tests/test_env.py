@@ -12,6 +12,7 @@ from mujoco import mjx
 import td3x
 from td3x.sim import env as env_lib
 from td3x.sim import reward, wrappers
+from td3x.sim.servo import ServoConfig
 
 N_ENVS = 8
 SMALL_POOL = 64
@@ -609,3 +610,70 @@ def test_step_flags_an_executable_arrival_and_eq17_apart_from_the_task():
     assert float(jnp.max(jnp.abs(state.pipeline_state.qd[1]))) > 0.05
     inside = (m["d_t"][1] <= 0.01) & (m["angle"][1] <= 0.01)
     np.testing.assert_array_equal(m["eq17"], [1.0, float(inside)])
+
+
+# --- the fine-positioning servo ---
+
+SERVO_STEPS = 40
+EXECUTABLE_TASK = reward.RewardConfig(r_T=0.01, theta_T=0.01, v_T=0.05, max_steps_one_episode=60)
+
+
+def servo_problem(env, delta):
+    """Pool problem 0 with its target moved to the tool pose of start_q + delta (a near goal)."""
+    problem = jax.tree.map(lambda x: x[0], env.pool)
+    goal = np.asarray(problem.start_q) + np.asarray(delta, np.float32)
+    pos, quat = env.arm.tool_poses(goal[None])
+    return problem.replace(target_q=jnp.asarray(goal), target_pos=pos[0], target_quat=quat[0])
+
+
+def servo_rollout(env, problem, obstacles=None):
+    """Steps of zero actions from the problem's start (the servo takes over): per-step states."""
+    state = jax.jit(env.reset_to_problem)(problem, obstacles)
+
+    def body(s, _):
+        s = env.step(s, jnp.zeros(6))
+        return s, s
+
+    return jax.jit(lambda s: jax.lax.scan(body, s, None, length=SERVO_STEPS)[1])(state)
+
+
+def test_servo_takes_the_tool_onto_the_exact_pose_and_stops_there_within_the_limits():
+    env = small_env("open", filter_order=0, servo=True, reward=EXECUTABLE_TASK)
+    assert env.config.servo == ServoConfig()
+    problem = servo_problem(env, [0.04, -0.03, 0.03, 0.02, -0.03, 0.05])
+    d0 = float(np.linalg.norm(problem.start_pos - problem.target_pos))
+    assert 0.01 < d0 < env.config.servo.capture_radius  # starts captured, off the pose
+    states = servo_rollout(env, problem)
+    done = np.asarray(states.done)
+    first = int(np.argmax(done > 0))
+    assert done[first] == 1 and states.metrics["success"][first] == 1, states.metrics["d_t"]
+    assert states.metrics["executable"][first] == 1 and states.metrics["collision"][first] == 0
+    assert np.all(np.asarray(states.metrics["servo"][: first + 1]) == 1)
+    assert first < 30  # 0.2 of the error closes per step
+    q = np.concatenate([np.asarray(problem.start_q)[None], np.asarray(states.pipeline_state.q)])
+    qd = np.concatenate([np.zeros((1, 6)), np.asarray(states.pipeline_state.qd)])
+    for k in range(1, first + 2):
+        check_limits(env, q[k], q[k - 1], qd[k], qd[k - 1])
+
+
+def test_servo_stops_short_where_its_straight_path_is_blocked():
+    wide = ServoConfig(capture_radius=0.5, capture_angle=3.2)  # captured at once, 31 cm off
+    env = small_env("open", filter_order=0, servo=wide, reward=EXECUTABLE_TASK)
+    problem = servo_problem(env, [0.7, 0.0, 0.0, 0.0, 0.0, 0.0])
+    # A 1 cm ball half-way along the tool's way to the target, 9 cm from the arm at the start.
+    middle = 0.5 * (np.asarray(problem.start_pos) + np.asarray(problem.target_pos))
+    obstacles = env.obstacles.replace(
+        sphere_pos=jnp.asarray(middle[None], jnp.float32),
+        sphere_radius=jnp.asarray([0.01], jnp.float32),
+    )
+    start_q = np.asarray(problem.start_q)[None]
+    assert env.arm.configuration_distances(start_q, obstacles)[0][0] > 0.08
+    states = servo_rollout(env, problem, obstacles)
+    assert np.all(np.asarray(states.metrics["collision"]) == 0)
+    assert np.all(np.asarray(states.metrics["d_o"]) > env.config.reward.r_D)
+    assert np.all(np.asarray(states.metrics["success"]) == 0)
+    assert float(np.abs(states.pipeline_state.qd[-1]).max()) < 1e-3  # it stopped
+    assert float(states.metrics["d_t"][-1]) > 0.1  # short of the target
+    # Without the obstacle the same problem is solved.
+    free = servo_rollout(env, problem)
+    assert np.any(np.asarray(free.metrics["success"]) == 1)

@@ -47,10 +47,12 @@ from td3x.sim import (
     reward,
     rotations,
     scenes,
+    servo,
 )
 from td3x.sim.arm import Arm
 from td3x.sim.kinematics import ArmKinematics
 from td3x.sim.problem_pool import Problem
+from td3x.sim.servo import ServoConfig
 from td3x.sim.wrappers import ENV_PARAMS_KEY, Env, State
 
 with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when optional warp is absent
@@ -87,6 +89,11 @@ class EnvConfig:
       filter_anti_windup: feed the filter's recursion with the increment actually applied after
         eq. 3's projection instead of its own output (`filters.saturated`), so that a clipped
         step does not wind the filter up; False keeps the plain filter-then-project chain.
+      servo: the terminal fine-positioning phase (`td3x.sim.servo`): inside its capture region
+        a pose servo takes over from the policy for the rest of the episode, puts the tool on the
+        exact pose and brings the arm to rest, under eq. 3 and the collision test. None (the
+        default) or False: the policy alone; True: `ServoConfig`'s defaults; a `ServoConfig` or a
+        mapping of its fields. Kinematic mode runs the forward kinematics twice per step with it.
       pool_size: number of (start, target) problems drawn at construction.
       pool_seed: seed of that draw.
       start_curriculum: fraction of the training pool whose starts are moved near their
@@ -117,6 +124,7 @@ class EnvConfig:
     obstacle_jitter: float = 0.0
     observation: tuple[str, ...] = ("eq1",)
     filter_anti_windup: bool = True
+    servo: ServoConfig | None = None
     pool_size: int = 4096
     pool_seed: int = 0
     start_curriculum: float = 0.0
@@ -134,6 +142,8 @@ class ArmState:
       qd_cmd: the commanded joint velocities (rad/s), which the acceleration limit acts on.
       filter_state: the Butterworth filter's delay lines.
       action: the last action taken, clipped to [-1, 1] (zeros at the start).
+      servo_active: the fine-positioning servo has taken over (`EnvConfig.servo`; it keeps the
+        arm to the episode's end).
       problem: the episode's start and target.
       obstacles: the episode's obstacles (jittered when domain randomization is on).
       tool_pos: tool position (m).
@@ -151,6 +161,7 @@ class ArmState:
     qd_cmd: jax.Array
     filter_state: filters.FilterState
     action: jax.Array
+    servo_active: jax.Array
     problem: Problem
     obstacles: geometry.Obstacles
     tool_pos: jax.Array
@@ -195,6 +206,7 @@ class StepStatus:
       executable: 1 when this step is an executable arrival (`criteria.EXECUTABLE`: the
         paper's tolerances, every joint at rest, no collision), whatever the env's task.
       eq17: 1 when this step meets the paper's eq. 17 (`criteria.EQ17`) without a collision.
+      servo: 1 when the fine-positioning servo commanded this step (`EnvConfig.servo`).
       nan: 1 when the simulation went non-finite; the episode terminates with zero reward.
       path_length: tool path length travelled so far in the episode (m).
     """
@@ -209,6 +221,7 @@ class StepStatus:
     success: jax.Array
     executable: jax.Array
     eq17: jax.Array
+    servo: jax.Array
     nan: jax.Array
     path_length: jax.Array
 
@@ -483,9 +496,23 @@ class ArmReachEnv(Env):
         increment = jnp.clip(action, -1.0, 1.0) * self._max_increment
         filtered, filter_state = filters.apply(params.filter, prev.filter_state, increment)
         dt = self.config.control_dt
-        q_cmd, qd_cmd = limits.step_positions(
-            self.limits, prev.q_cmd, prev.qd_cmd, filtered / dt, dt
-        )
+        qd_desired, servo_on = filtered / dt, jnp.zeros((), bool)
+        if self.config.servo is not None:
+            servo_on = prev.servo_active | (
+                (prev.d_t <= self.config.servo.capture_radius)
+                & (prev.angle <= self.config.servo.capture_angle)
+            )
+            qd_servo = servo.velocity(
+                self.config.servo,
+                self._tool_pose,
+                prev.q_cmd,
+                prev.problem.target_pos,
+                prev.problem.target_quat,
+            )
+            qd_desired = jnp.where(servo_on, qd_servo, qd_desired)
+        q_cmd, qd_cmd = limits.step_positions(self.limits, prev.q_cmd, prev.qd_cmd, qd_desired, dt)
+        if self.config.servo is not None:
+            q_cmd, qd_cmd = self._guard(prev, servo_on, q_cmd, qd_cmd)
         if self.config.filter_anti_windup:
             filter_state = filters.saturated(
                 params.filter, prev.filter_state, increment, qd_cmd * dt
@@ -508,6 +535,7 @@ class ArmReachEnv(Env):
             qd_cmd=qd_cmd,
             filter_state=filter_state,
             action=jnp.clip(action, -1.0, 1.0),
+            servo_active=servo_on,
             problem=prev.problem,
             obstacles=prev.obstacles,
             tool_pos=kin.tool_pos,
@@ -553,6 +581,7 @@ class ArmReachEnv(Env):
             success=success,
             executable=_meets(criteria.EXECUTABLE, arm.d_t, arm.angle, qd) & ~collision,
             eq17=_meets(criteria.EQ17, arm.d_t, arm.angle, qd) & ~collision,
+            servo=servo_on,
             nan=~finite,
             path_length=arm.path_length,
         )
@@ -591,6 +620,7 @@ class ArmReachEnv(Env):
             qd_cmd=zeros,
             filter_state=filters.init_state(self.filter, n),
             action=zeros,
+            servo_active=jnp.zeros((), bool),
             problem=problem,
             obstacles=obstacles,
             tool_pos=problem.start_pos,
@@ -616,6 +646,27 @@ class ArmReachEnv(Env):
     def _observe(self, arm: ArmState, flags: observation.Flags) -> jax.Array:
         """Eq. 1, s_t = [A, P, D, T], and the other fields of `observation_fields`."""
         return observation.observe(self.observation_fields, arm, flags, self._max_increment)
+
+    def _tool_pose(self, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The tool's position and (x, y, z, w) quaternion at joint angles q, jittable."""
+        kin = self.kinematics.forward(q)
+        return kin.tool_pos, kin.tool_quat
+
+    def _guard(
+        self, prev: ArmState, servo_on: jax.Array, q_cmd: jax.Array, qd_cmd: jax.Array
+    ) -> tuple[jax.Array, jax.Array]:
+        """A servo step whose new configuration nears a collision brakes instead (`ServoConfig`)."""
+        caps = self.kinematics.forward(q_cmd).capsules
+        d_o, d_self = self.arm.distances(caps, prev.obstacles)
+        margin = self.config.servo.margin
+        close = (d_o <= self.config.reward.r_D + margin) | (
+            d_self <= self.config.self_collision_margin + margin
+        )
+        braked_q, braked_qd = limits.step_positions(
+            self.limits, prev.q_cmd, prev.qd_cmd, jnp.zeros_like(qd_cmd), self.config.control_dt
+        )
+        unsafe = servo_on & close
+        return jnp.where(unsafe, braked_q, q_cmd), jnp.where(unsafe, braked_qd, qd_cmd)
 
     def _simulate(self, data: mjx.Data, q_cmd: jax.Array) -> mjx.Data:
         """Dynamic mode: position actuators track ``q_cmd`` over one control period."""
@@ -647,7 +698,8 @@ def make_env(
     Args:
       scene: a name from `td3x.list_scenes()` or the path of an MJCF file.
       mode: ``"kinematic"`` or ``"dynamic"``.
-      **overrides: any `EnvConfig` field; a `reward.RewardConfig` goes in ``reward=``.
+      **overrides: any `EnvConfig` field; a `reward.RewardConfig` goes in ``reward=``, and
+        ``servo`` takes True, False, a `ServoConfig` or a mapping of its fields.
 
     Returns:
       The env (single simulation; vmap it or wrap it with `brax.envs.training.wrap`).
@@ -659,5 +711,12 @@ def make_env(
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"unknown env option(s) {unknown}; known: {sorted(fields)}")
+    servo_setting = overrides.get("servo")
+    if servo_setting is True:
+        overrides["servo"] = ServoConfig()
+    elif servo_setting is False:
+        overrides["servo"] = None
+    elif isinstance(servo_setting, Mapping):
+        overrides["servo"] = ServoConfig(**servo_setting)
     config = EnvConfig(mode=mode, **overrides)
     return ArmReachEnv(scenes.load_scene(scene), config)
