@@ -14,7 +14,6 @@ import argparse
 import ast
 import dataclasses
 import inspect
-import math
 import re
 import sys
 import textwrap
@@ -289,7 +288,7 @@ def _train(args: argparse.Namespace) -> int:
         )
     episodes = min(256, max(16, run.spec.train.eval_envs))
     print(f"the final policy ({policy_file.POLICY_FILE}) on {episodes} fresh problems:")
-    _print_scores(*policy_file.score_policy(run.out, num_problems=episodes))
+    report.print_phases(policy_file.score_policy(run.out, num_problems=episodes), _SCORES)
     return 0
 
 
@@ -301,22 +300,14 @@ _SCORES = (
     ("final_orientation_error_rad_mean", "final orientation error rad"),
     ("final_joint_speed_mean", "final joint speed rad/s"),
 )
-
-
-def _print_scores(summary: dict[str, float], labels: dict[str, str]) -> None:
-    """The three success rates, each with its criterion, then the few numbers that matter."""
-    for flag, label in labels.items():
-        print(f"  {summary[f'{flag}_rate']:7.4f}  success, {label}")
-    for key, label in _SCORES:
-        value = summary.get(key, math.nan)
-        print(f"  {'-' if math.isnan(value) else f'{value:.4g}':>7s}  {label}")
+"""What the quick scores print beside the success rates (`report.print_phases`)."""
 
 
 def _eval(args: argparse.Namespace) -> int:
     if args.out is None and args.problems is None:
         scores = policy_file.score_policy(args.policy, num_problems=args.episodes, seed=args.seed)
         print(f"{args.policy}: {args.episodes} fresh problems")
-        _print_scores(*scores)
+        report.print_phases(scores, _SCORES)
         return 0
     return report.evaluate_run(
         args.policy,

@@ -115,6 +115,8 @@ def test_load_rejects_other_scene_format_and_foreign_files(tmp_path):
 def test_check_compatible_names_each_mismatch():
     ps = drawn(0)
     problems.check_compatible(small_env(), ps)
-    other = ps.replace(scene="shelf", r_T=0.02)
-    with pytest.raises(ValueError, match=r"scene 'shelf'.*r_T 0.02"):
+    other = ps.replace(scene="shelf", r_D=0.02)
+    with pytest.raises(ValueError, match=r"scene 'shelf'.*r_D 0.02"):
         problems.check_compatible(small_env(), other)
+    # The tolerances are recorded, not checked: the scorer's criteria are its own.
+    problems.check_compatible(small_env(), ps.replace(r_T=0.02, theta_T=3.0))

@@ -42,6 +42,11 @@ def test_eval_report_files_and_reproducible_problem_set(run, tmp_path, capsys):
     assert "success, eq. 17 (1 cm, 0.01 rad, speed free)" in printed and "problem 0:" in printed
     summary = json.loads((report / "summary.json").read_text())
     assert summary["criteria"]["success_task"].startswith("the env's own task = eq. 17")
+    # Always both: the policy alone and with the fine-positioning servo, on the same problems.
+    assert "policy alone:" in printed and "policy + fine positioning:" in printed
+    servo = summary["with_fine_positioning"]
+    assert servo["num_problems"] == 5 and set(servo["criteria"]) == set(summary["criteria"])
+    assert (report / "per_problem_fine_positioning.csv").exists()
     assert summary["num_problems"] == 5 and summary["env_agreement_rate"] == 1.0
     with open(report / "per_problem.csv", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))

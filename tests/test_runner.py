@@ -171,12 +171,16 @@ def test_kill_and_resume_equals_uninterrupted_run(tmp_path, compile_cache):
     ]
     assert leaves_equal(*kept) == []
     # The export is there and `td3x eval` scores it.
-    stats, labels = policy_file.score_policy(out, num_problems=4)
+    scores = policy_file.score_policy(out, num_problems=4)
+    assert list(scores) == ["policy alone", "policy + fine positioning"]
+    stats, labels = scores["policy alone"]
     assert set(labels) == {"success", "success_eq17", "success_task"}
     assert labels["success"].startswith("executable (1 cm, 0.01 rad, at rest <= 0.05 rad/s)")
     assert labels["success_task"] == "the env's own task = eq. 17 (1 cm, 0.01 rad, speed free)"
     assert {"success_rate", "success_eq17_rate", "collision_rate"} <= set(stats)
     assert 0.0 <= stats["success_task_rate"] <= 1.0 and stats["num_problems"] == 4
+    servo_stats, _ = scores["policy + fine positioning"]
+    assert servo_stats["num_problems"] == 4
 
 
 def test_start_refuses_an_existing_run_and_resume_takes_no_settings(tmp_path, capsys):

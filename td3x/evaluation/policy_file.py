@@ -29,8 +29,8 @@ from td3x import files
 from td3x.agent import networks
 from td3x.evaluation import problems, scoring
 from td3x.files import as_tuples
+from td3x.sim import criteria, reward
 from td3x.sim import env as env_lib
-from td3x.sim import reward
 
 POLICY_FORMAT = "td3x-policy/1"
 """Format tag stored in every policy file written by `export_policy`."""
@@ -151,10 +151,28 @@ def env_for_policy(meta: Mapping[str, Any], **overrides) -> env_lib.ArmReachEnv:
     return env_lib.make_env(meta["scene"], mode=meta["mode"], **options)
 
 
+PHASES: dict[str, bool] = {"policy alone": False, "policy + fine positioning": True}
+"""The two ways every policy is scored: its own actions to the end, and with the terminal
+fine-positioning servo taking over in its capture region (`td3x.sim.servo`)."""
+
+
+def phase_env(meta: Mapping[str, Any], servo: bool) -> env_lib.ArmReachEnv:
+    """The env a policy is scored in: `env_for_policy` alone, or with the fine-positioning phase.
+
+    With the phase (``servo``), the servo takes the run's own settings when it trained with one
+    (else `td3x.sim.servo.ServoConfig`'s defaults), and episodes end on the executable arrival
+    (`criteria.EXECUTABLE.task`): the servo's work is to finish what a looser task stops short of.
+    """
+    if not servo:
+        return env_for_policy(meta, servo=None)
+    task = reward.RewardConfig(**{**(meta["reward"] or {}), **criteria.EXECUTABLE.task()})
+    return env_for_policy(meta, servo=meta["env"].get("servo") or True, reward=task)
+
+
 def score_policy(
     path: str | os.PathLike, num_problems: int = 64, seed: int = 0
-) -> tuple[dict[str, float], dict[str, str]]:
-    """Scores an exported policy on fresh problems of its own scene, by `scoring.score_record`.
+) -> dict[str, tuple[dict[str, float], dict[str, str]]]:
+    """Scores an exported policy on fresh problems of its own scene, alone and with the servo.
 
     Args:
       path: the policy file or its run directory.
@@ -162,13 +180,17 @@ def score_policy(
       seed: seed of the draw.
 
     Returns:
-      ``(summary, criteria)``: `scoring.summarize`'s rates and means (``success_rate`` the
-      executable arrival, ``success_eq17_rate`` the paper's, ``success_task_rate`` the policy's
-      training task) and the label of each of the three (`scoring.criteria_labels`).
+      For each of `PHASES`: ``(summary, criteria)``, `scoring.summarize`'s rates and means
+      (``success_rate`` the executable arrival, ``success_eq17_rate`` the paper's,
+      ``success_task_rate`` the policy's training task) and the label of each of the three
+      (`scoring.criteria_labels`). Both score the same problems.
     """
     policy, meta = load_policy(path)
-    env = env_for_policy(meta)
-    problem_set = problems.make_problem_set(env, num_problems, seed)
-    record, seconds = scoring.record_episodes(env, problem_set, policy)
-    _, summary = scoring.score_record(env, problem_set, record, seconds)
-    return summary, scoring.criteria_labels(env)
+    out = {}
+    for phase, servo in PHASES.items():
+        env = phase_env(meta, servo)
+        problem_set = problems.make_problem_set(env, num_problems, seed)
+        record, seconds = scoring.record_episodes(env, problem_set, policy)
+        _, summary = scoring.score_record(env, problem_set, record, seconds)
+        out[phase] = summary, scoring.criteria_labels(env)
+    return out

@@ -29,6 +29,9 @@ from td3x.sim.problem_pool import Problem
 PROBLEM_SET_FORMAT = 1
 """Version of the ``.npz`` layout written by `save_problem_set`."""
 HELD_OUT_SEED_OFFSET = 10_000
+_TOLERANCES = ("r_T", "theta_T")
+"""Recorded with a set, not checked: the scorer judges by fixed criteria (`td3x.sim.criteria`)
+and by each env's own task, so one set serves envs of any tolerance (a servo phase's too)."""
 """A set drawn with seed s uses pool seed HELD_OUT_SEED_OFFSET + s (training pools use small seeds)."""
 _KIND = "td3x.problem_set"
 
@@ -44,8 +47,8 @@ class ProblemSet:
       scene: the scene's name (``env.scene.name``).
       seed: the seed the set was drawn with (-1 for a hand-made set).
       dt: control period the problems are scored at, s.
-      r_T: target-zone radius r_T, m (position reached when d_t <= r_T).
-      theta_T: orientation tolerance theta_T, rad.
+      r_T: target-zone radius r_T of the env that drew the set, m (recorded only).
+      theta_T: its orientation tolerance theta_T, rad (recorded only).
       r_D: danger-zone radius r_D, m (collision when d_o <= r_D).
       obstacle_jitter: half-width of the obstacle jitter the layouts were drawn with, m.
     """
@@ -225,6 +228,8 @@ def check_compatible(env: ArmReachEnv, ps: ProblemSet) -> None:
     if ps.scene != env.scene.name:
         mismatches.append(f"scene '{ps.scene}' vs the env's '{env.scene.name}'")
     for name, value in env_settings(env).items():
+        if name in _TOLERANCES:
+            continue
         if not math.isclose(value, ps.settings()[name], rel_tol=1e-6, abs_tol=1e-12):
             mismatches.append(f"{name} {ps.settings()[name]} vs the env's {value}")
     if ps.problems.start_q.shape[1:] != (env.action_size,):

@@ -5,8 +5,10 @@ metric,
 the env's own checks), then writes into the output directory:
 
 - ``problems.npz``: the problem set (when it was made here), so other planners score the same ones;
-- ``summary.json`` and ``per_problem.csv``: the summary (with ``criteria``: what each success
-  rate means) and one row per problem;
+- ``summary.json`` and ``per_problem.csv``: the summary of the policy alone (with ``criteria``:
+  what each success rate means; ``with_fine_positioning``: the same with the terminal
+  fine-positioning servo, `td3x.sim.servo`) and one row per problem
+  (``per_problem_fine_positioning.csv`` for the servo's); both are printed;
 - ``trajectories/problem_NNN.csv`` and ``.json``: timestamped joint positions, velocities and
   accelerations of the first K problems, each checked by `trajectory.validate` against the robot's
   limits (the verdict is printed and stored in ``validation.txt``);
@@ -30,13 +32,44 @@ from td3x.evaluation import scoring as evaluate
 
 PROBLEM_FILE = "problems.npz"
 """The problem set written next to the report when none was given."""
-_SHOWN = (
-    "collision_rate", "limit_violation_rate", "execution_time_s_mean",
-    "execution_time_eq17_s_mean", "joint_path_length_rad_mean", "cartesian_path_length_m_mean",
-    "jerk_mean_mean", "jerk_max_mean", "min_clearance_m_mean", "final_position_error_m_mean",
-    "final_orientation_error_rad_mean", "final_joint_speed_mean", "inference_time_s",
-    "env_agreement_rate",
-)  # fmt: skip
+SHOWN: tuple[tuple[str, str], ...] = (
+    ("collision_rate", "collision rate"),
+    ("limit_violation_rate", "limit violation rate"),
+    ("execution_time_s_mean", "execution time s (executable successes)"),
+    ("execution_time_eq17_s_mean", "execution time s (eq. 17 successes)"),
+    ("joint_path_length_rad_mean", "joint path length rad"),
+    ("cartesian_path_length_m_mean", "tool path length m"),
+    ("jerk_mean_mean", "mean jerk rad/s^3 (executable successes)"),
+    ("jerk_max_mean", "max jerk rad/s^3 (executable successes)"),
+    ("min_clearance_m_mean", "least clearance m"),
+    ("final_position_error_m_mean", "final position error m"),
+    ("final_orientation_error_rad_mean", "final orientation error rad"),
+    ("final_joint_speed_mean", "final joint speed rad/s"),
+    ("inference_time_s", "inference time s (all problems)"),
+    ("env_agreement_rate", "agreement with the env's own verdicts"),
+)
+"""(summary key, what it is) printed under each phase by `print_phases`."""
+
+
+def print_phases(
+    scores: dict[str, tuple[dict[str, float], dict[str, str]]],
+    shown: tuple[tuple[str, str], ...] = SHOWN,
+) -> None:
+    """Prints, per phase (`policy_file.PHASES`), the three success rates with their criteria.
+
+    The ``shown`` numbers follow each phase's rates.
+
+    Args:
+      scores: phase -> (summary, criteria labels), as `policy_file.score_policy` returns.
+      shown: (summary key, label) pairs printed after the rates.
+    """
+    for phase, (summary, labels) in scores.items():
+        print(f"  {phase}:")
+        for flag, label in labels.items():
+            print(f"    {summary[f'{flag}_rate']:7.4f}  success, {label}")
+        for key, label in shown:
+            value = summary.get(key, math.nan)
+            print(f"    {'-' if math.isnan(value) else f'{value:.4g}':>7s}  {label}")
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -77,21 +110,25 @@ def evaluate_run(
     out = Path(out) if out is not None else run_dir / "eval"
     out.mkdir(parents=True, exist_ok=True)
     policy, meta = policy_file.load_policy(policy_path)
-    env = policy_file.env_for_policy(meta)
+    env = policy_file.phase_env(meta, servo=False)
     problem_set = _problem_set(env, problems, num_problems, seed, out)
-    record, seconds = evaluate.record_episodes(env, problem_set, policy)
-    per_problem, summary = evaluate.score_record(env, problem_set, record, seconds)
-    labels = evaluate.criteria_labels(env)
-    summary["criteria"] = labels
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    _write_csv(out / "per_problem.csv", per_problem)
     print(f"{policy_path}: {problem_set.num_problems} problems of scene '{problem_set.scene}'")
-    for flag, label in labels.items():
-        print(f"  {summary[f'{flag}_rate']:7.4f}  success, {label}")
-    for key in _SHOWN:
-        value = summary.get(key, float("nan"))
-        text = "-" if isinstance(value, float) and math.isnan(value) else f"{value:.4g}"
-        print(f"  {key:34s} {text:>10s}")
+    summaries, records, scores = {}, {}, {}
+    for phase, servo in policy_file.PHASES.items():
+        phase_env = policy_file.phase_env(meta, servo)
+        record, seconds = evaluate.record_episodes(phase_env, problem_set, policy)
+        scores[phase], summaries[phase] = evaluate.score_record(
+            phase_env, problem_set, record, seconds
+        )
+        records[phase] = record
+        summaries[phase]["criteria"] = evaluate.criteria_labels(phase_env)
+    print_phases({phase: (s, s["criteria"]) for phase, s in summaries.items()})
+    alone, servo_phase = policy_file.PHASES
+    summary = {**summaries[alone], "with_fine_positioning": summaries[servo_phase]}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    _write_csv(out / "per_problem.csv", scores[alone])
+    _write_csv(out / "per_problem_fine_positioning.csv", scores[servo_phase])
+    record, per_problem = records[alone], scores[alone]
     _export(env, problem_set, record, per_problem, out, min(export, problem_set.num_problems))
     if (run_dir / "metrics.jsonl").exists():
         plots.learning_curves([run_dir], out / "learning_curves.png")

@@ -19,6 +19,7 @@ acceleration limit, so the servo stops short of an obstacle in its way rather th
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 
 import jax
@@ -33,7 +34,8 @@ class ServoConfig:
 
     Attributes:
       capture_radius: the tool within this distance of the target (m) hands the arm to the servo.
-      capture_angle: ... and within this orientation error (rad).
+      capture_angle: ... and within this orientation error (rad); pi, the default, takes any
+        orientation (the wrist turns the tool in place).
       gain: joint velocity per radian of the DLS step (1/s); the error shrinks by about
         ``gain * dt`` per step (0.2 at 4/s and 50 ms), so gain * dt < 1.
       damping: the DLS damping (m^2 and rad^2 alike), which bounds the step near singularities.
@@ -42,7 +44,7 @@ class ServoConfig:
     """
 
     capture_radius: float = 0.05
-    capture_angle: float = 0.5
+    capture_angle: float = math.pi
     gain: float = 4.0
     damping: float = 1e-3
     margin: float = 0.01
