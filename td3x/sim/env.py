@@ -28,6 +28,7 @@ import copy
 import dataclasses
 import functools
 import io
+import math
 import os
 from collections.abc import Mapping
 
@@ -89,6 +90,11 @@ class EnvConfig:
       filter_anti_windup: feed the filter's recursion with the increment actually applied after
         eq. 3's projection instead of its own output (`filters.saturated`), so that a clipped
         step does not wind the filter up; False keeps the plain filter-then-project chain.
+      curriculum_start: the loosest task of a tolerance curriculum, (r_T m, theta_T rad, v_T
+        rad/s): `ArmReachEnv.tightened` interpolates from it at level 0 to the reward's own
+        tolerances at level 1 (geometrically; a free quantity stays free). The trainer raises the
+        level as training succeeds (`td3x.training.config.TrainConfig.tolerance_curriculum`).
+        (5 cm, 0.5 rad, 1 rad/s): within reach of an untrained policy, ten times the paper's.
       servo: the terminal fine-positioning phase (`td3x.sim.servo`): inside its capture region
         a pose servo takes over from the policy for the rest of the episode, puts the tool on the
         exact pose and brings the arm to rest, under eq. 3 and the collision test. None (the
@@ -124,6 +130,7 @@ class EnvConfig:
     obstacle_jitter: float = 0.0
     observation: tuple[str, ...] = ("eq1",)
     filter_anti_windup: bool = True
+    curriculum_start: tuple[float, float, float] = (0.05, 0.5, 1.0)
     servo: ServoConfig | None = None
     pool_size: int = 4096
     pool_seed: int = 0
@@ -250,6 +257,15 @@ class ArmReachEnv(Env):
             raise ValueError(f"obstacle_jitter must be >= 0, got {config.obstacle_jitter}")
         if not 0.0 <= config.start_curriculum <= 1.0:
             raise ValueError(f"start_curriculum must be in [0, 1], got {config.start_curriculum}")
+        loose = tuple(config.curriculum_start)
+        if len(loose) != 3 or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and 0 < v < math.inf
+            for v in loose
+        ):
+            raise ValueError(
+                "curriculum_start must be three positive finite numbers (r_T m, theta_T rad, "
+                f"v_T rad/s), got {config.curriculum_start!r}"
+            )
         self.scene = scene
         self.config = config
         model = scene.model
@@ -333,6 +349,24 @@ class ArmReachEnv(Env):
     def params(self) -> EnvParams:
         """The env's own reward constants and filter (`EnvConfig.reward`, the designed filter)."""
         return EnvParams(reward=self.config.reward, filter=self.filter)
+
+    def tightened(self, params: EnvParams, level: jax.Array) -> EnvParams:
+        """``params`` with the task's tolerances a curriculum ``level`` in [0, 1] along, jittable.
+
+        Each of r_T, theta_T and v_T runs geometrically from `EnvConfig.curriculum_start` (level
+        0; never tighter than the final value) to ``params``' own (level 1); an infinite (free)
+        final value stays free.
+        """
+        final = params.reward
+        tolerances = {}
+        for name, loose in zip(
+            ("r_T", "theta_T", "v_T"), self.config.curriculum_start, strict=True
+        ):
+            end = jnp.asarray(getattr(final, name), jnp.float32)
+            start = jnp.maximum(jnp.float32(loose), end)
+            value = end * (start / end) ** (1.0 - level)
+            tolerances[name] = jnp.where(jnp.isinf(end), end, value)
+        return params.replace(reward=final.replace(**tolerances))
 
     def params_with(
         self, reward_values: Mapping[str, float], filter_cutoff_hz: float | None = None

@@ -66,6 +66,17 @@ class TrainConfig:
     per_env_noise: bool = False
     """FastTD3-style per-environment noise: each env's sigma is drawn once in
     [Hparams.noise_low, Hparams.noise_high] and follows the schedule's relative decay."""
+    tolerance_curriculum: bool = False
+    """Tighten the env's task as training succeeds: the training envs start at the loosest task
+    (the env's ``tightened`` at level 0) and go curriculum_step further after every epoch whose
+    training success rate reaches curriculum_success, up to the env's own task (level 1).
+    Evaluation always runs the env's own task. Needs an env with a ``tightened(params, level)``
+    method and ``params`` (`td3x.sim.env.ArmReachEnv`)."""
+    curriculum_success: float = 0.5
+    """Training success rate (over the episodes that ended in an epoch) that moves the tolerance
+    curriculum on, in (0, 1]."""
+    curriculum_step: float = 0.1
+    """How far one successful epoch tightens the task, in (0, 1] of the way."""
     eval_every: int = 10
     """Epochs between evaluations; the run is a whole number of such rounds."""
     eval_envs: int = 64
@@ -193,13 +204,26 @@ def example_transition(obs_size: int, action_size: int) -> Transition:
     )
 
 
+def _check_curriculum(config: TrainConfig, env: Env) -> None:
+    """Refuses a tolerance curriculum the env cannot run or whose rates make no sense."""
+    if not (callable(getattr(env, "tightened", None)) and hasattr(env, "params")):
+        raise ValueError(
+            "TrainConfig.tolerance_curriculum needs an env with a tightened(params, level) method "
+            f"and params (td3x.sim.env.ArmReachEnv); {type(env).__name__} has none"
+        )
+    for name in ("curriculum_success", "curriculum_step"):
+        value = getattr(config, name)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value <= 1:
+            raise ValueError(f"TrainConfig.{name} must be in (0, 1], got {value!r}")
+
+
 def check_config(config: TrainConfig, hparams: Hparams, env: Env) -> None:
     """Refuses, before any work starts, a configuration that cannot run.
 
     Checks the static sizes, the network settings, the TD3 hyperparameters
     (`td3.validate_hparams`), the noise schedule (`noise.validate_noise_schedule`), the PER and
-    per-env noise ranges, and that the replay buffer plus one batch fit `memory_budget_gb`
-    (`replay.check_buffer_fits`). A stacked population of hparams is checked whole; the memory
+    per-env noise ranges, the tolerance curriculum, and that the replay buffer plus one batch fit
+    `memory_budget_gb` (`replay.check_buffer_fits`). A stacked population of hparams is checked whole; the memory
     check is per member (a population multiplies it).
 
     Args:
@@ -272,6 +296,8 @@ def check_config(config: TrainConfig, hparams: Hparams, env: Env) -> None:
         _require_all(
             "per_beta_anneal_steps", hparams.per_beta_anneal_steps, lambda v: v >= 1, ">= 1"
         )
+    if config.tolerance_curriculum:
+        _check_curriculum(config, env)
     if not (isinstance(config.memory_budget_gb, int | float) and config.memory_budget_gb > 0):
         raise ValueError(
             f"TrainConfig.memory_budget_gb must be a number > 0, got {config.memory_budget_gb!r}"

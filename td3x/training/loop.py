@@ -36,6 +36,7 @@ import dataclasses
 import functools
 import math
 from collections.abc import Callable
+from typing import Any
 
 import flax.struct
 import jax
@@ -139,6 +140,8 @@ class _Setup:
         eval_steps: Steps per evaluation episode.
         dt: Seconds per env step (env.dt, else 1.0) for eval/execution_time_s.
         prefill_iterations: Vectorized prefill steps.
+        task_at: ``task_at(hparams, level)``, the training envs' parameters at a tolerance
+            curriculum level (`TrainConfig.tolerance_curriculum`); None without a curriculum.
     """
 
     config: TrainConfig
@@ -148,6 +151,7 @@ class _Setup:
     eval_steps: int
     dt: float
     prefill_iterations: int
+    task_at: Callable[[Hparams, jax.Array], Any] | None
 
 
 # --- pieces of a step ---
@@ -301,10 +305,25 @@ def _safe_div(total: jax.Array, count: jax.Array) -> jax.Array:
 # --- the trainer's functions ---
 
 
-def _reset(setup: _Setup, key: jax.Array, hparams: Hparams) -> State:
-    """The training envs' first states, carrying ``hparams.env`` when it is given."""
+def _reset(setup: _Setup, key: jax.Array, hparams: Hparams, level: jax.Array) -> State:
+    """The training envs' first states, carrying ``hparams.env`` (at the curriculum ``level``)."""
     state = setup.venv.reset(jax.random.split(key, setup.config.num_envs))
+    if setup.task_at is not None:
+        return with_env_params(state, setup.task_at(hparams, level))
     return state if hparams.env is None else with_env_params(state, hparams.env)
+
+
+def _advance_curriculum(
+    setup: _Setup, state: TrainState, hparams: Hparams, episodes: jax.Array, success: jax.Array
+) -> TrainState:
+    """One curriculum_step tighter after an epoch whose episodes reached curriculum_success."""
+    config = setup.config
+    ready = (episodes > 0) & (success >= config.curriculum_success)
+    level = jnp.minimum(state.curriculum + config.curriculum_step, 1.0)
+    level = jnp.where(level >= 1.0 - 1e-6, 1.0, level)  # no float drift short of the full task
+    level = jnp.where(ready, level, state.curriculum)
+    env_state = with_env_params(state.env_state, setup.task_at(hparams, level))
+    return state.replace(curriculum=level, env_state=env_state)
 
 
 def _init(setup: _Setup, key: jax.Array, hparams: Hparams) -> TrainState:
@@ -319,12 +338,13 @@ def _init(setup: _Setup, key: jax.Array, hparams: Hparams) -> TrainState:
         )
     else:
         scales = jnp.ones((config.num_envs,), jnp.float32)
+    level = jnp.float32(0.0 if setup.task_at is not None else 1.0)
     state = TrainState(
         agent=td3.init_td3_state(networks, k_net),
         buffer=replay.init_buffer(
             config.buffer_capacity, example_transition(networks.obs_size, networks.action_size)
         ),
-        env_state=_reset(setup, k_reset, hparams),
+        env_state=_reset(setup, k_reset, hparams, level),
         normalizer=init_normalizer(networks.obs_size),
         noise_scales=scales,
         key=k_run,
@@ -332,6 +352,7 @@ def _init(setup: _Setup, key: jax.Array, hparams: Hparams) -> TrainState:
         epoch=jnp.zeros((), jnp.int32),
         episode_return=jnp.zeros((config.num_envs,), jnp.float32),
         episode_length=jnp.zeros((config.num_envs,), jnp.int32),
+        curriculum=level,
     )
     state, _ = jax.lax.scan(
         functools.partial(_prefill_step, setup), state, None, length=setup.prefill_iterations
@@ -369,6 +390,11 @@ def _epoch(
         "train/per_beta": beta if setup.config.prioritized else jnp.zeros((), jnp.float32),
         "train/buffer_size": state.buffer.size.astype(jnp.float32),
     }
+    if setup.task_at is not None:
+        state = _advance_curriculum(
+            setup, state, hparams, total.episodes, metrics["train/success_rate"]
+        )
+        metrics["train/curriculum_level"] = state.curriculum
     metrics = {k: v.astype(jnp.float32) for k, v in metrics.items()}
     return state.replace(epoch=state.epoch + 1), metrics
 
@@ -507,7 +533,8 @@ class Trainer:
     last step is not stored); means over the epoch's updates of "train/critic_loss",
     "train/actor_loss" (latest actor step), "train/q_mean"; "train/noise_scale" (mean sigma
     over envs and steps); "train/per_beta" (beta at the epoch's end, 0 without PER);
-    "train/buffer_size". Jit it as `jax.jit(trainer.epoch, donate_argnums=0)`."""
+    "train/buffer_size"; with a tolerance curriculum, "train/curriculum_level" (the level after
+    the epoch; its success rate is at the level it ran at). Jit it as `jax.jit(trainer.epoch, donate_argnums=0)`."""
     evaluate: Callable[[TrainState, jax.Array], dict[str, jax.Array]]
     """`evaluate(state, key) -> metrics`: the deterministic policy pi(s) on eval_envs fresh
     episodes for eval_steps steps, each env's first episode only (masked after it ends).
@@ -542,6 +569,18 @@ class Trainer:
         """
         config = self.config
         return (self.prefill_iterations + epochs * config.steps_per_epoch) * config.num_envs
+
+
+def _task_at(env: Env) -> Callable[[Hparams, jax.Array], Any]:
+    """The training envs' parameters at a curriculum level, through ``env.tightened``.
+
+    The final task is ``hparams.env`` where a run carries one, else the env's own parameters.
+    """
+
+    def task_at(hparams: Hparams, level: jax.Array) -> Any:
+        return env.tightened(env.params if hparams.env is None else hparams.env, level)
+
+    return task_at
 
 
 def make_train(config: TrainConfig, env: Env) -> Trainer:
@@ -579,6 +618,7 @@ def make_train(config: TrainConfig, env: Env) -> Trainer:
         eval_steps=eval_steps,
         dt=float(getattr(env, "dt", 1.0)),
         prefill_iterations=prefill_iterations,
+        task_at=_task_at(env) if config.tolerance_curriculum else None,
     )
     return Trainer(
         config=config,

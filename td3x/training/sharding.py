@@ -87,6 +87,7 @@ def state_shardings(state: TrainState, mesh: Mesh) -> TrainState:
         epoch=whole,
         episode_return=split,
         episode_length=split,
+        curriculum=whole,
     )
 
 

@@ -41,6 +41,9 @@ class TrainState:
     """(num_envs,) float32 undiscounted return of each env's current episode so far."""
     episode_length: jax.Array
     """(num_envs,) int32 steps of each env's current episode so far."""
+    curriculum: jax.Array
+    """float32 level of the tolerance curriculum in [0, 1] (`TrainConfig.tolerance_curriculum`;
+    1, the env's own task, when the curriculum is off)."""
 
 
 @flax.struct.dataclass
