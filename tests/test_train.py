@@ -170,7 +170,7 @@ PROBE_HPARAMS = default_hparams(actor_lr=1e-3, critic_lr=1e-3)
 
 @functools.cache
 def probe_setup(preset: str) -> tuple[Trainer, Hparams]:
-    config, hparams, _ = apply_preset(preset, PROBE_CONFIG, PROBE_HPARAMS)
+    config, hparams, _, _ = apply_preset(preset, PROBE_CONFIG, PROBE_HPARAMS)
     env = PointMass()
     check_config(config, hparams, env)
     return make_train(config, env), hparams
@@ -267,7 +267,7 @@ def test_default_hparams_are_float32_and_take_td3_fields():
 
 def test_presets():
     config = dataclasses.replace(PROBE_CONFIG, total_env_steps=100_000)
-    paper, paper_hp, paper_env = apply_preset("paper", config, PROBE_HPARAMS)
+    paper, paper_hp, paper_env, _ = apply_preset("paper", config, PROBE_HPARAMS)
     assert paper.prioritized and paper.noise_schedule == "linear"
     assert float(paper_hp.noise_start) == pytest.approx(0.3)
     assert float(paper_hp.noise_floor) == pytest.approx(0.05)
@@ -276,12 +276,25 @@ def test_presets():
     assert float(paper_hp.per_beta0) == pytest.approx(0.4)
     assert float(paper_hp.per_beta_anneal_steps) == pytest.approx(100_000)
     assert paper_env == {"filter_order": 2}
-    vanilla, vanilla_hp, vanilla_env = apply_preset("vanilla", paper, paper_hp)
+    vanilla, vanilla_hp, vanilla_env, _ = apply_preset("vanilla", paper, paper_hp)
     assert not vanilla.prioritized and vanilla.noise_schedule == "constant"
     assert float(vanilla_hp.noise_start) == float(vanilla_hp.noise_floor) == pytest.approx(0.1)
     assert vanilla_env == {"filter_order": 0}
     assert float(vanilla_hp.td3.actor_lr) == pytest.approx(1e-3)  # untouched by presets
-    with pytest.raises(ValueError, match=r"paper.*vanilla"):
+    executable, executable_hp, executable_env, executable_reward = apply_preset(
+        "executable", config, PROBE_HPARAMS
+    )
+    assert executable.prioritized and executable.tolerance_curriculum
+    assert float(executable_hp.noise_decay_steps) == pytest.approx(60_000)  # the paper's noise
+    assert executable_env["filter_order"] == 2 and executable_env["filter_anti_windup"]
+    assert executable_env["observation"] == ("markov",) and executable_env["servo"] is True
+    assert executable_reward == {
+        "r_T": 0.01,
+        "theta_T": 0.01,
+        "v_T": 0.05,
+        "precision_form": "potential",
+    }
+    with pytest.raises(ValueError, match=r"executable.*paper.*vanilla"):
         apply_preset("fast", config, PROBE_HPARAMS)
 
 
@@ -406,7 +419,7 @@ def test_vmapped_seeds_match_single_runs():
     # evaluation) is compared: integer leaves (counters, buffer pointers, keys, episode
     # lengths) exactly, float leaves to rtol 1e-4 / atol 1e-5.
     config = dataclasses.replace(PROBE_CONFIG, total_env_steps=592, steps_per_epoch=5, eval_every=1)
-    config, hparams, _ = apply_preset("paper", config, PROBE_HPARAMS)
+    config, hparams, _, _ = apply_preset("paper", config, PROBE_HPARAMS)
     trainer = make_train(config, PointMass())
     assert trainer.num_epochs == 1
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
@@ -534,7 +547,7 @@ def test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps(xla_defau
         eval_envs=128,
     )
     hparams = default_hparams(actor_lr=3e-4, critic_lr=1e-3)
-    config, hparams, env_overrides = apply_preset("vanilla", config, hparams)
+    config, hparams, env_overrides, _ = apply_preset("vanilla", config, hparams)
     env = td3x.make_env(
         "open",
         mode="kinematic",

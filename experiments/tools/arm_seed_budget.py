@@ -38,7 +38,7 @@ config = TrainConfig(
     eval_envs=128,
 )
 hp = default_hparams(actor_lr=3e-4, critic_lr=1e-3, **{k: float(v) for k, v in extra.items()})
-config, hp, env_over = apply_preset("vanilla", config, hp)
+config, hp, env_over, _ = apply_preset("vanilla", config, hp)
 env = td3x.make_env(
     "open",
     mode="kinematic",

@@ -43,7 +43,7 @@ config = TrainConfig(
 hp = default_hparams(
     actor_lr=3e-4, critic_lr=1e-3, noise_decay_steps=steps / 2, per_beta_anneal_steps=steps / 2
 )
-config, hp, env_over = apply_preset(preset, config, hp)
+config, hp, env_over, _ = apply_preset(preset, config, hp)
 env_over["filter_order"] = 0
 env = td3x.make_env(
     "shelf",

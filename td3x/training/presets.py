@@ -1,4 +1,6 @@
-"""Named starting points for a run's settings: the paper's improved TD3 and plain TD3.
+"""Named starting points for a run's settings: the paper's TD3, plain TD3 and td3x's executable.
+
+``executable`` is the paper's method trained to trajectories a controller can run.
 
 A preset is applied after the defaults and before a config file and the flags
 (`td3x.training.settings`); its values therefore lose to anything the user sets.
@@ -12,6 +14,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from td3x.sim import criteria
 from td3x.training.config import Hparams, TrainConfig
 
 
@@ -25,6 +28,9 @@ class Preset:
     """`Hparams` fields to replace (float values)."""
     env: dict[str, Any]
     """Keyword overrides for `td3x.make_env` (e.g. `filter_order`)."""
+    reward: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """`td3x.sim.reward.RewardConfig` fields to replace (the task's tolerances, the reward's
+    forms)."""
 
 
 PAPER_NOISE_START: float = 0.3
@@ -81,16 +87,46 @@ def vanilla_preset(config: TrainConfig) -> Preset:
     )
 
 
+def executable_preset(config: TrainConfig) -> Preset:
+    """The paper's method made to end in trajectories a robot cell can run (`td3x.sim.criteria`).
+
+    The env's task is the executable arrival (1 cm, 0.01 rad, at rest); the paper's noise, PER and
+    Butterworth filter, with the filter's wind-up fixed and its state, the joint velocities and
+    the previous action observed (``"markov"``); eq. 12 as an exact potential difference; the
+    terminal fine-positioning servo; and the tolerance curriculum, from (5 cm, 0.5 rad, 1 rad/s)
+    to the task.
+
+    Args:
+        config: The config the preset is applied to (its total_env_steps sets the schedules).
+
+    Returns:
+        The overrides.
+    """
+    paper = paper_preset(config)
+    return Preset(
+        config={**paper.config, "tolerance_curriculum": True},
+        hparams=paper.hparams,
+        env={
+            "filter_order": 2,
+            "filter_anti_windup": True,
+            "observation": ("markov",),
+            "servo": True,
+        },
+        reward={**criteria.EXECUTABLE.task(), "precision_form": "potential"},
+    )
+
+
 PRESETS: dict[str, Callable[[TrainConfig], Preset]] = {
     "paper": paper_preset,
     "vanilla": vanilla_preset,
+    "executable": executable_preset,
 }
 """Registry of presets by name: each maps a `TrainConfig` to its `Preset` overrides."""
 
 
 def apply_preset(
     name: str, config: TrainConfig, hparams: Hparams
-) -> tuple[TrainConfig, Hparams, dict[str, Any]]:
+) -> tuple[TrainConfig, Hparams, dict[str, Any], dict[str, Any]]:
     """Applies a named preset to a config and hyperparameters (both returned as new objects).
 
     Args:
@@ -99,7 +135,8 @@ def apply_preset(
         hparams: Base hyperparameters.
 
     Returns:
-        (config, hparams, env_overrides): env_overrides go to `td3x.make_env(**env_overrides)`.
+        (config, hparams, env_overrides, reward_overrides): env_overrides go to
+        `td3x.make_env(**env_overrides)`, reward_overrides into its `RewardConfig`.
 
     Raises:
         ValueError: If `name` is not a preset; the message lists the preset names.
@@ -112,4 +149,5 @@ def apply_preset(
         dataclasses.replace(config, **preset.config),
         hparams.replace(**hparam_values),
         dict(preset.env),
+        dict(preset.reward),
     )

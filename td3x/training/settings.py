@@ -62,7 +62,8 @@ class RunSpec:
     Attributes:
       scene: bundled scene name or MJCF path.
       mode: ``kinematic`` or ``dynamic``.
-      preset: the preset the settings started from (``paper`` or ``vanilla``), for the record.
+      preset: the preset the settings started from (`td3x.training.presets.PRESETS`), for the
+        record.
       train: the static training settings.
       hparams: hyperparameter values by field name (TD3's and the trainer's).
       env: `td3x.make_env` overrides (filter, control period, pool, jitter...).
@@ -115,7 +116,7 @@ def resolve(
     """Builds a spec: defaults, then the preset, then the explicit overrides (which win).
 
     Args:
-      preset: ``paper`` or ``vanilla`` (`td3x.training.presets.PRESETS`).
+      preset: a name of `td3x.training.presets.PRESETS`.
       scene: bundled scene name or MJCF path.
       mode: ``kinematic`` or ``dynamic``.
       train_overrides: `TrainConfig` fields.
@@ -137,7 +138,7 @@ def resolve(
     if unknown:
         raise ValueError(f"unknown train setting(s) {unknown}; known: {sorted(known)}")
     base = TrainConfig(**train_overrides)
-    config, hparams, preset_env = apply_preset(preset, base, default_hparams())
+    config, hparams, preset_env, preset_reward = apply_preset(preset, base, default_hparams())
     config = dataclasses.replace(config, **train_overrides)
     values = _hparam_values(hparams)
     values.update({k: float(v) for k, v in hparam_overrides.items()})
@@ -149,7 +150,7 @@ def resolve(
         train=config,
         hparams=values,
         env={**preset_env, **dict(env_overrides or {})},
-        reward=dict(reward_overrides or {}),
+        reward={**preset_reward, **dict(reward_overrides or {})},
         checkpoint_every=checkpoint_every,
     )
 
