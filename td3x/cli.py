@@ -143,7 +143,8 @@ def _add_train_parser(sub) -> None:
         "--preset",
         default=argparse.SUPPRESS,
         choices=sorted(PRESETS),
-        help="starting point: paper (all improvements) or vanilla (plain TD3); default paper",
+        help="starting point: paper (the paper's improved TD3), vanilla (plain TD3) or executable "
+        "(td3x's: trained to the executable arrival); default paper",
     )
     p.add_argument(
         "--scene",
@@ -273,6 +274,13 @@ def _train(args: argparse.Namespace) -> int:
             f"{spec.train.num_envs} envs, {run.trainer.num_epochs} epochs, "
             f"{run.trainer.env_steps_after(run.trainer.num_epochs):,} env steps"
         )
+    task = scoring.task_criterion(run.env).label()
+    looser = (
+        " (training starts looser: tolerance curriculum)"
+        if run.spec.train.tolerance_curriculum
+        else ""
+    )
+    print(f"  the env's task: {task}{looser}; {scoring.conditions(run.env)}")
     limit = None if args.time_limit_min is None else 60.0 * args.time_limit_min
     state = run.run(console=not args.quiet, time_limit_s=limit)
     print(
@@ -281,9 +289,9 @@ def _train(args: argparse.Namespace) -> int:
     )
     best = run.best_evaluation()
     if best is not None:
-        task = scoring.criteria_labels(run.env)["success_task"]
         print(
-            f"best evaluation: success {best['success_rate']:.4f} under {task}, at "
+            f"best evaluation: success {best['success_rate']:.4f} under {task} "
+            f"({scoring.conditions(run.env)}), at "
             f"{best['env_steps']:,} env steps; that policy in {run.out / runner.BEST_POLICY_FILE}"
         )
     episodes = min(256, max(16, run.spec.train.eval_envs))

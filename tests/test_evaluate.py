@@ -262,6 +262,17 @@ def test_the_executable_arrival_against_hand_made_trajectories():
     assert s["collision"] and not s["success"] and not s["success_eq17"]
 
 
+def test_conditions_name_the_filter_the_servo_and_the_shield():
+    assert (
+        evaluate.conditions(td3x.make_env("open", filter_order=3, filter_cutoff_hz=2.5))
+        == "Butterworth filter order 3 at 2.5 Hz, fine positioning off, no shield"
+    )
+    assert (
+        evaluate.conditions(td3x.make_env("open", filter_order=0, servo=True))
+        == "filter off, fine positioning on, no shield"
+    )
+
+
 def test_summarize_takes_time_and_jerk_over_successes_only():
     base = {"success": True, "collision": False, "execution_time_s": 2.0, "jerk_max": 1.0}
     scores = [

@@ -43,8 +43,13 @@ def test_eval_report_files_and_reproducible_problem_set(run, tmp_path, capsys):
     summary = json.loads((report / "summary.json").read_text())
     assert summary["criteria"]["success_task"].startswith("the env's own task = eq. 17")
     # Always both: the policy alone and with the fine-positioning servo, on the same problems.
-    assert "policy alone:" in printed and "policy + fine positioning:" in printed
+    # Each phase names the filter, the fine positioning and the shield it ran with.
+    conditions = "Butterworth filter order 2 at 3 Hz, fine positioning {}, no shield"
+    alone, fine = conditions.format("off"), conditions.format("on")
+    assert f"policy alone ({alone}):" in printed
+    assert f"policy + fine positioning ({fine}):" in printed
     servo = summary["with_fine_positioning"]
+    assert summary["conditions"] == alone and servo["conditions"] == fine
     assert servo["num_problems"] == 5 and set(servo["criteria"]) == set(summary["criteria"])
     assert (report / "per_problem_fine_positioning.csv").exists()
     assert summary["num_problems"] == 5 and summary["env_agreement_rate"] == 1.0

@@ -182,7 +182,8 @@ def score_policy(
     Returns:
       For each of `PHASES`: ``(summary, criteria)``, `scoring.summarize`'s rates and means
       (``success_rate`` the executable arrival, ``success_eq17_rate`` the paper's,
-      ``success_task_rate`` the policy's training task) and the label of each of the three
+      ``success_task_rate`` the policy's training task; ``conditions`` the filter, servo and
+      shield in words, `scoring.conditions`) and the label of each of the three
       (`scoring.criteria_labels`). Both score the same problems.
     """
     policy, meta = load_policy(path)
@@ -192,5 +193,8 @@ def score_policy(
         problem_set = problems.make_problem_set(env, num_problems, seed)
         record, seconds = scoring.record_episodes(env, problem_set, policy)
         _, summary = scoring.score_record(env, problem_set, record, seconds)
-        out[phase] = summary, scoring.criteria_labels(env)
+        out[phase] = (
+            {**summary, "conditions": scoring.conditions(env)},
+            scoring.criteria_labels(env),
+        )
     return out

@@ -1,12 +1,12 @@
 """The evaluation report of a trained policy (``td3x eval RUN --out DIR``): files a person reads.
 
 Scores the exported policy on a saved problem set with `td3x.evaluation.scoring` (every trajectory
-metric,
-the env's own checks), then writes into the output directory:
+metric, the env's own checks), then writes into the output directory:
 
 - ``problems.npz``: the problem set (when it was made here), so other planners score the same ones;
 - ``summary.json`` and ``per_problem.csv``: the summary of the policy alone (with ``criteria``:
-  what each success rate means; ``with_fine_positioning``: the same with the terminal
+  what each success rate means; ``conditions``: the filter, servo and shield it ran with;
+  ``with_fine_positioning``: the same with the terminal
   fine-positioning servo, `td3x.sim.servo`) and one row per problem
   (``per_problem_fine_positioning.csv`` for the servo's); both are printed;
 - ``trajectories/problem_NNN.csv`` and ``.json``: timestamped joint positions, velocities and
@@ -57,14 +57,15 @@ def print_phases(
 ) -> None:
     """Prints, per phase (`policy_file.PHASES`), the three success rates with their criteria.
 
-    The ``shown`` numbers follow each phase's rates.
+    Each phase's header names its conditions (``summary["conditions"]``, `scoring.conditions`:
+    the filter, the fine positioning, the shield); the ``shown`` numbers follow its rates.
 
     Args:
       scores: phase -> (summary, criteria labels), as `policy_file.score_policy` returns.
       shown: (summary key, label) pairs printed after the rates.
     """
     for phase, (summary, labels) in scores.items():
-        print(f"  {phase}:")
+        print(f"  {phase} ({summary['conditions']}):")
         for flag, label in labels.items():
             print(f"    {summary[f'{flag}_rate']:7.4f}  success, {label}")
         for key, label in shown:
@@ -122,6 +123,7 @@ def evaluate_run(
         )
         records[phase] = record
         summaries[phase]["criteria"] = evaluate.criteria_labels(phase_env)
+        summaries[phase]["conditions"] = evaluate.conditions(phase_env)
     print_phases({phase: (s, s["criteria"]) for phase, s in summaries.items()})
     alone, servo_phase = policy_file.PHASES
     summary = {**summaries[alone], "with_fine_positioning": summaries[servo_phase]}

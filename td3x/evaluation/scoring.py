@@ -258,6 +258,22 @@ def criteria_labels(env: ArmReachEnv) -> dict[str, str]:
     return {"success": EXECUTABLE.label(), "success_eq17": EQ17.label(), "success_task": own}
 
 
+def conditions(env: ArmReachEnv) -> str:
+    """What acted between the policy and the arm in this env, in words.
+
+    E.g. ``Butterworth filter order 2 at 3 Hz, fine positioning on, no shield``: every printed
+    success rate names these beside its criterion.
+    """
+    config = env.config
+    action_filter = (
+        f"Butterworth filter order {config.filter_order} at {config.filter_cutoff_hz:g} Hz"
+        if config.filter_order > 0
+        else "filter off"
+    )
+    servo = "on" if config.servo else "off"
+    return f"{action_filter}, fine positioning {servo}, no shield"
+
+
 def _settled_time(arrived: np.ndarray, dt: float, duration: float, success: bool) -> float:
     """With success, the time of the first sample from which ``arrived`` holds to the end."""
     if not success:
