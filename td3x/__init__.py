@@ -14,7 +14,7 @@ import importlib
 __version__ = "0.1.0"
 _EXPORTS = {
     "ArmReachEnv": "td3x.sim.env",
-    "EnvConfig": "td3x.sim.env",
+    "EnvConfig": "td3x.sim.env_config",
     "make_env": "td3x.sim.env",
     "list_scenes": "td3x.sim.scenes",
 }

@@ -29,7 +29,7 @@ from td3x.evaluation import policy_file, report, rollout, scoring
 from td3x.files import as_tuples
 from td3x.search import members, sweep
 from td3x.sim import env as env_lib
-from td3x.sim import reward, scenes
+from td3x.sim import env_config, reward, scenes
 from td3x.training import checkpoint, runner, sharding
 from td3x.training.config import HPARAM_FIELDS, Hparams, TrainConfig
 from td3x.training.presets import PRESETS
@@ -38,6 +38,7 @@ from td3x.training.settings import SECTIONS, TOP_KEYS, RunSpec, layered, read_co
 _ENV_FLAGS = (
     "control_dt",
     "max_increment",
+    "max_joint_jerk",
     "filter_order",
     "filter_cutoff_hz",
     "self_collision_margin",
@@ -152,7 +153,7 @@ def _add_train_parser(sub) -> None:
         help=f"one of {scenes.list_scenes()} or an MJCF path; default open",
     )
     p.add_argument(
-        "--mode", default=argparse.SUPPRESS, choices=env_lib.MODES, help="default kinematic"
+        "--mode", default=argparse.SUPPRESS, choices=env_config.MODES, help="default kinematic"
     )
     p.add_argument(
         "--out",
@@ -210,7 +211,7 @@ def add_run_flags(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()
     add_dataclass_flags(hp, td3.TD3Hparams, "hparams.")
     add_dataclass_flags(hp, Hparams, "hparams.", HPARAM_FIELDS)
     group = parser.add_argument_group("environment")
-    add_dataclass_flags(group, env_lib.EnvConfig, "env.", _ENV_FLAGS)
+    add_dataclass_flags(group, env_config.EnvConfig, "env.", _ENV_FLAGS)
     group.add_argument(
         "--servo",
         dest="env.servo",
@@ -385,7 +386,7 @@ def _add_sweep_parser(sub) -> None:
     p.add_argument("--population", type=int, default=32, metavar="N", help="members per generation")
     p.add_argument("--generations", type=int, default=10, metavar="N", help="default 10")
     p.add_argument("--scene", help="replaces the space file's scene")
-    p.add_argument("--mode", choices=env_lib.MODES, help="replaces the space file's mode")
+    p.add_argument("--mode", choices=env_config.MODES, help="replaces the space file's mode")
     p.add_argument("--seed", type=int, default=0, help="seed of sampling and breeding")
     p.add_argument(
         "--seeds-per-member",
@@ -503,7 +504,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--scene", default="open", help=f"one of {scenes.list_scenes()} or an MJCF path"
     )
-    demo.add_argument("--mode", default="kinematic", choices=env_lib.MODES)
+    demo.add_argument("--mode", default="kinematic", choices=env_config.MODES)
     demo.add_argument("--num-envs", type=int, default=64, help="simulations stepped together")
     demo.add_argument("--steps", type=int, default=200, help="control steps per simulation")
     demo.add_argument("--pool-size", type=int, default=1024, help="(start, target) problems drawn")

@@ -677,3 +677,35 @@ def test_servo_stops_short_where_its_straight_path_is_blocked():
     # Without the obstacle the same problem is solved.
     free = servo_rollout(env, problem)
     assert np.any(np.asarray(free.metrics["success"]) == 1)
+
+
+def _alternating_rollout(env, steps: int = 24):
+    """Joint angles (steps + 1, N, 6) and observations under full actions that flip every 4 steps."""
+    reset, step = batched(env)
+    state = reset(jax.random.split(jax.random.PRNGKey(5), N_ENVS))
+    qs, observations = [state.pipeline_state.q], []
+    for k in range(steps):
+        sign = 1.0 if (k // 4) % 2 == 0 else -1.0
+        state = step(state, jnp.full((N_ENVS, env.action_size), sign))
+        qs.append(state.pipeline_state.q)
+        observations.append(state.obs)
+    return np.asarray(qs, np.float64), np.asarray(observations)
+
+
+def test_jerk_limit_ramps_the_accelerations_and_is_observable():
+    jerk = 100.0
+    env = small_env("open", max_joint_jerk=jerk, observation=("eq1", "joint_accelerations"))
+    assert env.observation_size == EQ1_SIZE + 6
+    q, obs = _alternating_rollout(env)
+    dt = env.dt
+    qd = np.diff(q, axis=0) / dt
+    qdd = np.diff(qd, axis=0) / dt
+    np.testing.assert_allclose(obs[1:, :, EQ1_SIZE:], qdd, atol=2e-3)  # the field is qdd_cmd
+    jerks = np.abs(np.diff(qdd, axis=0)) / dt
+    gap = np.minimum(q[3:] - np.asarray(env.limits.q_min), np.asarray(env.limits.q_max) - q[3:])
+    far = gap > 0.5  # eq. 3's braking for a position limit may exceed it (limits.limit_jerk)
+    assert far.mean() > 0.5 and jerks[far].max() <= jerk * (1 + 1e-3)
+    unlimited, _ = _alternating_rollout(small_env("open"))
+    assert (np.abs(np.diff(unlimited, n=3, axis=0)) / dt**3).max() > 2 * jerk  # it can fail
+    with pytest.raises(ValueError, match=r"max_joint_jerk must be > 0 \(inf: no limit\)"):
+        small_env("open", max_joint_jerk=0.0)

@@ -268,8 +268,8 @@ def test_conditions_name_the_filter_the_servo_and_the_shield():
         == "Butterworth filter order 3 at 2.5 Hz, fine positioning off, no shield"
     )
     assert (
-        evaluate.conditions(td3x.make_env("open", filter_order=0, servo=True))
-        == "filter off, fine positioning on, no shield"
+        evaluate.conditions(td3x.make_env("open", filter_order=0, max_joint_jerk=50, servo=True))
+        == "filter off, jerk limit 50 rad/s^3, fine positioning on, no shield"
     )
 
 

@@ -79,6 +79,53 @@ def test_step_positions_integrates_and_clips():
 
 
 # --------------------------------------------------------------------------------------------------
+# limit_jerk: hand-computed examples (qd_max 5, dt 0.05, jerk 100: a may move 5 rad/s^2 per step)
+# --------------------------------------------------------------------------------------------------
+
+JERK = 100.0
+# Towards qd_max from qd_prev, a <= 2 g / (1.5 dt + sqrt(2.25 dt^2 + 2 g / jerk)), g = 5 - qd_prev:
+#   qd_prev 0: 10 / (0.075 + sqrt(0.105625)) = 10 / 0.4 = 25 rad/s^2;
+#   qd_prev 4.9: 0.2 / (0.075 + sqrt(0.007625)) = 0.2 / 0.1623212 = 1.232125;
+#   towards -qd_max from qd_prev 2 (g = 7): 14 / (0.075 + sqrt(0.145625)) = 30.661.
+
+
+@pytest.mark.parametrize(
+    ("qd_prev", "qdd_prev", "qd_desired", "expected"),
+    [
+        (0.0, 0.0, 100.0, 0.25),  # a = 25 by the speed rule, then 0 + 5 by the jerk bound
+        (1.0, 8.0, 100.0, 1.65),  # a = 8 + 5 = 13 (below the speed rule's 21.76)
+        (1.0, 2.0, 1.15, 1.15),  # a = 3, inside every bound: unchanged
+        (2.0, 0.0, -10.0, 1.75),  # braking: a = -5 (the jerk bound; the speed rule gives -30.66)
+        (4.9, 8.0, 5.0, 4.9 + 0.05 * 3.0),  # the speed rule's 1.23 is below 8 - 5: jerk wins
+        (4.9, 1.0, 5.0, 4.9 + 0.05 * 1.232125),  # approaching qd_max: the speed rule binds
+    ],
+)
+def test_limit_jerk_hand_computed(qd_prev, qdd_prev, qd_desired, expected):
+    qd = lim.limit_jerk(
+        _one_joint(), jnp.array([qd_desired]), jnp.array([qd_prev]), jnp.array([qdd_prev]), JERK, DT
+    )
+    np.testing.assert_allclose(np.asarray(qd), [expected], rtol=1e-5)
+
+
+def test_jerk_limited_run_up_to_full_speed_ramps_every_acceleration():
+    limits = lim.make_joint_limits([-100.0], [100.0], 5.0, QDD)  # no position limit in reach
+    q, qd, qdd, speeds, accels = 0.0, 0.0, 0.0, [], []
+    for _ in range(60):
+        desired = lim.limit_jerk(
+            limits, jnp.array([5.0]), jnp.array([qd]), jnp.array([qdd]), JERK, DT
+        )
+        q_next, qd_next = lim.step_positions(limits, jnp.array([q]), jnp.array([qd]), desired, DT)
+        qdd = (float(qd_next[0]) - qd) / DT
+        q, qd = float(q_next[0]), float(qd_next[0])
+        speeds.append(qd)
+        accels.append(qdd)
+    steps = np.abs(np.diff([0.0, *accels]))
+    assert steps.max() <= JERK * DT * (1 + 1e-4)  # the jerk limit held on every step
+    assert max(accels) == pytest.approx(QDD, rel=1e-4)  # through the acceleration limit
+    assert max(speeds) <= 5.0 and speeds[-1] == pytest.approx(5.0, abs=1e-3)  # onto full speed
+
+
+# --------------------------------------------------------------------------------------------------
 # constrain_velocity: fuzz over random limits, starts and extreme commands
 # --------------------------------------------------------------------------------------------------
 

@@ -22,6 +22,7 @@ that close to r_T, theta_T or r_D could be judged differently.
 from __future__ import annotations
 
 import functools
+import math
 import time
 from collections.abc import Callable, Sequence
 
@@ -261,8 +262,9 @@ def criteria_labels(env: ArmReachEnv) -> dict[str, str]:
 def conditions(env: ArmReachEnv) -> str:
     """What acted between the policy and the arm in this env, in words.
 
-    E.g. ``Butterworth filter order 2 at 3 Hz, fine positioning on, no shield``: every printed
-    success rate names these beside its criterion.
+    E.g. ``Butterworth filter order 2 at 3 Hz, jerk limit 100 rad/s^3, fine positioning on, no
+    shield`` (the jerk limit only where there is one): every printed success rate names these
+    beside its criterion.
     """
     config = env.config
     action_filter = (
@@ -270,8 +272,13 @@ def conditions(env: ArmReachEnv) -> str:
         if config.filter_order > 0
         else "filter off"
     )
+    jerk = (
+        f", jerk limit {config.max_joint_jerk:g} rad/s^3"
+        if config.max_joint_jerk < math.inf
+        else ""
+    )
     servo = "on" if config.servo else "off"
-    return f"{action_filter}, fine positioning {servo}, no shield"
+    return f"{action_filter}{jerk}, fine positioning {servo}, no shield"
 
 
 def _settled_time(arrived: np.ndarray, dt: float, duration: float, success: bool) -> float:

@@ -170,6 +170,43 @@ def constrain_velocity(
     return jnp.clip(qd, -v_neg, v_pos)
 
 
+def limit_jerk(
+    limits: JointLimits,
+    qd_desired: jax.Array,
+    qd_prev: jax.Array,
+    qdd_prev: jax.Array,
+    jerk_max: float | jax.Array,
+    dt: float | jax.Array,
+) -> jax.Array:
+    """Clips a desired joint velocity to what a jerk limit allows after the previous step.
+
+    The step's acceleration a = (qd - qd_prev) / dt may differ from the previous one, qdd_prev,
+    by at most jerk_max dt. Towards the speed limit it is also held to what can still be ramped
+    down to zero at jerk_max before qd reaches qd_max: 1.5 a dt + a^2 / (2 jerk_max) <= qd_max -
+    qd_prev, the rule `constrain_velocity` applies one derivative lower (and likewise towards
+    -qd_max), so a full-speed approach ends on the speed limit without a jump in acceleration.
+    Where both cannot hold, the jerk bound wins. The limit is soft: `constrain_velocity` runs
+    after it, and where eq. 3 needs more (braking at qdd_max for a position limit) eq. 3 wins and
+    the jerk exceeds the limit on that step.
+
+    Args:
+      limits: the joint limits (their qd_max).
+      qd_desired: desired velocity, rad/s, shape (n,).
+      qd_prev: velocity commanded at the previous step, rad/s.
+      qdd_prev: acceleration of the previous step, rad/s^2 (zero at episode start).
+      jerk_max: the jerk limit, rad/s^3, > 0.
+      dt: control period, s.
+
+    Returns:
+      The clipped desired velocity, rad/s, shape (n,).
+    """
+    up = _admissible_speed(limits.qd_max - qd_prev, jerk_max, dt)
+    down = _admissible_speed(limits.qd_max + qd_prev, jerk_max, dt)
+    qdd = jnp.clip((qd_desired - qd_prev) / dt, -down, up)
+    qdd = jnp.clip(qdd, qdd_prev - jerk_max * dt, qdd_prev + jerk_max * dt)
+    return qd_prev + qdd * dt
+
+
 def step_positions(
     limits: JointLimits,
     q: jax.Array,

@@ -77,6 +77,11 @@ FIELDS: dict[str, Field] = {
         lambda joints, sections: joints,
         lambda arm, flags, inc: arm.qd,
     ),
+    "joint_accelerations": Field(
+        "the last step's commanded joint accelerations (rad/s^2), which a jerk limit acts on",
+        lambda joints, sections: joints,
+        lambda arm, flags, inc: arm.qdd_cmd,
+    ),
     "previous_action": Field(
         "the previous action, in [-1, 1] (zeros at the start)",
         lambda joints, sections: joints,

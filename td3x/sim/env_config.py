@@ -1,0 +1,121 @@
+"""The env's static settings (`EnvConfig`) and their checks, apart from the MDP that reads them."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from td3x.sim import reward
+from td3x.sim.servo import ServoConfig
+
+MODES = ("kinematic", "dynamic")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static environment settings; every field may be overridden in `make_env`.
+
+    Attributes:
+      mode: ``"kinematic"`` (the paper's: joint angles set directly, MJX forward kinematics) or
+        ``"dynamic"`` (MJX physics, position actuators tracking the commanded angles).
+      control_dt: control period in seconds (not published; 0.05 s = 20 Hz).
+      max_increment: joint-angle increment (rad) that an action of 1 asks for; None means
+        ``max_joint_velocity * control_dt``, so a full action asks for full speed.
+      filter_order: Butterworth filter order; 0 switches the filter off.
+      filter_cutoff_hz: Butterworth cutoff frequency in Hz (must be below ``0.5 / control_dt``).
+      max_joint_velocity: per-joint override of the model's ``td3x_max_joint_velocity`` (rad/s).
+      max_joint_acceleration: per-joint override of ``td3x_max_joint_acceleration`` (rad/s^2).
+      max_joint_jerk: a jerk limit (rad/s^3, one value for every joint) on the commanded motion:
+        each step's acceleration may change by at most this times control_dt
+        (`limits.limit_jerk`), so the arm ramps its accelerations instead of switching them. It
+        yields to eq. 3 (position, speed, acceleration) and to the servo's braking, which hold
+        whatever it asks; inf (the default, the paper's) sets no limit.
+      reward: the composite reward's constants; its ``max_steps_one_episode`` is the step limit.
+      self_collision_margin: non-adjacent arm capsules closer than this (m) are a collision.
+      min_target_distance: least tool distance (m) between an episode's start and its target.
+      obstacle_jitter: half-width (m) of the uniform per-episode shift of each obstacle (domain
+        randomization); 0 keeps the scene fixed.
+      observation: the fields of the observation, in order (`td3x.sim.observation.FIELDS`), or
+        one of the named sets: ``("eq1",)``, the paper's s_t = [A, P, D, T] (20 floats), or
+        ``("markov",)``, eq. 1 plus what the next state also depends on: the joint velocities,
+        the Butterworth filter's delay lines (over the full-action increment; none with the
+        filter off) and the previous action. Eq. 1 alone hides the velocity and the filter's
+        lag, so a policy cannot tell how to stop.
+      filter_anti_windup: feed the filter's recursion with the increment actually applied after
+        eq. 3's projection instead of its own output (`filters.saturated`), so that a clipped
+        step does not wind the filter up; False keeps the plain filter-then-project chain.
+      curriculum_start: the loosest task of a tolerance curriculum, (r_T m, theta_T rad, v_T
+        rad/s): `ArmReachEnv.tightened` interpolates from it at level 0 to the reward's own
+        tolerances at level 1 (geometrically; a free quantity stays free). The trainer raises the
+        level as training succeeds (`td3x.training.config.TrainConfig.tolerance_curriculum`).
+        (5 cm, 0.5 rad, 1 rad/s): within reach of an untrained policy, ten times the paper's.
+      servo: the terminal fine-positioning phase (`td3x.sim.servo`): inside its capture region
+        a pose servo takes over from the policy for the rest of the episode, puts the tool on the
+        exact pose and brings the arm to rest, under eq. 3 and the collision test. None (the
+        default) or False: the policy alone; True: `ServoConfig`'s defaults; a `ServoConfig` or a
+        mapping of its fields. Kinematic mode runs the forward kinematics twice per step with it.
+      pool_size: number of (start, target) problems drawn at construction.
+      pool_seed: seed of that draw.
+      start_curriculum: fraction of the training pool whose starts are moved near their
+        targets, a reverse curriculum for confined scenes: backed out along the tool's approach
+        axis, at least ``min_target_distance`` from the target, on a checked straight joint path,
+        so the final approach is met early and its value propagates to far starts. Training only:
+        `evaluation_env` and held-out problem sets use the scene's own starts.
+      kinematics: how a step gets the tool pose and the link capsules from the joint angles.
+        ``"tree"``: kinematic mode runs `mjx.kinematics`' own recursion over the arm's joint tree
+        for the frames the env reads (`ArmKinematics.tree_forward`), dynamic mode reads the
+        frames the physics step's closing `mjx.kinematics` left in its data. ``"mjx"``: a fresh
+        `mjx.kinematics` over the whole model in both modes (the former path; on a CPU about
+        0.75 ms per env, most of a kinematic step). The two agree to float32 rounding (a few
+        1e-7 m). A model with joints other than hinges and slides, or mocap bodies, uses
+        ``"mjx"`` in kinematic mode.
+    """
+
+    mode: str = "kinematic"
+    control_dt: float = 0.05
+    max_increment: float | None = None
+    filter_order: int = 2
+    filter_cutoff_hz: float = 3.0
+    max_joint_velocity: tuple[float, ...] | None = None
+    max_joint_acceleration: tuple[float, ...] | None = None
+    max_joint_jerk: float = math.inf
+    reward: reward.RewardConfig = dataclasses.field(default_factory=reward.RewardConfig)
+    self_collision_margin: float = 0.0
+    min_target_distance: float = 0.15
+    obstacle_jitter: float = 0.0
+    observation: tuple[str, ...] = ("eq1",)
+    filter_anti_windup: bool = True
+    curriculum_start: tuple[float, float, float] = (0.05, 0.5, 1.0)
+    servo: ServoConfig | None = None
+    pool_size: int = 4096
+    pool_seed: int = 0
+    start_curriculum: float = 0.0
+    kinematics: str = "tree"
+
+
+def check(config: EnvConfig) -> None:
+    """Refuses settings an env cannot be built with, naming the field.
+
+    Raises:
+      ValueError: the first bad field, with its value.
+    """
+    if config.mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got '{config.mode}'")
+    if config.control_dt <= 0:
+        raise ValueError(f"control_dt must be positive, got {config.control_dt}")
+    if config.pool_size < 1:
+        raise ValueError(f"pool_size must be at least 1, got {config.pool_size}")
+    if config.obstacle_jitter < 0:
+        raise ValueError(f"obstacle_jitter must be >= 0, got {config.obstacle_jitter}")
+    if not config.max_joint_jerk > 0:
+        raise ValueError(f"max_joint_jerk must be > 0 (inf: no limit), got {config.max_joint_jerk}")
+    if not 0.0 <= config.start_curriculum <= 1.0:
+        raise ValueError(f"start_curriculum must be in [0, 1], got {config.start_curriculum}")
+    loose = tuple(config.curriculum_start)
+    if len(loose) != 3 or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and 0 < v < math.inf for v in loose
+    ):
+        raise ValueError(
+            "curriculum_start must be three positive finite numbers (r_T m, theta_T rad, "
+            f"v_T rad/s), got {config.curriculum_start!r}"
+        )
