@@ -287,7 +287,8 @@ def test_presets():
     assert executable.prioritized and executable.tolerance_curriculum
     assert float(executable_hp.noise_decay_steps) == pytest.approx(60_000)  # the paper's noise
     assert executable_env["filter_order"] == 2 and executable_env["filter_anti_windup"]
-    assert executable_env["observation"] == ("markov",) and executable_env["servo"] is True
+    assert executable_env["observation"] == ("markov", "joint_accelerations")
+    assert executable_env["servo"] is True and executable_env["max_joint_jerk"] == 100.0
     assert executable_reward == {
         "r_T": 0.01,
         "theta_T": 0.01,

@@ -39,6 +39,8 @@ PAPER_NOISE_FLOOR: float = 0.05
 """Final exploration sigma of the "paper" preset."""
 PAPER_NOISE_DECAY_FRACTION: float = 0.6
 """Fraction of the run's env steps over which the "paper" preset's noise decays."""
+EXECUTABLE_JERK: float = 100.0
+"""Jerk limit of the "executable" preset (rad/s^3): full acceleration (10 rad/s^2) in 0.1 s."""
 VANILLA_NOISE: float = 0.1
 """Constant exploration sigma of the "vanilla" preset (the TD3 paper's)."""
 
@@ -91,10 +93,11 @@ def executable_preset(config: TrainConfig) -> Preset:
     """The paper's method made to end in trajectories a robot cell can run (`td3x.sim.criteria`).
 
     The env's task is the executable arrival (1 cm, 0.01 rad, at rest); the paper's noise, PER and
-    Butterworth filter, with the filter's wind-up fixed and its state, the joint velocities and
-    the previous action observed (``"markov"``); eq. 12 as an exact potential difference; the
-    terminal fine-positioning servo; and the tolerance curriculum, from (5 cm, 0.5 rad, 1 rad/s)
-    to the task.
+    Butterworth filter, with the filter's wind-up fixed; a jerk limit (`EXECUTABLE_JERK`), so
+    accelerations ramp; the filter's state, the joint velocities and accelerations and the
+    previous action observed (``"markov"`` and ``"joint_accelerations"``); eq. 12 as an exact
+    potential difference; the terminal fine-positioning servo; and the tolerance curriculum, from
+    (5 cm, 0.5 rad, 1 rad/s) to the task.
 
     Args:
         config: The config the preset is applied to (its total_env_steps sets the schedules).
@@ -109,7 +112,8 @@ def executable_preset(config: TrainConfig) -> Preset:
         env={
             "filter_order": 2,
             "filter_anti_windup": True,
-            "observation": ("markov",),
+            "max_joint_jerk": EXECUTABLE_JERK,
+            "observation": ("markov", "joint_accelerations"),
             "servo": True,
         },
         reward={**criteria.EXECUTABLE.task(), "precision_form": "potential"},

@@ -1,0 +1,146 @@
+"""The executable preset's levers, one removed at a time, scored on the same held-out problems.
+
+    python experiments/tools/executable_ablation.py OUT [--config FILE] [--only NAME ...]
+        [--episodes N] [--seeds N]
+    e.g. python experiments/tools/executable_ablation.py /tmp/ablation   (~30 min on 2 CPU cores)
+
+Each variant is `td3x train --config FILE` (default: experiments/configs/open_executable_cpu.yaml)
+with its flags, then `td3x eval` on EPISODES problems drawn with seed 9137; runs go to
+OUT/<variant>[-s<seed>], finished ones are reused. The table (markdown, printed and written to
+OUT/ablation.md) gives, for the policy alone and with the fine-positioning phase, the executable
+success rate and the paper's eq. 17 rate (both at 1 cm / 0.01 rad), the collision rate, and the
+mean and max joint jerk over all problems (rad/s^3, policy alone): it names the criteria and the
+filter, servo and shield state of each row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+CONFIG = "experiments/configs/open_executable_cpu.yaml"
+"""The executable preset at the CPU budget of the README's main job."""
+EVAL_SEED = 9137
+"""Seed of the held-out problem draw (the same problems for every variant)."""
+VARIANTS: dict[str, list[str]] = {
+    "executable": [],
+    "filter off": ["--filter-order", "0"],
+    "no jerk limit": ["--max-joint-jerk", "inf"],
+    "filter off, no jerk limit": ["--filter-order", "0", "--max-joint-jerk", "inf"],
+    "observation eq. 1": ["--observation", "eq1"],
+    "observation without the accelerations": ["--observation", "markov"],
+    "eq. 12 as printed": ["--reward-precision-form", "paper"],
+    "no servo in training": ["--no-servo"],
+    "no tolerance curriculum": ["--no-tolerance-curriculum"],
+    "no eq. 14/15 terms": ["--reward-w-t", "0", "--reward-w-l", "0"],
+    "paper preset, executable task": [
+        "--preset",
+        "paper",
+        "--reward-r-T",
+        "0.01",
+        "--reward-theta-T",
+        "0.01",
+        "--reward-v-T",
+        "0.05",
+    ],
+}
+"""Variant name -> the `td3x train` flags that make it from the executable preset."""
+
+
+def _td3x(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "td3x.cli", *args], check=True)
+
+
+def run_variant(root: Path, name: str, seed: int, config: str, episodes: int) -> Path:
+    """Trains and scores one variant (skipped where its report exists); returns its report dir."""
+    slug = name.replace(" ", "_").replace(".", "").replace(",", "").replace("/", "")
+    run = root / (slug if seed == 0 else f"{slug}-s{seed}")
+    report = run / "eval"
+    if (report / "summary.json").exists():
+        return report
+    print(f"[ablation] {name}, seed {seed}: training into {run}", flush=True)
+    _td3x(
+        "train", "--config", config, "--out", str(run), "--seed", str(seed), "--quiet",
+        *VARIANTS[name],
+    )  # fmt: skip
+    _td3x(
+        "eval", str(run), "--episodes", str(episodes), "--seed", str(EVAL_SEED),
+        "--out", str(report), "--export", "0",
+    )  # fmt: skip
+    return report
+
+
+def _jerk_all(report: Path) -> tuple[float, float]:
+    """Mean over all problems (policy alone) of each trajectory's mean and max |jerk|."""
+    with open(report / "per_problem.csv", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    return tuple(float(np.mean([float(r[key]) for r in rows])) for key in ("jerk_mean", "jerk_max"))
+
+
+def table(rows: list[tuple[str, list[Path]]]) -> str:
+    """The markdown table of the variants' reports (mean over seeds where there are several)."""
+    first = json.loads((rows[0][1][0] / "summary.json").read_text())
+    criteria = first["criteria"]
+    lines = [
+        f"Executable: {criteria['success']}; eq. 17: {criteria['success_eq17']}. No shield. "
+        "Jerk: per trajectory, then the mean over all problems (policy alone). "
+        "Mean over the seeds run.",
+        "",
+        "| variant | filter, jerk limit | servo in training | executable alone | eq. 17 alone "
+        "| executable + fine pos. | eq. 17 + fine pos. | collisions alone | collisions + fine pos. "
+        "| mean / max jerk rad/s^3 |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, reports in rows:
+        summaries = [json.loads((r / "summary.json").read_text()) for r in reports]
+        servo = [s["with_fine_positioning"] for s in summaries]
+        trained_with_servo = json.loads((reports[0].parent / "run.json").read_text())["env"].get(
+            "servo"
+        )
+
+        def mean(items, key):
+            return float(np.mean([item[key] for item in items]))
+
+        jerk_mean, jerk_max = np.mean([_jerk_all(r) for r in reports], axis=0)
+        lines.append(
+            f"| {name} | {summaries[0]['conditions'].split(', fine positioning')[0]} "
+            f"| {'on' if trained_with_servo else 'off'} "
+            f"| {mean(summaries, 'success_rate'):.3f} | {mean(summaries, 'success_eq17_rate'):.3f} "
+            f"| {mean(servo, 'success_rate'):.3f} | {mean(servo, 'success_eq17_rate'):.3f} "
+            f"| {mean(summaries, 'collision_rate'):.3f} | {mean(servo, 'collision_rate'):.3f} "
+            f"| {jerk_mean:.0f} / {jerk_max:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the variants asked for and prints (and writes) their table."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--config", default=CONFIG)
+    parser.add_argument("--only", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument("--episodes", type=int, default=128)
+    parser.add_argument("--seeds", type=int, default=1)
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name in args.only:
+        reports = [
+            run_variant(args.out, name, seed, args.config, args.episodes)
+            for seed in range(args.seeds)
+        ]
+        rows.append((name, reports))
+        text = table(rows)
+        (args.out / "ablation.md").write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
