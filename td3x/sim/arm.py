@@ -66,8 +66,21 @@ class Arm:
 
     def clearance(self, caps: geometry.Capsules, obstacles: geometry.Obstacles) -> jax.Array:
         """d_o (eq. 8): the least distance of a moving capsule to an obstacle (+inf without one)."""
+        return jnp.min(self.capsule_clearances(caps, obstacles), initial=jnp.inf)
+
+    def capsule_clearances(
+        self, caps: geometry.Capsules, obstacles: geometry.Obstacles
+    ) -> jax.Array:
+        """Each obstacle-checked capsule's least distance to an obstacle (m, +inf without one).
+
+        In the order of the scene's ``obstacle_capsules``; `clearance` is their minimum.
+        """
         moving = jax.tree.map(lambda x: x[self._obstacle_capsules], caps)
-        return geometry.min_obstacle_distance(moving, obstacles, self._plane_mask)
+        return geometry.capsules_obstacles_distances(moving, obstacles, self._plane_mask)
+
+    def pair_distances(self, caps: geometry.Capsules) -> jax.Array:
+        """The distance of each self-collision pair, in the order of the scene's ``self_pairs``."""
+        return geometry.capsule_pair_distances(caps, self._self_pairs)
 
     def configuration_distances(
         self, qs: np.ndarray, obstacles: geometry.Obstacles | None = None

@@ -11,7 +11,8 @@ Per step (eqs. 1-3, 9-17 of the paper):
 3. The kinematic constraints of eq. 3 project the filtered velocity ``dq / dt`` onto what the joint
    position, velocity and acceleration limits allow (`td3x.sim.limits`), after an optional jerk
    limit (`EnvConfig.max_joint_jerk`); the filter comes first so that nothing after the
-   projection can break a limit.
+   projection can break a limit. With `EnvConfig.shield` the safety shield (`td3x.sim.shield`)
+   then takes the step only if braking from it is verified collision-free, else it brakes.
 4. ``kinematic`` mode sets the joint angles directly and runs forward kinematics
    (`td3x.sim.kinematics`); ``dynamic`` mode sends them as position-actuator targets and integrates
    MJX physics over the control period.
@@ -51,6 +52,7 @@ from td3x.sim import (
     rotations,
     scenes,
     servo,
+    shield,
 )
 from td3x.sim.arm import Arm
 from td3x.sim.env_config import EnvConfig
@@ -142,6 +144,10 @@ class StepStatus:
         paper's tolerances, every joint at rest, no collision), whatever the env's task.
       eq17: 1 when this step meets the paper's eq. 17 (`criteria.EQ17`) without a collision.
       servo: 1 when the fine-positioning servo commanded this step (`EnvConfig.servo`).
+      shield_intervened: 1 when the safety shield replaced this step's proposed motion by its
+        braking step (`EnvConfig.shield`; always 0 without it).
+      shield_change: how much it changed the commanded velocity, max_j |qd_j - qd_proposed,j|
+        (rad/s; 0 when it did not intervene).
       nan: 1 when the simulation went non-finite; the episode terminates with zero reward.
       path_length: tool path length travelled so far in the episode (m).
     """
@@ -157,6 +163,8 @@ class StepStatus:
     executable: jax.Array
     eq17: jax.Array
     servo: jax.Array
+    shield_intervened: jax.Array
+    shield_change: jax.Array
     nan: jax.Array
     path_length: jax.Array
 
@@ -201,6 +209,9 @@ class ArmReachEnv(Env):
         self.kinematics = ArmKinematics(scene, self._mjx_model, config.kinematics)
         self.arm = Arm(
             self.kinematics, self.limits, config.reward.r_D, config.self_collision_margin
+        )
+        self.shield = (
+            shield.Shield(self.arm, config.control_dt, config.reward.r_W) if config.shield else None
         )
         self._scene_pool = problem_pool.draw_pool(
             self.arm,
@@ -461,6 +472,11 @@ class ArmReachEnv(Env):
         q_cmd, qd_cmd = limits.step_positions(self.limits, prev.q_cmd, prev.qd_cmd, qd_desired, dt)
         if self.config.servo is not None:
             q_cmd, qd_cmd = self._guard(prev, servo_on, q_cmd, qd_cmd)
+        intervened, change = jnp.zeros((), bool), jnp.zeros((), jnp.float32)
+        if self.shield is not None:
+            shielded = self.shield.apply(prev.q_cmd, prev.qd_cmd, q_cmd, qd_cmd, prev.obstacles)
+            q_cmd, qd_cmd = shielded.q, shielded.qd
+            intervened, change = shielded.intervened, shielded.change
         if self.config.filter_anti_windup:
             filter_state = filters.saturated(
                 params.filter, prev.filter_state, increment, qd_cmd * dt
@@ -531,6 +547,8 @@ class ArmReachEnv(Env):
             executable=_meets(criteria.EXECUTABLE, arm.d_t, arm.angle, qd) & ~collision,
             eq17=_meets(criteria.EQ17, arm.d_t, arm.angle, qd) & ~collision,
             servo=servo_on,
+            shield_intervened=intervened,
+            shield_change=change,
             nan=~finite,
             path_length=arm.path_length,
         )

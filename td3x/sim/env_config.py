@@ -54,6 +54,15 @@ class EnvConfig:
         exact pose and brings the arm to rest, under eq. 3 and the collision test. None (the
         default) or False: the policy alone; True: `ServoConfig`'s defaults; a `ServoConfig` or a
         mapping of its fields. Kinematic mode runs the forward kinematics twice per step with it.
+      shield: the safety shield (`td3x.sim.shield`) between the policy and the arm: a step is
+        taken only when it and braking to rest at eq. 3's limits from where it leads are verified
+        collision-free (obstacles at r_D and self-collision pairs, a swept margin between the
+        checked configurations), else the arm takes the braking step, so no step of an episode
+        collides (kinematic mode only). Each step's ``shield_intervened`` and ``shield_change``
+        metrics record what it did. It is part of the env's dynamics: a trainer stores the
+        policy's own action in its replay, and the next state is the shielded one. It costs
+        about (K + 1) S + 1 more forward kinematics and distance evaluations per step
+        (`Shield.steps`, `Shield.substeps`).
       pool_size: number of (start, target) problems drawn at construction.
       pool_seed: seed of that draw.
       start_curriculum: fraction of the training pool whose starts are moved near their
@@ -87,6 +96,7 @@ class EnvConfig:
     filter_anti_windup: bool = True
     curriculum_start: tuple[float, float, float] = (0.05, 0.5, 1.0)
     servo: ServoConfig | None = None
+    shield: bool = False
     pool_size: int = 4096
     pool_seed: int = 0
     start_curriculum: float = 0.0
@@ -103,6 +113,11 @@ def check(config: EnvConfig) -> None:
         raise ValueError(f"mode must be one of {MODES}, got '{config.mode}'")
     if config.control_dt <= 0:
         raise ValueError(f"control_dt must be positive, got {config.control_dt}")
+    if config.shield and config.mode != "kinematic":
+        raise ValueError(
+            "shield=True needs mode='kinematic': in dynamic mode the arm tracks the commanded "
+            "angles with an error the shield's bound does not cover"
+        )
     if config.pool_size < 1:
         raise ValueError(f"pool_size must be at least 1, got {config.pool_size}")
     if config.obstacle_jitter < 0:

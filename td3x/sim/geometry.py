@@ -419,6 +419,22 @@ def min_obstacle_distance(
     return jnp.min(capsules_obstacles_distances(caps, obs, plane_mask), initial=jnp.inf)
 
 
+def capsule_pair_distances(caps: Capsules, pairs: jax.Array) -> jax.Array:
+    """Signed capsule-capsule distance of each listed pair.
+
+    Args:
+        caps: L capsules (the robot's links).
+        pairs: (P, 2) integer indices into `caps`; P may be 0.
+
+    Returns:
+        (P,) distances in metres.
+    """
+    i, j = pairs[:, 0], pairs[:, 1]
+    return capsule_capsule_distance(
+        caps.a[i], caps.b[i], caps.radius[i], caps.a[j], caps.b[j], caps.radius[j]
+    )
+
+
 def self_collision_distance(caps: Capsules, pairs: jax.Array) -> jax.Array:
     """Minimum signed capsule-capsule distance over the listed pairs (robot self-collision).
 
@@ -429,8 +445,4 @@ def self_collision_distance(caps: Capsules, pairs: jax.Array) -> jax.Array:
     Returns:
         Scalar minimum distance in metres; +inf when P == 0.
     """
-    i, j = pairs[:, 0], pairs[:, 1]
-    d = capsule_capsule_distance(
-        caps.a[i], caps.b[i], caps.radius[i], caps.a[j], caps.b[j], caps.radius[j]
-    )
-    return jnp.min(d, initial=jnp.inf)
+    return jnp.min(capsule_pair_distances(caps, pairs), initial=jnp.inf)

@@ -1,0 +1,306 @@
+"""A jittable safety shield: a step is taken only if braking from where it leads is collision-free.
+
+The failsafe-trajectory shield of provably safe RL for manipulators (Thumm & Althoff, arXiv
+2205.06311, 2303.03339), on td3x's kinematic model: the commanded velocity is held over each
+control period, q_next = q + qd dt (`td3x.sim.limits`), so between two steps the arm moves on the
+straight joint-space segment from q to q_next.
+
+**The braking motion.** From a state (q, qd), `braking_motion` repeats
+``limits.step_positions(limits, q, qd, 0, dt)``: every joint decelerates at qdd_max towards 0
+inside eq. 3's limits. It is at rest after at most ceil(max_j qd_max_j / (qdd_max_j dt)) steps
+(`braking_steps` adds one against rounding, a static count K), and at rest it stays.
+
+**The invariant.** The shield keeps: *braking from the current state is collision-free*. At reset
+the arm is at rest in a collision-free start, so braking (standing still) is collision-free. Each
+step either accepts the proposed step (q1, qd1) after verifying the segment q -> q1 and the whole
+braking motion from (q1, qd1), or takes the first braking step from (q, qd). Braking is
+deterministic, so braking from the first braking state is the rest of the current braking motion,
+verified when that state's predecessor was accepted. Either way the invariant holds again, and no
+state the arm passes through, at a step or between steps, collides. Self-collision pairs count as
+obstacles.
+
+**Continuous-time soundness (the swept margin).** The motion is checked at nodes: the segment
+q -> q1 and each of the K braking segments split into S equal sub-segments (S = `Shield.substeps`).
+Between two nodes q_a, q_b on one segment, every point of capsule c's axis moves at most
+    M_c = sum_j R_cj |q_b,j - q_a,j|,
+where R_cj bounds the distance from joint j's axis to capsule c's axis segment over all
+configurations (`joint_reach`: a chain of joint-anchor-to-anchor distances, each fixed by the
+model, plus the farthest capsule end from the last joint's anchor; 0 when joint j does not move
+capsule c). A capsule's distance to a fixed convex obstacle is 1-Lipschitz in how far its axis
+points move, so on the sub-segment it stays above
+    min over s in [0, 1] of max(d_a - s M_c, d_b - (1 - s) M_c) = (d_a + d_b - M_c) / 2.
+A sub-segment is therefore safe when, for every checked capsule, with margins m = d - r_D - slack,
+    m_a > 0, m_b > 0 and m_a + m_b > M_c,
+and likewise for every self-collision pair with m = d_pair - self_collision_margin - slack and M the
+sum of both capsules' bounds over the joints that move one of them but not the other (a joint that
+moves both turns them rigidly together). The slack (`SLACK`, 0.1 mm) absorbs float32 rounding
+between the verified and the executed braking (about 1e-6 m).
+
+**When it leaves the step alone.** One sub-segment at full speed (|Delta q_j| = qd_max_j dt / S)
+moves capsule c by at most F_c = sum_j R_cj qd_max_j dt / S (`Shield.obstacle_step_bound`, and
+`pair_step_bound` for the pairs). A proposal is accepted unchanged, bit for bit, whenever at every
+checked node each capsule's margin exceeds F_c / 2 (and each pair's its own). S is the least count
+with every F <= 2 (r_W - r_D - slack), so in particular a motion whose every node has d_o > r_W
+and every pair more than r_W - r_D beyond its margin is never touched.
+
+The bound is a statement about td3x's own distances (`Arm.capsule_clearances`,
+`Arm.pair_distances`: exact for spheres, capsules and planes, golden-section search accurate to
+~1e-8 m for boxes) and its kinematic model; in dynamic mode the measured motion follows the
+commanded one with a tracking error the shield does not bound, so `EnvConfig.check` refuses it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from td3x.sim import geometry, limits, scenes
+from td3x.sim.arm import Arm
+
+SLACK = 1e-4
+"""Clearance (m) kept beyond r_D and the self-collision margin, against float32 rounding."""
+
+
+def braking_steps(joint_limits: limits.JointLimits, dt: float) -> int:
+    """K: control steps after which braking at qdd_max has brought every joint to rest.
+
+    A joint at speed |qd| <= qd_max loses qdd_max dt per braking step, so ceil(qd_max /
+    (qdd_max dt)) steps stop it; one more covers float32 rounding of the subtractions.
+
+    Args:
+      joint_limits: eq. 3's limits.
+      dt: the control period (s).
+
+    Returns:
+      The static step count K >= 2.
+    """
+    qd_max = np.asarray(joint_limits.qd_max, np.float64)
+    qdd_max = np.asarray(joint_limits.qdd_max, np.float64)
+    return int(math.ceil(np.max(qd_max / (qdd_max * dt)) - 1e-9)) + 1
+
+
+def braking_motion(
+    joint_limits: limits.JointLimits, q: jax.Array, qd: jax.Array, dt: float, steps: int
+) -> tuple[jax.Array, jax.Array]:
+    """The states of braking at eq. 3's limits from (q, qd): `limits.step_positions` towards 0.
+
+    Args:
+      joint_limits: eq. 3's limits.
+      q: joint angles (rad), shape (n,).
+      qd: joint velocities (rad/s), shape (n,).
+      dt: the control period (s).
+      steps: how many braking steps (`braking_steps` reaches rest).
+
+    Returns:
+      (qs, qds), each (steps, n): the state after each braking step (the start not included).
+    """
+
+    def brake(carry, _):
+        q_next, qd_next = limits.step_positions(
+            joint_limits, carry[0], carry[1], jnp.zeros_like(carry[1]), dt
+        )
+        return (q_next, qd_next), (q_next, qd_next)
+
+    _, (qs, qds) = jax.lax.scan(brake, (q, qd), None, length=steps)
+    return qs, qds
+
+
+def joint_reach(scene: scenes.Scene) -> tuple[np.ndarray, np.ndarray]:
+    """R_cj: a bound on the distance from joint j's axis to capsule c's axis, over all poses.
+
+    For capsule c on a body whose driven ancestor joints are j_1, ..., j_m (root first), with
+    anchors x_1, ..., x_m: R_c,j_i = |x_i+1 - x_i| + ... + |x_m - x_m-1| + max(|a_c - x_m|,
+    |b_c - x_m|) (triangle inequality; each term is fixed by the model, since consecutive anchors
+    sit on one rigid body and a hinge anchor lies on its own axis). The distance to the axis is at
+    most the distance to the anchor, and the farthest point of a segment from a point is an end.
+    The terms are measured at the model's default pose and checked at a second pose.
+
+    Args:
+      scene: the parsed scene (hinge joints, the collision capsules).
+
+    Returns:
+      (reach, moves): reach (L, n) float32 in metres and moves (L, n) bool, whether joint j turns
+      capsule c (reach is 0 where it does not).
+
+    Raises:
+      ValueError: the model's distances are not fixed (a joint that is no hinge, or several
+        driven joints on one body), so the bound does not apply.
+    """
+    model = scene.model
+    joints = [int(j) for j in scene.joint_ids]
+    bodies = model.geom_bodyid[np.asarray(scene.capsule_geoms)]
+    moves = np.zeros((len(bodies), len(joints)), bool)
+    for c, body in enumerate(bodies):
+        chain = set()
+        while body > 0:
+            chain.add(int(body))
+            body = model.body_parentid[body]
+        moves[c] = [int(model.jnt_bodyid[j]) in chain for j in joints]
+
+    def measure(qpos: np.ndarray) -> np.ndarray:
+        data = mujoco.MjData(model)
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        anchors = data.xanchor[joints]
+        axis = data.geom_xmat[scene.capsule_geoms].reshape(-1, 3, 3)[:, :, 2]
+        half = scene.capsule_half_length[:, None] * axis
+        ends = np.stack(
+            [
+                data.geom_xpos[scene.capsule_geoms] - half,
+                data.geom_xpos[scene.capsule_geoms] + half,
+            ],
+            1,
+        )
+        reach = np.zeros(moves.shape)
+        for c in range(len(bodies)):
+            chain = np.flatnonzero(moves[c])
+            if chain.size == 0:
+                continue
+            last = anchors[chain[-1]]
+            tail = np.max(np.linalg.norm(ends[c] - last, axis=-1))
+            links = np.linalg.norm(np.diff(anchors[chain], axis=0), axis=-1)
+            reach[c, chain] = tail + np.concatenate([np.cumsum(links[::-1])[::-1], [0.0]])
+        return reach
+
+    reach = measure(model.qpos0.copy())
+    other = model.qpos0.copy()
+    low, high = model.jnt_range[joints].T
+    other[scene.qpos_adr] = np.random.default_rng(0).uniform(low, high)
+    if not np.allclose(reach, measure(other), atol=1e-6):
+        raise ValueError(
+            "the shield's swept bound needs a chain of hinge joints whose anchors keep their "
+            "distances in every pose; this model's do not"
+        )
+    return (reach * (1 + 1e-6) + 1e-7).astype(np.float32) * moves, moves
+
+
+@struct.dataclass
+class ShieldOutcome:
+    """What the shield did to one proposed step.
+
+    Attributes:
+      q: the joint angles the arm goes to (rad), the proposal's or the braking step's.
+      qd: the commanded velocity of that step (rad/s).
+      intervened: 1 where the step differs from the proposal.
+      change: max_j |qd_j - qd_proposed,j| (rad/s), 0 where it did not intervene.
+    """
+
+    q: jax.Array
+    qd: jax.Array
+    intervened: jax.Array
+    change: jax.Array
+
+
+class Shield:
+    """One scene's safety shield: the swept-margin check of a step and its braking motion."""
+
+    def __init__(self, arm: Arm, dt: float, r_W: float):
+        """Reads the swept bounds and the step counts from the arm's scene, once.
+
+        Args:
+          arm: the arm (its kinematics, eq. 3's limits, r_D and the self-collision margin).
+          dt: the control period (s).
+          r_W: the warning radius (m) that sets the sub-step count (`substeps`).
+        """
+        scene = arm.scene
+        self.arm = arm
+        self.dt = dt
+        self.steps = braking_steps(arm.limits, dt)
+        reach, moves = joint_reach(scene)
+        pairs = np.asarray(scene.self_pairs, int).reshape(-1, 2)
+        i, j = pairs[:, 0], pairs[:, 1]
+        pair_reach = reach[i] * (moves[i] & ~moves[j]) + reach[j] * (moves[j] & ~moves[i])
+        self.obstacle_reach = jnp.asarray(reach[np.asarray(scene.obstacle_capsules)])
+        self.pair_reach = jnp.asarray(pair_reach, jnp.float32)
+        full = np.asarray(arm.limits.qd_max) * dt
+        fastest = max(
+            float(np.max(np.asarray(self.obstacle_reach) @ full, initial=0.0)),
+            float(np.max(pair_reach @ full, initial=0.0)),
+        )
+        band = max(r_W - arm.r_D - SLACK, 0.01)
+        self.substeps = max(1, math.ceil(fastest / (2.0 * band)))
+        """S: sub-segments per step of the checked motion (see the module docstring)."""
+        self.obstacle_step_bound = np.asarray(self.obstacle_reach) @ full / self.substeps
+        """F_c (m): how far one full-speed sub-segment can move each obstacle-checked capsule."""
+        self.pair_step_bound = pair_reach @ full / self.substeps
+        """F_p (m): how far it can move each self-collision pair's capsules against each other."""
+
+    def nodes(self, q0: jax.Array, q1: jax.Array, qd1: jax.Array) -> jax.Array:
+        """The configurations checked for the step q0 -> q1 and the braking motion from (q1, qd1).
+
+        Args:
+          q0: the current joint angles (rad), (n,).
+          q1: the proposed next joint angles (rad), (n,).
+          qd1: the proposed step's velocity (rad/s), (n,).
+
+        Returns:
+          ((K + 1) S + 1, n): q0, then every segment's S - 1 inner nodes and its end.
+        """
+        qs, _ = braking_motion(self.arm.limits, q1, qd1, self.dt, self.steps)
+        states = jnp.concatenate([q0[None], q1[None], qs])
+        frac = jnp.arange(self.substeps, dtype=jnp.float32) / self.substeps
+        inner = states[:-1, None] + frac[None, :, None] * (states[1:] - states[:-1])[:, None]
+        return jnp.concatenate([inner.reshape(-1, q0.shape[-1]), states[-1:]])
+
+    def verify(self, nodes: jax.Array, obstacles: geometry.Obstacles) -> jax.Array:
+        """Whether the joint-space path through `nodes` is collision-free by the swept margin.
+
+        Args:
+          nodes: (N, n) configurations, consecutive ones joined by straight joint-space segments.
+          obstacles: the episode's obstacles.
+
+        Returns:
+          A bool scalar: every node clears r_D and the self-collision margin by more than SLACK
+          and every sub-segment's two end margins sum to more than its swept bound.
+        """
+        caps = jax.vmap(self.arm.kinematics.forward)(nodes).capsules
+        d_obs = jax.vmap(self.arm.capsule_clearances, in_axes=(0, None))(caps, obstacles)
+        d_pair = jax.vmap(self.arm.pair_distances)(caps)
+        step = jnp.abs(jnp.diff(nodes, axis=0))
+        margins = (
+            (d_obs - self.arm.r_D - SLACK, step @ self.obstacle_reach.T),
+            (d_pair - self.arm.self_collision_margin - SLACK, step @ self.pair_reach.T),
+        )
+        return jnp.all(jnp.stack([_swept_safe(m, bound) for m, bound in margins]))
+
+    def apply(
+        self,
+        q0: jax.Array,
+        qd0: jax.Array,
+        q1: jax.Array,
+        qd1: jax.Array,
+        obstacles: geometry.Obstacles,
+    ) -> ShieldOutcome:
+        """The proposed step if braking from it is verified, else the braking step from (q0, qd0).
+
+        Args:
+          q0: the current commanded joint angles (rad), (n,).
+          qd0: the current commanded velocity (rad/s), (n,).
+          q1: the proposed next joint angles (rad), after eq. 3's projection.
+          qd1: the proposed step's velocity (rad/s).
+          obstacles: the episode's obstacles.
+
+        Returns:
+          The step to take and whether (and by how much) it differs from the proposal.
+        """
+        safe = self.verify(self.nodes(q0, q1, qd1), obstacles)
+        brake_q, brake_qd = limits.step_positions(
+            self.arm.limits, q0, qd0, jnp.zeros_like(qd0), self.dt
+        )
+        q = jnp.where(safe, q1, brake_q)
+        qd = jnp.where(safe, qd1, brake_qd)
+        intervened = jnp.any(q != q1) | jnp.any(qd != qd1)
+        return ShieldOutcome(q=q, qd=qd, intervened=intervened, change=jnp.max(jnp.abs(qd - qd1)))
+
+
+def _swept_safe(margins: jax.Array, bounds: jax.Array) -> jax.Array:
+    """Margins (N, C) at the nodes and swept bounds (N - 1, C) of the sub-segments: all safe."""
+    if margins.shape[-1] == 0:
+        return jnp.ones((), bool)
+    ends = (margins[:-1] > 0) & (margins[1:] > 0) & (margins[:-1] + margins[1:] > bounds)
+    return jnp.all(ends)
