@@ -212,13 +212,15 @@ def near_obstacle_starts(env, count: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     low, high = np.asarray(env.limits.q_min), np.asarray(env.limits.q_max)
     found = []
-    while len(found) < count:
+    for _ in range(20):
         qs = rng.uniform(low, high, (4096, 6)).astype(np.float32)
         d_o, d_self = env.arm.configuration_distances(qs)
         r_D = env.config.reward.r_D
-        ok = (d_o > r_D + 0.01) & (d_o < r_D + 0.03) & (d_self > 0.05)
+        ok = (d_o > r_D + 0.01) & (d_o < r_D + 0.03) & (d_self > 0.02)
         found.extend(qs[ok])
-    return np.stack(found[:count])
+        if len(found) >= count:
+            return np.stack(found[:count])
+    raise AssertionError(f"only {len(found)} starts near an obstacle in 20 draws")
 
 
 def test_an_arm_at_rest_next_to_an_obstacle_driven_into_it_stops_short_of_r_D():
