@@ -50,6 +50,7 @@ _ENV_FLAGS = (
     "pool_seed",
     "start_curriculum",
     "kinematics",
+    "shield",
 )
 
 

@@ -271,6 +271,8 @@ def test_conditions_name_the_filter_the_servo_and_the_shield():
         evaluate.conditions(td3x.make_env("open", filter_order=0, max_joint_jerk=50, servo=True))
         == "filter off, jerk limit 50 rad/s^3, fine positioning on, no shield"
     )
+    shielded = td3x.make_env("open", pool_size=16, shield=True)
+    assert evaluate.conditions(shielded).endswith("fine positioning off, shield on")
 
 
 def test_summarize_takes_time_and_jerk_over_successes_only():

@@ -263,8 +263,8 @@ def conditions(env: ArmReachEnv) -> str:
     """What acted between the policy and the arm in this env, in words.
 
     E.g. ``Butterworth filter order 2 at 3 Hz, jerk limit 100 rad/s^3, fine positioning on, no
-    shield`` (the jerk limit only where there is one): every printed success rate names these
-    beside its criterion.
+    shield`` (the jerk limit only where there is one; ``shield on`` with `EnvConfig.shield`):
+    every printed success rate names these beside its criterion.
     """
     config = env.config
     action_filter = (
@@ -278,7 +278,8 @@ def conditions(env: ArmReachEnv) -> str:
         else ""
     )
     servo = "on" if config.servo else "off"
-    return f"{action_filter}{jerk}, fine positioning {servo}, no shield"
+    shield = "shield on" if config.shield else "no shield"
+    return f"{action_filter}{jerk}, fine positioning {servo}, {shield}"
 
 
 def _settled_time(arrived: np.ndarray, dt: float, duration: float, success: bool) -> float:
