@@ -86,6 +86,8 @@ class _StepStats:
         successes: How many of them ended in success.
         collisions: How many of them ended in a collision.
         nans: How many of them ended because the env flagged NaN.
+        shielded: How many envs' steps the env's safety shield changed (its "shield_intervened"
+            metric; 0 without a shield).
         sigma: Mean exploration sigma over the envs.
         critic_loss: Mean critic loss over this step's TD3 updates.
         actor_loss: Mean of the latest actor loss over this step's updates.
@@ -98,6 +100,7 @@ class _StepStats:
     successes: jax.Array
     collisions: jax.Array
     nans: jax.Array
+    shielded: jax.Array
     sigma: jax.Array
     critic_loss: jax.Array
     actor_loss: jax.Array
@@ -114,6 +117,7 @@ class _Collected:
         success: (num_envs,) float32 env "success" metric of this step (0 if not reported).
         collision: (num_envs,) float32 env "collision" metric (0 if not reported).
         nan: (num_envs,) float32 env "nan" metric (0 if not reported).
+        shielded: (num_envs,) float32 env "shield_intervened" metric (0 if not reported).
         finished_return: (num_envs,) return of the episode that ended here, else 0.
         finished_length: (num_envs,) length of the episode that ended here, else 0.
     """
@@ -123,6 +127,7 @@ class _Collected:
     success: jax.Array
     collision: jax.Array
     nan: jax.Array
+    shielded: jax.Array
     finished_return: jax.Array
     finished_length: jax.Array
 
@@ -209,6 +214,7 @@ def _collect(setup: _Setup, state: TrainState, action: jax.Array) -> _Collected:
         success=_metric(env_state, "success"),
         collision=_metric(env_state, "collision"),
         nan=nan,
+        shielded=_metric(env_state, "shield_intervened"),
         finished_return=jnp.where(finished, episode_return, 0.0),
         finished_length=jnp.where(finished, episode_length, 0),
     )
@@ -289,6 +295,7 @@ def _train_step(
         successes=jnp.sum(out.success * finished),
         collisions=jnp.sum(out.collision * finished),
         nans=jnp.sum(out.nan * finished),
+        shielded=jnp.sum(out.shielded),
         sigma=jnp.mean(sigma),
         critic_loss=jnp.mean(losses["critic_loss"]),
         actor_loss=jnp.mean(losses["actor_loss"]),
@@ -383,6 +390,8 @@ def _epoch(
         "train/success_rate": _safe_div(total.successes, total.episodes),
         "train/collision_rate": _safe_div(total.collisions, total.episodes),
         "train/nan_episodes": total.nans,
+        "train/shield_rate": total.shielded
+        / (setup.config.steps_per_epoch * setup.config.num_envs),
         "train/critic_loss": jnp.mean(stats.critic_loss),
         "train/actor_loss": jnp.mean(stats.actor_loss),
         "train/q_mean": jnp.mean(stats.q_mean),
@@ -412,6 +421,7 @@ class _EvalCarry:
         collision: (eval_envs,) 1 if the first episode ended in a collision.
         executable: (eval_envs,) the env's "executable" metric at the first episode's end.
         eq17: (eval_envs,) the env's "eq17" metric there.
+        shielded: (eval_envs,) steps of the first episode the env's safety shield changed.
     """
 
     env_state: State
@@ -422,6 +432,7 @@ class _EvalCarry:
     collision: jax.Array
     executable: jax.Array
     eq17: jax.Array
+    shielded: jax.Array
 
 
 def _eval_step(
@@ -443,6 +454,7 @@ def _eval_step(
         collision=jnp.where(ended, _metric(env_state, "collision"), carry.collision),
         executable=jnp.where(ended, _metric(env_state, "executable"), carry.executable),
         eq17=jnp.where(ended, _metric(env_state, "eq17"), carry.eq17),
+        shielded=carry.shielded + jnp.where(alive, _metric(env_state, "shield_intervened"), 0.0),
     )
     return carry, None
 
@@ -460,6 +472,7 @@ def _evaluate(setup: _Setup, state: TrainState, key: jax.Array) -> dict[str, jax
         collision=zeros,
         executable=zeros,
         eq17=zeros,
+        shielded=zeros,
     )
     carry, _ = jax.lax.scan(
         functools.partial(_eval_step, setup, state), carry, None, length=setup.eval_steps
@@ -478,6 +491,7 @@ def _evaluate(setup: _Setup, state: TrainState, key: jax.Array) -> dict[str, jax
         "eval/executable_time_s": mean_time(carry.executable),
         "eval/eq17_rate": jnp.mean(carry.eq17),
         "eval/eq17_time_s": mean_time(carry.eq17),
+        "eval/shield_rate": _safe_div(jnp.sum(carry.shielded), jnp.sum(carry.episode_length)),
     }
     return {k: v.astype(jnp.float32) for k, v in metrics.items()}
 
@@ -533,8 +547,9 @@ class Trainer:
     last step is not stored); means over the epoch's updates of "train/critic_loss",
     "train/actor_loss" (latest actor step), "train/q_mean"; "train/noise_scale" (mean sigma
     over envs and steps); "train/per_beta" (beta at the epoch's end, 0 without PER);
-    "train/buffer_size"; with a tolerance curriculum, "train/curriculum_level" (the level after
-    the epoch; its success rate is at the level it ran at). Jit it as `jax.jit(trainer.epoch, donate_argnums=0)`."""
+    "train/buffer_size"; "train/shield_rate" (the fraction of env steps the env's safety shield
+    changed, its "shield_intervened" metric; 0 without one); with a tolerance curriculum,
+    "train/curriculum_level" (the level after the epoch; its success rate is at the level it ran at). Jit it as `jax.jit(trainer.epoch, donate_argnums=0)`."""
     evaluate: Callable[[TrainState, jax.Array], dict[str, jax.Array]]
     """`evaluate(state, key) -> metrics`: the deterministic policy pi(s) on eval_envs fresh
     episodes for eval_steps steps, each env's first episode only (masked after it ends).
@@ -544,7 +559,8 @@ class Trainer:
     episodes, 0 if none; env.dt defaults to 1.0 when the env has none), and from the env's
     "executable" and "eq17" metrics at each first episode's end (zeros for an env without them,
     `td3x.sim.criteria`): "eval/executable_rate", "eval/executable_time_s" (as
-    execution_time_s, over the executable arrivals), "eval/eq17_rate", "eval/eq17_time_s"."""
+    execution_time_s, over the executable arrivals), "eval/eq17_rate", "eval/eq17_time_s";
+    "eval/shield_rate" (the fraction of first-episode steps the env's safety shield changed)."""
     train: Callable[[jax.Array, Hparams], tuple[TrainState, RunMetrics]]
     """`train(key, hparams) -> (state, RunMetrics)`: the whole run."""
     prefill_iterations: int
