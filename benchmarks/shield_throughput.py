@@ -1,0 +1,91 @@
+"""What the safety shield costs: env steps per second with and without it, in the same run.
+
+Each measurement is one jitted rollout of random actions with auto-reset (`rollout.make_rollout`),
+timed after a warm-up call that compiles it; the figure is the median over ``--repeats`` calls.
+For every scene and batch size the env without the shield and with it (`EnvConfig.shield`) run
+one after the other on the same machine and problems; each row also reports how often the shield
+changed a step of the random policy and how many collisions ended an episode.
+
+    python benchmarks/shield_throughput.py --scene shelf pillars --num-envs 8 64 256
+    python benchmarks/shield_throughput.py --num-envs 4096 65536 --steps 100 --json out.json  # GPU
+    python benchmarks/shield_throughput.py --smoke --json /tmp/shield.json  # CPU, ~1 min
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import jax
+import numpy as np
+
+from td3x.evaluation import rollout
+from td3x.sim import env as env_lib
+
+
+def measure(scene: str, shield: bool, num_envs: int, steps: int, repeats: int) -> dict:
+    """Times one configuration; returns its row of the results table."""
+    env = env_lib.make_env(scene, pool_size=1024, shield=shield)
+    run = rollout.make_rollout(env, rollout.random_policy(env.action_size), num_envs, steps)
+    key = jax.random.PRNGKey(0)
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(key))
+    compile_s = time.perf_counter() - t0
+    times, metrics = [], None
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        _, metrics = jax.block_until_ready(run(jax.random.fold_in(key, i + 1)))
+        times.append(time.perf_counter() - t0)
+    seconds = statistics.median(times)
+    done = np.asarray(metrics["done"]) > 0
+    return {
+        "scene": scene,
+        "shield": shield,
+        "num_envs": num_envs,
+        "steps": steps,
+        "compile_s": round(compile_s, 2),
+        "median_s": round(seconds, 4),
+        "env_steps_per_s": round(num_envs * steps / seconds, 1),
+        "shield_rate": round(float(np.mean(metrics["shield_intervened"])), 4),
+        "collisions": int(np.sum(np.asarray(metrics["collision"])[done])),
+    }
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    """CLI: prints the table, optionally writes the rows as JSON; returns the rows."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", nargs="+", default=["shelf"])
+    parser.add_argument("--num-envs", nargs="+", type=int, default=[8, 64, 256])
+    parser.add_argument("--steps", type=int, default=50, help="control steps per timed rollout")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--smoke", action="store_true", help="one scene, 8 envs, 20 steps")
+    parser.add_argument("--json", help="write the rows here")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.scene, args.num_envs, args.steps, args.repeats = ["shelf"], [8], 20, 2
+    rows = []
+    print(f"device {jax.devices()[0].device_kind}, {platform.node()}")
+    print(f"{'scene':8s} {'envs':>6s} {'off steps/s':>12s} {'on steps/s':>12s} {'cost':>6s} rate")
+    for scene in args.scene:
+        for num_envs in args.num_envs:
+            off, on = (
+                measure(scene, shield, num_envs, args.steps, args.repeats)
+                for shield in (False, True)
+            )
+            rows += [off, on]
+            cost = off["env_steps_per_s"] / on["env_steps_per_s"]
+            print(
+                f"{scene:8s} {num_envs:6d} {off['env_steps_per_s']:12,.0f} "
+                f"{on['env_steps_per_s']:12,.0f} {cost:5.1f}x {on['shield_rate']:.3f}"
+            )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"device": jax.devices()[0].device_kind, "rows": rows}, f, indent=1)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
