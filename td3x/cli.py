@@ -309,13 +309,16 @@ _SCORES = (
     ("final_position_error_m_mean", "final position error m"),
     ("final_orientation_error_rad_mean", "final orientation error rad"),
     ("final_joint_speed_mean", "final joint speed rad/s"),
+    ("shield_rate", "steps the shield changed"),
 )
 """What the quick scores print beside the success rates (`report.print_phases`)."""
 
 
 def _eval(args: argparse.Namespace) -> int:
     if args.out is None and args.problems is None:
-        scores = policy_file.score_policy(args.policy, num_problems=args.episodes, seed=args.seed)
+        scores = policy_file.score_policy(
+            args.policy, num_problems=args.episodes, seed=args.seed, shield=args.shield
+        )
         print(f"{args.policy}: {args.episodes} fresh problems")
         report.print_phases(scores, _SCORES)
         return 0
@@ -327,6 +330,7 @@ def _eval(args: argparse.Namespace) -> int:
         seed=args.seed,
         export=args.export,
         video=args.video,
+        shield=args.shield,
     )
 
 
@@ -499,6 +503,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument(
         "--video", action="store_true", help="also render problem 0 (needs EGL or OSMesa)"
+    )
+    ev.add_argument(
+        "--shield",
+        default=None,
+        action=argparse.BooleanOptionalAction,
+        help="score with the safety shield (td3x.sim.shield) on or off; default: as trained",
     )
     ev.set_defaults(func=_eval)
     demo = sub.add_parser("demo", help="roll out a random policy and print what the env does")

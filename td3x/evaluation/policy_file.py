@@ -156,21 +156,25 @@ PHASES: dict[str, bool] = {"policy alone": False, "policy + fine positioning": T
 fine-positioning servo taking over in its capture region (`td3x.sim.servo`)."""
 
 
-def phase_env(meta: Mapping[str, Any], servo: bool) -> env_lib.ArmReachEnv:
+def phase_env(
+    meta: Mapping[str, Any], servo: bool, shield: bool | None = None
+) -> env_lib.ArmReachEnv:
     """The env a policy is scored in: `env_for_policy` alone, or with the fine-positioning phase.
 
     With the phase (``servo``), the servo takes the run's own settings when it trained with one
     (else `td3x.sim.servo.ServoConfig`'s defaults), and episodes end on the executable arrival
     (`criteria.EXECUTABLE.task`): the servo's work is to finish what a looser task stops short of.
+    ``shield`` switches the safety shield (`EnvConfig.shield`) on or off; None keeps the run's.
     """
+    extra = {} if shield is None else {"shield": bool(shield)}
     if not servo:
-        return env_for_policy(meta, servo=None)
+        return env_for_policy(meta, servo=None, **extra)
     task = reward.RewardConfig(**{**(meta["reward"] or {}), **criteria.EXECUTABLE.task()})
-    return env_for_policy(meta, servo=meta["env"].get("servo") or True, reward=task)
+    return env_for_policy(meta, servo=meta["env"].get("servo") or True, reward=task, **extra)
 
 
 def score_policy(
-    path: str | os.PathLike, num_problems: int = 64, seed: int = 0
+    path: str | os.PathLike, num_problems: int = 64, seed: int = 0, shield: bool | None = None
 ) -> dict[str, tuple[dict[str, float], dict[str, str]]]:
     """Scores an exported policy on fresh problems of its own scene, alone and with the servo.
 
@@ -178,6 +182,7 @@ def score_policy(
       path: the policy file or its run directory.
       num_problems: problems drawn (`problems.make_problem_set`), all rolled out at once.
       seed: seed of the draw.
+      shield: the safety shield on or off in both phases (`phase_env`); None keeps the run's.
 
     Returns:
       For each of `PHASES`: ``(summary, criteria)``, `scoring.summarize`'s rates and means
@@ -189,7 +194,7 @@ def score_policy(
     policy, meta = load_policy(path)
     out = {}
     for phase, servo in PHASES.items():
-        env = phase_env(meta, servo)
+        env = phase_env(meta, servo, shield)
         problem_set = problems.make_problem_set(env, num_problems, seed)
         record, seconds = scoring.record_episodes(env, problem_set, policy)
         _, summary = scoring.score_record(env, problem_set, record, seconds)

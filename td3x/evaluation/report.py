@@ -88,6 +88,7 @@ def evaluate_run(
     seed: int = 0,
     export: int = 4,
     video: bool = False,
+    shield: bool | None = None,
 ) -> int:
     """Scores a policy on a problem set and writes the report (see the module docstring).
 
@@ -99,6 +100,7 @@ def evaluate_run(
       seed: seed of that draw.
       export: how many problems' trajectories are exported and plotted.
       video: also render problem 0.
+      shield: the safety shield on or off (`EnvConfig.shield`); None keeps the run's setting.
 
     Returns:
       0 (a CLI exit status).
@@ -111,12 +113,12 @@ def evaluate_run(
     out = Path(out) if out is not None else run_dir / "eval"
     out.mkdir(parents=True, exist_ok=True)
     policy, meta = policy_file.load_policy(policy_path)
-    env = policy_file.phase_env(meta, servo=False)
+    env = policy_file.phase_env(meta, servo=False, shield=shield)
     problem_set = _problem_set(env, problems, num_problems, seed, out)
     print(f"{policy_path}: {problem_set.num_problems} problems of scene '{problem_set.scene}'")
     summaries, records, scores = {}, {}, {}
     for phase, servo in policy_file.PHASES.items():
-        phase_env = policy_file.phase_env(meta, servo)
+        phase_env = policy_file.phase_env(meta, servo, shield)
         record, seconds = evaluate.record_episodes(phase_env, problem_set, policy)
         scores[phase], summaries[phase] = evaluate.score_record(
             phase_env, problem_set, record, seconds

@@ -302,12 +302,14 @@ class EpisodeRecord:
       lengths: steps until and including each episode's first ``done`` (T if none), (P,).
       env_success: the env's ``success`` metric at that step, (P,) bool.
       env_collision: the env's ``collision`` metric at that step, (P,) bool.
+      shielded: steps of the episode the env's safety shield changed (`EnvConfig.shield`), (P,).
     """
 
     q: jax.Array
     lengths: jax.Array
     env_success: jax.Array
     env_collision: jax.Array
+    shielded: jax.Array
 
 
 @struct.dataclass
@@ -320,6 +322,7 @@ class _Carry:
     q: jax.Array
     success: jax.Array
     collision: jax.Array
+    shielded: jax.Array
 
 
 def _traced(policy: DeterministicPolicy) -> DeterministicPolicy:
@@ -349,6 +352,7 @@ def _record_episodes(
         q=state.pipeline_state.q,
         success=off,
         collision=off,
+        shielded=jnp.zeros(count, jnp.int32),
     )
 
     def body(carry: _Carry, _) -> tuple[_Carry, jax.Array]:
@@ -362,13 +366,19 @@ def _record_episodes(
             q=q,
             success=jnp.where(ends, state.metrics["success"] > 0, carry.success),
             collision=jnp.where(ends, state.metrics["collision"] > 0, carry.collision),
+            shielded=carry.shielded
+            + (carry.alive & (state.metrics["shield_intervened"] > 0)).astype(jnp.int32),
         )
         return nxt, q
 
     final, qs = jax.lax.scan(body, start, None, length=num_steps)
     path = jnp.concatenate([start.q[None], qs]).swapaxes(0, 1)
     return EpisodeRecord(
-        q=path, lengths=final.length, env_success=final.success, env_collision=final.collision
+        q=path,
+        lengths=final.length,
+        env_success=final.success,
+        env_collision=final.collision,
+        shielded=final.shielded,
     )
 
 
@@ -497,7 +507,11 @@ def score_record(
         s["success_task"] == s["env_success"] and s["collision"] == s["env_collision"]
         for s in per_problem
     ]
-    summary.update(env_agreement_rate=float(np.mean(agree)), inference_time_s=seconds)
+    summary.update(
+        env_agreement_rate=float(np.mean(agree)),
+        inference_time_s=seconds,
+        shield_rate=float(np.sum(record.shielded) / max(int(np.sum(record.lengths)), 1)),
+    )
     return per_problem, summary
 
 
