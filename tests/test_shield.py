@@ -17,19 +17,19 @@ STEPS = 60
 
 
 @functools.cache
-def env_pair(scene: str):
+def env_pair(scene: str, fractions: tuple[float, ...] = (1.0,)):
     """The scene's env with the shield on, and without (small pools)."""
     return (
-        td3x.make_env(scene, pool_size=64, shield=True),
+        td3x.make_env(scene, pool_size=64, shield=True, shield_fractions=fractions),
         td3x.make_env(scene, pool_size=64, shield=False),
     )
 
 
 @functools.cache
-def rollout_fn(scene: str):
+def rollout_fn(scene: str, fractions: tuple[float, ...] = (1.0,)):
     """One compiled scan per scene: the shielded rollout, the plain env stepped from each shielded
     state (the same step without the shield) and the plain rollout on its own, same actions."""
-    on, off = env_pair(scene)
+    on, off = env_pair(scene, fractions)
 
     def body(carry, action):
         s_on, s_off = carry
@@ -134,9 +134,12 @@ def test_joint_reach_bounds_every_capsule_point_from_every_joint_axis():
     assert np.max(np.asarray(sh.pair_reach) @ full) <= 2 * band
 
 
-def test_shield_refuses_dynamic_mode():
+def test_shield_refuses_dynamic_mode_and_bad_fractions():
     with pytest.raises(ValueError, match="kinematic"):
         td3x.make_env("open", mode="dynamic", pool_size=16, shield=True)
+    for bad in [(), (0.5,), (1.0, 1.0), (1.0, 0.0)]:
+        with pytest.raises(ValueError, match="shield_fractions"):
+            td3x.make_env("open", pool_size=16, shield=True, shield_fractions=bad)
 
 
 # -- the guarantee ---------------------------------------------------------------------------------
@@ -244,3 +247,20 @@ def test_an_arm_at_rest_next_to_an_obstacle_driven_into_it_stops_short_of_r_D():
     assert np.all(metrics["d_o"] > on.config.reward.r_D)
     assert np.all(metrics["collision"] == 0)
     assert (metrics["shield_intervened"] > 0).any(axis=0).all()
+
+
+def test_scaled_candidates_keep_part_of_the_proposal_and_never_collide():
+    scene, fractions = "shelf", (1.0, 0.5, 0.25)
+    on, _ = env_pair(scene, fractions)
+    state = jax.jit(jax.vmap(on.reset))(jax.random.split(jax.random.PRNGKey(1), N_ENVS))
+    out = jax.tree.map(np.asarray, rollout_fn(scene, fractions)(state, fuzz_actions()))
+    arm, metrics, _, _ = out["on"]
+    prev = out["prev"]
+    assert np.all(metrics["d_o"] > on.config.reward.r_D)
+    assert np.all(metrics["d_self"] > on.config.self_collision_margin)
+    assert np.all(metrics["collision"] == 0)
+    check_limits(on, arm.q_cmd, prev.q_cmd, arm.qd_cmd, prev.qd_cmd)
+    # Some interventions took a scaled step, not the braking one (step_positions is per element).
+    _, brake_qd = limits.step_positions(on.limits, prev.q_cmd, prev.qd_cmd, 0 * prev.qd_cmd, on.dt)
+    partial = (metrics["shield_intervened"] > 0) & np.any(arm.qd_cmd != np.asarray(brake_qd), -1)
+    assert partial.any()

@@ -211,7 +211,11 @@ class ArmReachEnv(Env):
             self.kinematics, self.limits, config.reward.r_D, config.self_collision_margin
         )
         self.shield = (
-            shield.Shield(self.arm, config.control_dt, config.reward.r_W) if config.shield else None
+            shield.Shield(
+                self.arm, config.control_dt, config.reward.r_W, tuple(config.shield_fractions)
+            )
+            if config.shield
+            else None
         )
         self._scene_pool = problem_pool.draw_pool(
             self.arm,

@@ -63,6 +63,11 @@ class EnvConfig:
         policy's own action in its replay, and the next state is the shielded one. It costs
         about (K + 1) S + 1 more forward kinematics and distance evaluations per step
         (`Shield.steps`, `Shield.substeps`).
+      shield_fractions: the steps the shield tries, largest first, checked in one vmapped batch:
+        1.0 is the policy's proposal, f < 1 the braking step's velocity moved the fraction f of
+        the way to the proposal's (within eq. 3's limits, which hold both), so a rejected
+        proposal may keep part of its intent instead of braking. (1.0,) (the default): the
+        proposal or the braking step. Each fraction costs one more check of the braking motion.
       pool_size: number of (start, target) problems drawn at construction.
       pool_seed: seed of that draw.
       start_curriculum: fraction of the training pool whose starts are moved near their
@@ -97,6 +102,7 @@ class EnvConfig:
     curriculum_start: tuple[float, float, float] = (0.05, 0.5, 1.0)
     servo: ServoConfig | None = None
     shield: bool = False
+    shield_fractions: tuple[float, ...] = (1.0,)
     pool_size: int = 4096
     pool_seed: int = 0
     start_curriculum: float = 0.0
@@ -117,6 +123,17 @@ def check(config: EnvConfig) -> None:
         raise ValueError(
             "shield=True needs mode='kinematic': in dynamic mode the arm tracks the commanded "
             "angles with an error the shield's bound does not cover"
+        )
+    fractions = tuple(config.shield_fractions)
+    if not (
+        fractions
+        and fractions[0] == 1.0
+        and all(0 < f <= 1 for f in fractions)
+        and all(a > b for a, b in zip(fractions, fractions[1:], strict=False))
+    ):
+        raise ValueError(
+            "shield_fractions must start at 1.0 and decrease strictly within (0, 1], got "
+            f"{config.shield_fractions!r}"
         )
     if config.pool_size < 1:
         raise ValueError(f"pool_size must be at least 1, got {config.pool_size}")

@@ -199,14 +199,18 @@ class ShieldOutcome:
 class Shield:
     """One scene's safety shield: the swept-margin check of a step and its braking motion."""
 
-    def __init__(self, arm: Arm, dt: float, r_W: float):
+    def __init__(self, arm: Arm, dt: float, r_W: float, fractions: tuple[float, ...] = (1.0,)):
         """Reads the swept bounds and the step counts from the arm's scene, once.
 
         Args:
           arm: the arm (its kinematics, eq. 3's limits, r_D and the self-collision margin).
           dt: the control period (s).
           r_W: the warning radius (m) that sets the sub-step count (`substeps`).
+          fractions: the candidate steps, largest first: 1.0 is the proposal, f < 1 the braking
+            step's velocity moved the fraction f of the way to the proposal's
+            (`EnvConfig.shield_fractions`).
         """
+        self.fractions = tuple(float(f) for f in fractions)
         scene = arm.scene
         self.arm = arm
         self.dt = dt
@@ -276,7 +280,11 @@ class Shield:
         qd1: jax.Array,
         obstacles: geometry.Obstacles,
     ) -> ShieldOutcome:
-        """The proposed step if braking from it is verified, else the braking step from (q0, qd0).
+        """The first candidate step whose braking is verified, else the braking step from (q0, qd0).
+
+        The candidates (`fractions`, checked in one vmapped batch) are the proposal itself and,
+        for f < 1, qd = qd_brake + f (qd1 - qd_brake), q = q0 + qd dt: eq. 3's window is a box
+        that holds both qd_brake and qd1, so it holds each of them too (a jerk limit does not).
 
         Args:
           q0: the current commanded joint angles (rad), (n,).
@@ -288,12 +296,19 @@ class Shield:
         Returns:
           The step to take and whether (and by how much) it differs from the proposal.
         """
-        safe = self.verify(self.nodes(q0, q1, qd1), obstacles)
-        brake_q, brake_qd = limits.step_positions(
-            self.arm.limits, q0, qd0, jnp.zeros_like(qd0), self.dt
-        )
-        q = jnp.where(safe, q1, brake_q)
-        qd = jnp.where(safe, qd1, brake_qd)
+        lim = self.arm.limits
+        brake_q, brake_qd = limits.step_positions(lim, q0, qd0, jnp.zeros_like(qd0), self.dt)
+        if self.fractions == (1.0,):
+            q_c, qd_c = q1[None], qd1[None]
+        else:
+            f = jnp.asarray(self.fractions, jnp.float32)[:, None]
+            qd_c = jnp.where(f == 1.0, qd1, brake_qd + f * (qd1 - brake_qd))
+            q_c = jnp.where(f == 1.0, q1, jnp.clip(q0 + qd_c * self.dt, lim.q_min, lim.q_max))
+        check = jax.vmap(lambda q, qd: self.verify(self.nodes(q0, q, qd), obstacles))
+        safe = check(q_c, qd_c)
+        first = jnp.argmax(safe)  # the largest verified candidate
+        q = jnp.where(safe[first], q_c[first], brake_q)
+        qd = jnp.where(safe[first], qd_c[first], brake_qd)
         intervened = jnp.any(q != q1) | jnp.any(qd != qd1)
         return ShieldOutcome(q=q, qd=qd, intervened=intervened, change=jnp.max(jnp.abs(qd - qd1)))
 
