@@ -8,7 +8,7 @@ the actor and its exploration noise never reaches the joints.
 The coefficients are designed once in numpy (`scipy.signal.butter`, second-order sections) and held
 as float32 array leaves. Filters of equal order therefore share one pytree structure: a population
 with different cutoffs can be stacked and vmapped without recompiling (the env steps with an env
-state's own coefficients when it carries them, `td3x.sim.env.EnvParams`). The per-episode delay
+state's own coefficients when it carries them, `td3x.sim.env_state.EnvParams`). The per-episode delay
 lines are a `FilterState` that lives in the env state and resets with the episode; episodes start at
 rest with zero increments, for which zero delay lines are the exact steady state.
 

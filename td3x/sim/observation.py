@@ -40,7 +40,7 @@ class Field:
     Attributes:
       doc: what it holds.
       size: its length, from the joint count and the filter's section count.
-      read: its value, from the arm state (`td3x.sim.env.ArmState`), the flags and the env's
+      read: its value, from the arm state (`td3x.sim.env_state.ArmState`), the flags and the env's
         full-action increment per joint (rad).
     """
 

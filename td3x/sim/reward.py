@@ -5,7 +5,7 @@ default, so the sum is the paper's). Each term is its own small function of arra
 so it can be tested alone and logged as a metric; `composite_reward` adds them up. Every function
 is jittable, broadcasts over leading batch dimensions and takes a `RewardConfig`, whose float
 fields are pytree leaves: the env steps with an env state's own config when the state carries one
-(`td3x.sim.env.EnvParams`), so a stacked population of them (`SHAPING_FIELDS` as GA genes or sweep
+(`td3x.sim.env_state.EnvParams`), so a stacked population of them (`SHAPING_FIELDS` as GA genes or sweep
 values) trains in one compiled program.
 
 Thresholds: the paper's text says "less than" (collision when d_o < 0.05 m, position reached

@@ -1,7 +1,7 @@
 """Generic brax-Env wrappers td3x's trainer and rollouts rely on (no MJX, no scene).
 
 An env state may carry its own parameters in ``state.info[ENV_PARAMS_KEY]`` (a pytree the env
-defines, e.g. `td3x.sim.env.EnvParams`: reward weights, filter coefficients); an env that finds
+defines, e.g. `td3x.sim.env_state.EnvParams`: reward weights, filter coefficients); an env that finds
 them there steps with them instead of its own, so a vmapped population of runs can differ in them
 within one compiled program. `with_env_params` puts them into a batch of states; `info` survives
 auto-resets, so they stay for the whole run.

@@ -118,7 +118,7 @@ class Hparams:
     per_beta_anneal_steps: jax.Array
     """Env steps over which beta rises linearly from per_beta0 to 1, >= 1."""
     env: Any = None
-    """Per-run env parameters (the env's, e.g. `td3x.sim.env.EnvParams`: reward weights, filter
+    """Per-run env parameters (the env's, e.g. `td3x.sim.env_state.EnvParams`: reward weights, filter
     coefficients) that `init` puts into every training env's state
     (`td3x.sim.wrappers.with_env_params`), so a population can vary them; None: the env steps
     with its own. Evaluation always runs on the env's own (its task is the yardstick)."""
