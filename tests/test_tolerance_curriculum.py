@@ -15,7 +15,8 @@ from test_train import PROBE_CONFIG, PROBE_HPARAMS, PointMass
 
 import td3x
 from td3x.sim.wrappers import ENV_PARAMS_KEY
-from td3x.training.config import check_config
+from td3x.training import curriculum
+from td3x.training.config import TrainConfig, check_config
 from td3x.training.loop import make_train
 
 
@@ -145,3 +146,21 @@ def test_the_arm_env_tightens_geometrically_and_keeps_free_quantities_free():
 def test_a_malformed_curriculum_start_is_refused(loose):
     with pytest.raises(ValueError, match="curriculum_start"):
         td3x.make_env("open", mode="kinematic", pool_size=64, curriculum_start=loose)
+
+
+@pytest.mark.parametrize(
+    ("level", "episodes", "success", "expected"),
+    [
+        (0.0, 10, 0.6, 0.1),  # succeeded: one step up
+        (0.3, 10, 0.49, 0.3),  # short of curriculum_success: stays
+        (0.3, 0, 1.0, 0.3),  # no episode finished: stays
+        (0.95, 10, 0.9, 1.0),  # capped at the full task
+        (0.9 - 1e-7, 10, 0.5, 1.0),  # float drift short of 1 snaps to it (inclusive success)
+    ],
+)
+def test_next_level_hand_computed(level, episodes, success, expected):
+    config = TrainConfig(tolerance_curriculum=True, curriculum_success=0.5, curriculum_step=0.1)
+    got = curriculum.next_level(
+        config, jnp.float32(level), jnp.float32(episodes), jnp.float32(success)
+    )
+    assert float(got) == pytest.approx(expected, abs=1e-7)

@@ -53,6 +53,7 @@ from td3x.agent.networks import (
 )
 from td3x.agent.td3 import Transition
 from td3x.sim.wrappers import AutoResetWrapper, Env, State, brax_training, with_env_params
+from td3x.training import curriculum
 from td3x.training.config import (
     Hparams,
     TrainConfig,
@@ -316,12 +317,8 @@ def _reset(setup: _Setup, key: jax.Array, hparams: Hparams, level: jax.Array) ->
 def _advance_curriculum(
     setup: _Setup, state: TrainState, hparams: Hparams, episodes: jax.Array, success: jax.Array
 ) -> TrainState:
-    """One curriculum_step tighter after an epoch whose episodes reached curriculum_success."""
-    config = setup.config
-    ready = (episodes > 0) & (success >= config.curriculum_success)
-    level = jnp.minimum(state.curriculum + config.curriculum_step, 1.0)
-    level = jnp.where(level >= 1.0 - 1e-6, 1.0, level)  # no float drift short of the full task
-    level = jnp.where(ready, level, state.curriculum)
+    """The tolerance curriculum's next level (`curriculum.next_level`), put into the envs."""
+    level = curriculum.next_level(setup.config, state.curriculum, episodes, success)
     env_state = with_env_params(state.env_state, setup.task_at(hparams, level))
     return state.replace(curriculum=level, env_state=env_state)
 
@@ -571,18 +568,6 @@ class Trainer:
         return (self.prefill_iterations + epochs * config.steps_per_epoch) * config.num_envs
 
 
-def _task_at(env: Env) -> Callable[[Hparams, jax.Array], Any]:
-    """The training envs' parameters at a curriculum level, through ``env.tightened``.
-
-    The final task is ``hparams.env`` where a run carries one, else the env's own parameters.
-    """
-
-    def task_at(hparams: Hparams, level: jax.Array) -> Any:
-        return env.tightened(env.params if hparams.env is None else hparams.env, level)
-
-    return task_at
-
-
 def make_train(config: TrainConfig, env: Env) -> Trainer:
     """Builds the trainer's pure functions for one static config and one env.
 
@@ -618,7 +603,7 @@ def make_train(config: TrainConfig, env: Env) -> Trainer:
         eval_steps=eval_steps,
         dt=float(getattr(env, "dt", 1.0)),
         prefill_iterations=prefill_iterations,
-        task_at=_task_at(env) if config.tolerance_curriculum else None,
+        task_at=curriculum.task_at(env) if config.tolerance_curriculum else None,
     )
     return Trainer(
         config=config,
