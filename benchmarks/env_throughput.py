@@ -29,6 +29,7 @@ import native_baselines
 
 from td3x.evaluation import rollout
 from td3x.sim import env as env_lib
+from td3x.sim import env_config
 from td3x.sim.kinematics import KINEMATICS
 
 
@@ -65,7 +66,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     """CLI: prints the table, optionally writes the rows as JSON; returns the rows."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default="shelf")
-    parser.add_argument("--modes", nargs="+", default=list(env_lib.MODES), choices=env_lib.MODES)
+    parser.add_argument(
+        "--modes", nargs="+", default=list(env_config.MODES), choices=env_config.MODES
+    )
     parser.add_argument("--num-envs", nargs="+", type=int, default=[1, 8, 64, 256])
     parser.add_argument("--steps", type=int, default=50, help="control steps per timed rollout")
     parser.add_argument("--repeats", type=int, default=3)

@@ -54,7 +54,7 @@ from train_throughput import environment, peak_bytes, write_rows
 from td3x.search import population
 from td3x.search.members import group_members, load_space, member_spec
 from td3x.search.space import BASE_KEYS, SearchSpace, check_space, sample_member
-from td3x.sim.env import MODES
+from td3x.sim.env_config import MODES
 from td3x.training.config import Hparams, check_config, default_hparams
 from td3x.training.settings import RunSpec, read_config_file
 
