@@ -9,12 +9,7 @@
 set -uo pipefail
 OUT=${OUT:-gpu_out}; MINUTES=${MINUTES:-5}; SCENES=${SCENES:-shelf}; EPISODES=${EPISODES:-512}
 mkdir -p "$OUT"
-{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; python3 -V; } \
-  | tee "$OUT/host.txt"
-source benchmarks/install_wheelhouse.sh || exit 1
-python3 -c "import jax, mujoco, brax, flax, optax; print('jax', jax.__version__, jax.devices(), \
-'mujoco', mujoco.__version__, 'brax', brax.__version__, 'flax', flax.__version__, \
-'optax', optax.__version__)" 2>&1 | grep -v warp | tee -a "$OUT/host.txt"
+source benchmarks/install_wheelhouse.sh || exit 1  # also writes $OUT/host.txt
 for scene in $SCENES; do
   run=/tmp/run_$scene; dest=$OUT/$scene; mkdir -p "$dest"
   python3 -m td3x.cli train --config "experiments/configs/${scene}_executable_gpu.yaml" \
