@@ -282,7 +282,7 @@ def _train(args: argparse.Namespace) -> int:
         if run.spec.train.tolerance_curriculum
         else ""
     )
-    print(f"  the env's task: {task}{looser}; {scoring.conditions(run.env)}")
+    print(f"  success: {task}{looser}; {scoring.conditions(run.env)}")
     limit = None if args.time_limit_min is None else 60.0 * args.time_limit_min
     state = run.run(console=not args.quiet, time_limit_s=limit)
     print(
