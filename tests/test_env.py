@@ -320,17 +320,21 @@ def test_unknown_scene_lists_known_ones():
         td3x.make_env("no_such_scene")
 
 
-def test_user_scene_file_by_path(tmp_path):
+def open_scene_variant(path, old: str, new: str):
+    """Writes the bundled open scene to ``path`` with ``old`` replaced by ``new``; returns path."""
     from td3x.sim import scenes
 
     text = (scenes.MJCF_DIR / "scenes" / "open.xml").read_text()
     fr5 = (scenes.MJCF_DIR / "fr5.xml").resolve()
-    user = tmp_path / "my_cell.xml"
-    user.write_text(
-        text.replace('file="../fr5.xml"', f'file="{fr5}"').replace(
-            "<worldbody>",
-            '<worldbody><geom name="obstacle_ball" type="sphere" pos="-0.5 0.5 0.3" size="0.05"/>',
-        )
+    path.write_text(text.replace('file="../fr5.xml"', f'file="{fr5}"').replace(old, new))
+    return path
+
+
+def test_user_scene_file_by_path(tmp_path):
+    user = open_scene_variant(
+        tmp_path / "my_cell.xml",
+        "<worldbody>",
+        '<worldbody><geom name="obstacle_ball" type="sphere" pos="-0.5 0.5 0.3" size="0.05"/>',
     )
     env = td3x.make_env(user, pool_size=16)
     assert env.scene.name == "my_cell"
@@ -571,15 +575,10 @@ def test_params_with_refuses_what_a_population_cannot_vary():
 
 def test_a_scene_without_any_obstacle_steps(tmp_path):
     """No obstacle at all (not even a floor): d_o is +inf, which is no NaN, so steps go on."""
-    from td3x.sim import scenes
-
-    text = (scenes.MJCF_DIR / "scenes" / "open.xml").read_text()
-    fr5 = (scenes.MJCF_DIR / "fr5.xml").resolve()
-    floorless = tmp_path / "void.xml"
-    floorless.write_text(
-        text.replace('file="../fr5.xml"', f'file="{fr5}"').replace(
-            '<geom name="floor" type="plane" size="3 3 0.05" material="floor"/>', ""
-        )
+    floorless = open_scene_variant(
+        tmp_path / "void.xml",
+        '<geom name="floor" type="plane" size="3 3 0.05" material="floor"/>',
+        "",
     )
     env = td3x.make_env(floorless, pool_size=16)
     assert all(np.size(x) == 0 for x in jax.tree.leaves(env.obstacles))
