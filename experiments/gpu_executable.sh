@@ -2,20 +2,28 @@
 # One device call on an offline GPU host: install the carried wheelhouse, then train the executable
 # preset (experiments/configs/<scene>_executable_gpu.yaml) on SCENES for MINUTES each and score the
 # exported policy on EPISODES held-out problems (seed 9137), policy alone and with the fine
-# positioning, both under the executable criterion and the paper's eq. 17. Everything goes to
-# $OUT/<scene>: the run's metrics, policy and run.json, and the evaluation's metrics and plots.
-#   SCENES="shelf" MINUTES=5 EPISODES=512 OUT=$OUT bash experiments/gpu_executable.sh
-# Extra arguments go to `td3x train` (e.g. --no-servo for the ablation).
+# positioning, both under the executable criterion and the paper's eq. 17; with SHIELD_EPISODES > 0
+# it is scored again on that many problems with the safety shield on.
+#   SCENES="shelf" MINUTES=5 EPISODES=512 SHIELD_EPISODES=4096 OUT=$OUT bash experiments/gpu_executable.sh
+# The device returns at most 8 files, so each scene comes back as $OUT/<scene>.tgz (the run's
+# metrics, policy and run.json, the evaluations' metrics and plots) beside its two logs
+# $OUT/<scene>_train.log and $OUT/<scene>_eval.log. Extra arguments go to `td3x train`.
 set -uo pipefail
 OUT=${OUT:-gpu_out}; MINUTES=${MINUTES:-5}; SCENES=${SCENES:-shelf}; EPISODES=${EPISODES:-512}
+SHIELD_EPISODES=${SHIELD_EPISODES:-0}
 mkdir -p "$OUT"
 source benchmarks/install_wheelhouse.sh || exit 1  # also writes $OUT/host.txt
 for scene in $SCENES; do
-  run=/tmp/run_$scene; dest=$OUT/$scene; mkdir -p "$dest"
+  run=/tmp/run_$scene; work=/tmp/result_$scene; mkdir -p "$work"
   python3 -m td3x.cli train --config "experiments/configs/${scene}_executable_gpu.yaml" \
-    --out "$run" --time-limit-min "$MINUTES" "$@" 2>&1 | grep -v warp > "$dest/train.log"
-  tail -25 "$dest/train.log"
-  cp "$run"/metrics.jsonl "$run"/run.json "$run"/policy*.msgpack "$dest"/ 2>/dev/null
-  python3 -m td3x.cli eval "$run" --episodes "$EPISODES" --seed 9137 --out "$dest/eval" 2>&1 \
-    | grep -v warp | tee "$dest/eval.log" | tail -30
+    --out "$run" --time-limit-min "$MINUTES" "$@" 2>&1 | grep -v warp > "$OUT/${scene}_train.log"
+  tail -25 "$OUT/${scene}_train.log"
+  cp "$run"/metrics.jsonl "$run"/run.json "$run"/policy*.msgpack "$work"/ 2>/dev/null
+  python3 -m td3x.cli eval "$run" --episodes "$EPISODES" --seed 9137 --out "$work/eval" 2>&1 \
+    | grep -v warp | tee "$OUT/${scene}_eval.log" | tail -30
+  if [ "$SHIELD_EPISODES" -gt 0 ]; then
+    python3 -m td3x.cli eval "$run" --episodes "$SHIELD_EPISODES" --seed 9137 --shield \
+      --out "$work/eval_shield" 2>&1 | grep -v warp | tee -a "$OUT/${scene}_eval.log" | tail -30
+  fi
+  tar czf "$OUT/$scene.tgz" -C "$work" .
 done
