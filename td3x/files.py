@@ -29,15 +29,28 @@ def read_mapping(path: str | os.PathLike, what: str = "settings file") -> dict[s
 
     Raises:
       FileNotFoundError: no such file.
-      ValueError: the file does not hold a mapping.
+      ValueError: the file is not valid YAML or JSON (the message names the file and the line),
+        or does not hold a mapping.
     """
     text = Path(path).read_text()
     if str(path).endswith((".yaml", ".yml")):
         import yaml
 
-        data = yaml.safe_load(text) or {}
+        try:
+            data = yaml.safe_load(text) or {}
+        except yaml.YAMLError as err:
+            mark = getattr(err, "problem_mark", None)
+            where = f", line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            problem = getattr(err, "problem", None) or str(err)
+            raise ValueError(f"{what} '{path}' is not valid YAML{where}: {problem}") from None
     else:
-        data = json.loads(text)
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ValueError(
+                f"{what} '{path}' is not valid JSON, line {err.lineno}, column {err.colno}: "
+                f"{err.msg}"
+            ) from None
     if not isinstance(data, dict):
         raise ValueError(f"{what} '{path}' must hold a mapping")
     return data
