@@ -54,21 +54,36 @@ METRICS = {
 }
 
 
-def test_console_line_has_step_percent_sps_eta_and_ordered_metrics(capsys):
+def test_console_line_has_step_percent_sps_eta_and_the_few_metrics(capsys):
     reporter = ProgressReporter(None, total_steps=10_000, clock=_clock([0.0, 10.0, 12.0]))
     reporter.report(1_000, METRICS)
-    reporter.report(3_000, METRICS)
+    reporter.report(3_000, {**METRICS, "eval/success_rate": math.nan})
     reporter.close()
-    metrics = (
-        "train/episode_return=123.5 train/success_rate=0.75 train/actor_loss=0.5 train/zeta=1 "
-        "eval/success_rate=0.25"
-    )
     assert capsys.readouterr().out.splitlines() == [
-        "first report at step 1,000 after 10.0 s (JIT compilation + first epoch)",
-        f"step 1,000/10,000 ( 10.0%) | -- sps | eta -- | {metrics}",
-        # 2,000 steps in the 2 s since the first report; 7,000 steps left.
-        f"step 3,000/10,000 ( 30.0%) | 1,000 sps | eta 0:00:07 | {metrics}",
+        "first epoch done in 10.0 s (its compilation included)",
+        "step 1,000/10,000 (10.0%) | -- sps | eta -- | return 123.5, success 0.75",
+        "  eval: success 0.25",
+        # 2,000 steps in the 2 s since the first report; 7,000 steps left; no evaluation.
+        "step 3,000/10,000 (30.0%) | 1,000 sps | eta 0:00:07 | return 123.5, success 0.75",
     ]
+
+
+def test_console_lines_fit_100_columns_at_gpu_scale(capsys):
+    metrics = {
+        "train/episode_return": -123456.789,
+        "train/success_rate": 0.123456,
+        **{f"train/m{i}": float(i) for i in range(20)},
+        "eval/success_rate": 0.987654,
+        "eval/collision_rate": 0.0125,
+        "eval/execution_time_s": 12.3456,
+        "eval/episode_return": 1.0,
+    }
+    reporter = ProgressReporter(None, 20_000_000, clock=_clock([0.0, 10.0, 8000.0]))
+    reporter.report(4_096, metrics)
+    reporter.report(19_999_999, metrics)
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 5 and max(len(line) for line in lines) <= 100, lines
+    assert lines[-1] == "  eval: success 0.9877, collisions 0.0125, time s 12.35"
 
 
 def test_files_hold_every_row_with_nan_and_tensorboard_scalars(tmp_path):

@@ -1,4 +1,8 @@
-"""Training progress out: one console line per report, metrics.jsonl, metrics.csv, TensorBoard.
+"""Training progress out: short console lines, metrics.jsonl, metrics.csv, TensorBoard.
+
+The console gets one line per report (within 100 columns: progress, speed, ETA and the few metrics
+of `CONSOLE_METRICS`), plus one indented line per other group reported (an evaluation); every
+metric goes to the files.
 
 ``ProgressReporter.report(step, metrics)`` is the brax-style ``progress_fn``: call it once per
 epoch with the metrics dict that left the device (keys ``"train/..."``, ``"eval/..."``, any
@@ -32,18 +36,16 @@ from typing import Any, TextIO
 
 import numpy as np
 
-_CONSOLE_ORDER = (
-    "episode_return",
-    "success_rate",
-    "collision_rate",
-    "critic_loss",
-    "actor_loss",
-    "noise",
+CONSOLE_METRICS: tuple[tuple[str, str], ...] = (
+    ("train/episode_return", "return"),
+    ("train/success_rate", "success"),
+    ("eval/success_rate", "success"),
+    ("eval/collision_rate", "collisions"),
+    ("eval/execution_time_s", "time s"),
 )
-"""Console order of metric names (matched as substrings of the part after the last "/")."""
-
-_GROUP_ORDER = ("train", "eval")
-"""Console order of metric groups; other groups follow, alphabetically."""
+"""(key, label) of the few metrics a console line shows; every key is in the files. The first
+group's (``train/``) follow the progress on its line; each other group present (not NaN) gets an
+indented line of its own (``  eval: success 0.64, collisions 0.12, time s 1.2``)."""
 
 _RESERVED_KEYS = ("step", "wall_time")
 _RESERVED_GROUP = "time/"
@@ -66,15 +68,6 @@ def _check_key(key: Any) -> None:
         raise ValueError(f"metric key {key!r} must be 'group/name', e.g. 'train/episode_return'")
     if key in _RESERVED_KEYS or key.startswith(_RESERVED_GROUP):
         raise ValueError(f"metric key {key!r} is reserved for the reporter")
-
-
-def _console_rank(key: str) -> tuple[int, int, str]:
-    group, _, name = key.rpartition("/")
-    group_rank = _GROUP_ORDER.index(group) if group in _GROUP_ORDER else len(_GROUP_ORDER)
-    name_rank = next(
-        (i for i, pattern in enumerate(_CONSOLE_ORDER) if pattern in name), len(_CONSOLE_ORDER)
-    )
-    return group_rank, name_rank, key
 
 
 def format_duration(seconds: float) -> str:
@@ -110,6 +103,7 @@ class ProgressReporter:
         total_steps: env steps of the whole run, for the percentage and the ETA.
         every: a console line is printed for every ``every``-th report (and always for the first
             and for any at or past ``total_steps``); files get every report.
+        console_metrics: (key, label) of the few metrics the console lines show.
     """
 
     def __init__(
@@ -120,6 +114,7 @@ class ProgressReporter:
         tensorboard: bool = True,
         console: bool = True,
         *,
+        console_metrics: tuple[tuple[str, str], ...] = CONSOLE_METRICS,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """Opens (appending) the metric files.
@@ -131,6 +126,8 @@ class ProgressReporter:
             every: print a console line every ``every`` reports (positive).
             tensorboard: write TensorBoard scalars under ``out_dir/tb`` (needs ``out_dir``).
             console: print progress lines to stdout.
+            console_metrics: (key, label) of the metrics the console lines show
+                (`CONSOLE_METRICS`); the files hold every key.
             clock: monotonic clock in seconds, for SPS and ETA (replaceable in tests).
 
         Raises:
@@ -143,6 +140,7 @@ class ProgressReporter:
         self.total_steps = int(total_steps)
         self.every = int(every)
         self._console = console
+        self.console_metrics = tuple(console_metrics)
         self._clock = clock
         self._start = clock()
         self._first: tuple[int, float] | None = None
@@ -240,8 +238,7 @@ class ProgressReporter:
         step, sps = int(row["step"]), float(row["time/sps"])
         if "time/compile_s" in row:
             print(
-                f"first report at step {step:,} after {row['time/compile_s']:.1f} s "
-                "(JIT compilation + first epoch)",
+                f"first epoch done in {row['time/compile_s']:.1f} s (its compilation included)",
                 flush=True,
             )
         if step >= self.total_steps:
@@ -250,13 +247,21 @@ class ProgressReporter:
             eta = (self.total_steps - step) / sps if sps > 0 else math.nan
         sps_text = f"{sps:,.0f}" if math.isfinite(sps) else "--"
         parts = [
-            f"step {step:,}/{self.total_steps:,} ({100.0 * step / self.total_steps:5.1f}%)",
+            f"step {step:,}/{self.total_steps:,} ({100.0 * step / self.total_steps:.1f}%)",
             f"{sps_text} sps",
             f"eta {format_duration(eta)}",
         ]
-        shown = [key for key in sorted(values, key=_console_rank) if not math.isnan(values[key])]
-        metrics = " ".join(f"{key}={values[key]:.4g}" for key in shown)
-        print(" | ".join(parts + ([metrics] if metrics else [])), flush=True)
+        groups: dict[str, list[str]] = {}
+        for key, label in self.console_metrics:
+            value = values.get(key, math.nan)
+            if not math.isnan(value):
+                groups.setdefault(key.partition("/")[0], []).append(f"{label} {value:.4g}")
+        first = self.console_metrics[0][0].partition("/")[0] if self.console_metrics else ""
+        if first in groups:
+            parts.append(", ".join(groups.pop(first)))
+        print(" | ".join(parts), flush=True)
+        for group, shown in groups.items():
+            print(f"  {group}: {', '.join(shown)}", flush=True)
 
     def close(self) -> None:
         """Flushes and closes the files; further ``report`` calls raise. Idempotent."""
