@@ -271,11 +271,8 @@ def _train(args: argparse.Namespace) -> int:
     else:
         spec, out = _settings(args)
         run = runner.Run.start(spec, out, devices)
-        print(
-            f"training '{spec.scene}' ({spec.mode}, preset {spec.preset}) into {out}: "
-            f"{spec.train.num_envs} envs, {run.trainer.num_epochs} epochs, "
-            f"{run.trainer.env_steps_after(run.trainer.num_epochs):,} env steps"
-        )
+        print(f"training '{spec.scene}' ({spec.mode}, preset {spec.preset}) into {out}")
+        print(f"  {run.plan()}")
     task = scoring.task_criterion(run.env).label()
     looser = (
         " (training starts looser: tolerance curriculum)"
@@ -292,12 +289,15 @@ def _train(args: argparse.Namespace) -> int:
     best = run.best_evaluation()
     if best is not None:
         print(
-            f"best evaluation: success {best['success_rate']:.4f} under {task} "
-            f"({scoring.conditions(run.env)}), at "
-            f"{best['env_steps']:,} env steps; that policy in {run.out / runner.BEST_POLICY_FILE}"
+            f"best evaluation ({run.out / runner.BEST_POLICY_FILE}, at {best['env_steps']:,} env "
+            f"steps): success {best['success_rate']:.4f} of {run.spec.train.eval_envs} episodes\n"
+            f"  under {task}; {scoring.conditions(run.env)}"
         )
     episodes = min(256, max(16, run.spec.train.eval_envs))
-    print(f"the final policy ({policy_file.POLICY_FILE}) on {episodes} fresh problems:")
+    print(
+        f"the final policy ({run.out / policy_file.POLICY_FILE}) on {episodes} fresh problems "
+        "(rates: fractions of them):"
+    )
     report.print_phases(policy_file.score_policy(run.out, num_problems=episodes), _SCORES)
     return 0
 

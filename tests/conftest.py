@@ -53,6 +53,7 @@ OWN_GROUPS = {
     # the second file loads the first one's compiled programs.
     "tests/test_report.py": "cli-runs",
     "tests/test_runner.py": "cli-runs",
+    "tests/test_cli_ux.py": "cli-runs",
 }
 """Node id (or file) -> xdist group, for tests that do not make a group of their own file."""
 HEAVY_FIRST = (

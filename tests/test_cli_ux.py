@@ -4,7 +4,83 @@ One test (or more) per point of the issue, each fast: most need no env at all; t
 few envs and short episodes.
 """
 
+import contextlib
+import io
+
+import pytest
+import test_runner
+
 from td3x import cli
+from td3x.training import runner
+
+TINY = [a for a in test_runner.TINY if a != "--quiet"]
+"""test_runner's tiny run, printing its progress (the same compiled programs, shared through the
+XLA cache: this file is in the cli-runs group, tests/conftest.py)."""
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, xla_cache):
+    """The tiny run trained through ``td3x train``, with what it printed."""
+    out = tmp_path_factory.mktemp("ux") / "run"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli.main(["train", *TINY, "--out", str(out)]) == 0
+    return out, printed.getvalue()
+
+
+# -- 1. the end of td3x train says which policy each score is of, on how many episodes, under what -
+
+
+def test_end_of_training_names_policy_episodes_and_criterion(trained):
+    out, printed = trained
+    tail = printed.split("\ndone in ")[1]
+    best = f"best evaluation ({out / 'policy_best.msgpack'}, at "
+    assert best in tail and "of 4 episodes\n  under eq. 17 (1 cm, 0.01 rad, speed free); " in tail
+    assert f"the final policy ({out / 'policy.msgpack'}) on 16 fresh problems" in tail
+    for line in tail.splitlines():
+        if "success" in line and line.strip()[0].isdigit():
+            assert "success, " in line and "(" in line, line  # a rate with its criterion
+
+
+# -- 2. no long silence before the first progress line ---------------------------------------------
+
+
+def test_training_says_what_it_compiles_before_each_long_wait(trained):
+    _, printed = trained
+    lines = printed.splitlines()
+    assert lines[2].startswith("  success: ")
+    assert lines[3] == "compiling and running the prefill (64 random env steps)..."
+    assert (
+        lines[4].startswith("  done in ")
+        and "compiling the training epoch (4 steps of 4" in lines[4]
+    )
+    assert lines[5].startswith("first epoch done in ") and lines[6].startswith("step 80/256 ")
+
+
+# -- 3. short progress lines -----------------------------------------------------------------------
+
+
+def test_progress_lines_fit_a_terminal(trained):
+    _, printed = trained
+    progress = printed.split("  success: ")[1].split("\ndone in ")[0].splitlines()[1:]
+    steps = [line for line in progress if line.startswith("step ")]
+    assert len(steps) == 12 and max(len(line) for line in progress) <= 100
+    assert printed.count("\n  eval: success ") == 4  # an evaluation every 3 epochs
+
+
+# -- 7. the run's length says how --total-env-steps was rounded ------------------------------------
+
+
+def test_the_plan_says_how_total_env_steps_was_rounded(tmp_path, trained):
+    _, printed = trained
+    exact = "4 envs, 12 epochs of 16 env steps after a 64-step prefill: 256 env steps"
+    assert printed.splitlines()[1] == f"  {exact}"
+    spec = test_runner.tiny_spec(tmp_path, "--total-env-steps", "200")
+    assert runner.Run(spec, tmp_path / "x").plan() == (
+        "4 envs, 9 epochs of 16 env steps after a 64-step prefill: 208 env steps\n"
+        "  (200 asked, rounded up to whole epochs and to an evaluation every 3 epochs)"
+    )
+
 
 # -- 4. a malformed config file names the file and the line ---------------------------------------
 

@@ -85,19 +85,52 @@ class Run:
             raise ValueError(f"'{out}' holds no run (no {RUN_FILE})")
         return cls(RunSpec.from_json(json.loads(path.read_text())), out, num_devices)
 
+    def plan(self) -> str:
+        """The run's length in words, saying how the asked ``total_env_steps`` was rounded.
+
+        E.g. ``32 envs, 75 epochs of 640 env steps after a 2,048-step prefill: 50,048 env steps
+        (48,000 asked, rounded up to whole epochs and to an evaluation every 5 epochs)``.
+        """
+        cfg, trainer = self.spec.train, self.trainer
+        total = trainer.env_steps_after(trainer.num_epochs)
+        words = (
+            f"{cfg.num_envs} envs, {trainer.num_epochs} epochs of "
+            f"{cfg.num_envs * cfg.steps_per_epoch:,} env steps after a "
+            f"{trainer.env_steps_after(0):,}-step prefill: {total:,} env steps"
+        )
+        if total == cfg.total_env_steps:
+            return words
+        evals = f" and to an evaluation every {cfg.eval_every} epochs" if cfg.eval_every > 1 else ""
+        return f"{words}\n  ({cfg.total_env_steps:,} asked, rounded up to whole epochs{evals})"
+
     @property
     def checkpoints(self) -> Path:
         """The checkpoint folder."""
         return self.out / CHECKPOINT_DIR
 
-    def initial_state(self) -> TrainState:
-        """The latest checkpoint's state, or a fresh one (prefilled) from the run's seed."""
+    def initial_state(self, console: bool = False) -> TrainState:
+        """The latest checkpoint's state, or a fresh one (prefilled) from the run's seed.
+
+        Args:
+          console: say what is being done before it starts and how long it took: compiling and
+            running the prefill is the first long wait of a run.
+        """
         key = jax.random.PRNGKey(self.spec.train.seed)
         step = checkpoint.latest_step(self.checkpoints)
+        t0 = time.perf_counter()
         if step is None:
-            return self._init(key, self.hparams)
-        target = sharding.abstract_state(self._sharded, self.trainer, self.hparams)
-        state, _ = checkpoint.restore(self.checkpoints, step, target)
+            prefill = self.trainer.env_steps_after(0)
+            _say(console, f"compiling and running the prefill ({prefill:,} random env steps)...")
+            state = jax.block_until_ready(self._init(key, self.hparams))
+        else:
+            _say(console, f"restoring the checkpoint of epoch {step}...")
+            target = sharding.abstract_state(self._sharded, self.trainer, self.hparams)
+            state, _ = checkpoint.restore(self.checkpoints, step, target)
+        _say(
+            console,
+            f"  done in {time.perf_counter() - t0:.1f} s; compiling the training epoch "
+            f"({self.spec.train.steps_per_epoch} steps of {self.spec.train.num_envs} envs)...",
+        )
         return state
 
     def run(
@@ -120,7 +153,7 @@ class Run:
         """
         deadline = None if time_limit_s is None else time.monotonic() + time_limit_s
         cfg, trainer = self.spec.train, self.trainer
-        state = self.initial_state()
+        state = self.initial_state(console)
         first = int(state.epoch)
         eval_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1)
         # Rows between evaluations carry the eval keys as NaN, so every row has the same columns.
@@ -201,6 +234,11 @@ class Run:
             meta["evaluation"] = dict(evaluation)
         params = {"actor": state.agent.actor_params, "normalizer": state.normalizer}
         return policy_file.export_policy(self.out / name, jax.device_get(params), meta)
+
+
+def _say(console: bool, line: str) -> None:
+    if console:
+        print(line, flush=True)
 
 
 def _rank(evaluation: Mapping[str, float]) -> tuple[float, float]:
