@@ -319,7 +319,7 @@ def _eval(args: argparse.Namespace) -> int:
         scores = policy_file.score_policy(
             args.policy, num_problems=args.episodes, seed=args.seed, shield=args.shield
         )
-        print(f"{args.policy}: {args.episodes} fresh problems")
+        print(f"{args.policy}: {args.episodes} fresh problems (rates: fractions of them)")
         report.print_phases(scores, _SCORES)
         return 0
     return report.evaluate_run(
@@ -489,8 +489,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="seed of the episode / problem draw")
     ev.add_argument(
         "--out",
-        help="write metrics.json, per_problem.csv, trajectories and plots here (default "
-        "RUN_DIR/eval when --problems is given)",
+        help="write the report here: summary.json, per_problem.csv, problems.npz, "
+        "trajectories and plots (default RUN_DIR/eval when --problems is given)",
     )
     ev.add_argument(
         "--problems",

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import math
 import os
 import platform
 from collections.abc import Iterable, Mapping
@@ -70,6 +71,31 @@ def as_lists(value: Any) -> Any:
     if isinstance(value, Mapping):
         return {k: as_lists(v) for k, v in value.items()}
     return value
+
+
+def strict_json(data: Any, indent: int | None = 2) -> str:
+    """JSON text any reader takes: NaN and infinities written as ``null``, not Python's tokens.
+
+    Args:
+      data: mappings, sequences and scalars (numpy scalars as their Python values).
+      indent: as `json.dumps`'s.
+
+    Returns:
+      The text (`json.dumps` with ``allow_nan=False``).
+    """
+
+    def finite(value: Any) -> Any:
+        if isinstance(value, Mapping):
+            return {k: finite(v) for k, v in value.items()}
+        if isinstance(value, list | tuple):
+            return [finite(v) for v in value]
+        if hasattr(value, "item") and not isinstance(value, str):
+            value = value.item()
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        return value
+
+    return json.dumps(finite(data), indent=indent, allow_nan=False)
 
 
 def write_atomic(path: str | os.PathLike, data: bytes) -> Path:

@@ -6,11 +6,15 @@ few envs and short episodes.
 
 import contextlib
 import io
+import json
+import re
 
+import numpy as np
 import pytest
 import test_runner
 
-from td3x import cli
+from td3x import cli, files
+from td3x.evaluation import report, tool_paths
 from td3x.training import runner
 
 TINY = [a for a in test_runner.TINY if a != "--quiet"]
@@ -101,3 +105,63 @@ def test_malformed_json_config_names_the_file_and_line(tmp_path, capsys):
     assert cli.main(["train", "--config", str(config), "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err
     assert str(config) in err and "line 2" in err
+
+
+# -- 5, 6, 11. td3x eval: one evaluator, strict JSON, the files its help names, titled pictures ----
+
+
+def _scores(printed: str) -> list[str]:
+    """The success and collision lines of a printed evaluation (both phases)."""
+    return [
+        line for line in printed.splitlines() if "success, " in line or "collision rate" in line
+    ]
+
+
+def test_quick_eval_and_report_agree_and_write_strict_json(trained, tmp_path, capsys, monkeypatch):
+    out, _ = trained
+    assert cli.main(["eval", str(out), "--episodes", "4"]) == 0
+    quick = capsys.readouterr().out
+    titles = []
+    draw = tool_paths.tool_path_3d
+    monkeypatch.setattr(
+        tool_paths, "tool_path_3d", lambda *a, **k: titles.append(k["title"]) or draw(*a, **k)
+    )
+    report = tmp_path / "report"
+    assert (
+        cli.main(["eval", str(out), "--episodes", "4", "--out", str(report), "--export", "2"]) == 0
+    )
+    full = capsys.readouterr().out
+    assert "4 fresh problems (rates: fractions of them)" in quick
+    # 6: the same problems, scores and words with or without --out.
+    assert len(_scores(quick)) == 8 and _scores(quick) == _scores(full)
+    # 5: strict JSON, no bare NaN; an undefined mean (no success to time) is null.
+    text = (folder / "summary.json").read_text()
+
+    def refuse(token):
+        raise AssertionError(f"summary.json holds {token}")
+
+    summary = json.loads(text, parse_constant=refuse)
+    assert summary["num_success"] == 0 and summary["execution_time_s_mean"] is None
+    # 11: every tool-path picture names its problem and outcome.
+    assert len(titles) == 2 and all(re.fullmatch(r"problem [01]: .+", t) for t in titles), titles
+
+
+def test_eval_help_names_the_files_it_writes(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["eval", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "summary.json" in text and "metrics.json" not in text
+
+
+def test_problem_titles_name_the_outcome():
+    score = {"success": False, "success_eq17": True, "success_task": True, "collision": False}
+    assert report.problem_title(3, score) == "problem 3: eq. 17 only (not executable)"
+    assert report.problem_title(0, {**score, "success": True}) == "problem 0: executable"
+    failed = {**score, "success_eq17": False, "success_task": False}
+    assert report.problem_title(1, failed) == "problem 1: missed"
+    assert report.problem_title(1, {**failed, "collision": True}) == "problem 1: collision"
+
+
+def test_strict_json_writes_null_for_nan():
+    text = files.strict_json({"a": float("nan"), "b": [np.float32(np.inf), 1.5], "c": np.int64(2)})
+    assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": 2}

@@ -179,7 +179,7 @@ def test_tool_path_3d_draws_the_tool_positions_and_the_obstacles(tmp_path):
         "back": np.asarray(env.arm.tool_poses(q_other)[0]),
     }
     obs = tool_paths._obstacle_arrays(env.obstacles)
-    fig = tool_paths._tool_path_figure(paths, obs, target, None)
+    fig = tool_paths._tool_path_figure(paths, obs, target, "problem 0: missed")
     ax = fig.axes[0]
     drawn = {
         line.get_label(): np.stack(line.get_data_3d(), 1)
@@ -193,13 +193,15 @@ def test_tool_path_3d_draws_the_tool_positions_and_the_obstacles(tmp_path):
     # equal scale: every axis spans the same length
     spans = [np.ptp(lim) for lim in (ax.get_xlim(), ax.get_ylim(), ax.get_zlim())]
     np.testing.assert_allclose(spans, spans[0])
-    out = tool_paths.tool_path_3d(env, {"line": q}, tmp_path / "p" / "path.png", target_pos=target)
+    out = tool_paths.tool_path_3d(
+        env, {"line": q}, tmp_path / "p" / "path.png", target_pos=target, title="problem 0: missed"
+    )
     _assert_png(out)
 
 
 def test_tool_path_3d_rejects_a_wrong_shape(tmp_path):
     with pytest.raises(ValueError, match=r"shape \(T\+1, 6\)"):
-        tool_paths.tool_path_3d(_env(), np.zeros((5, 3)), tmp_path / "x.png")
+        tool_paths.tool_path_3d(_env(), np.zeros((5, 3)), tmp_path / "x.png", title="x")
 
 
 def test_box_faces_are_the_box_corners():

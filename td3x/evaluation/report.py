@@ -4,7 +4,8 @@ Scores the exported policy on a saved problem set with `td3x.evaluation.scoring`
 metric, the env's own checks), then writes into the output directory:
 
 - ``problems.npz``: the problem set (when it was made here), so other planners score the same ones;
-- ``summary.json`` and ``per_problem.csv``: the summary of the policy alone (with ``criteria``:
+- ``summary.json`` (strict JSON: a metric with no value, e.g. the execution time when nothing
+  succeeded, is ``null``) and ``per_problem.csv``: the summary of the policy alone (with ``criteria``:
   what each success rate means; ``conditions``: the filter, servo and shield it ran with;
   ``with_fine_positioning``: the same with the terminal
   fine-positioning servo, `td3x.sim.servo`) and one row per problem
@@ -20,7 +21,6 @@ metric, the env's own checks), then writes into the output directory:
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 from pathlib import Path
@@ -29,6 +29,7 @@ import numpy as np
 
 from td3x.evaluation import plots, policy_file, problems, render, tool_paths, trajectory
 from td3x.evaluation import scoring as evaluate
+from td3x.files import strict_json
 
 PROBLEM_FILE = "problems.npz"
 """The problem set written next to the report when none was given."""
@@ -129,7 +130,7 @@ def evaluate_run(
     print_phases({phase: (s, s["criteria"]) for phase, s in summaries.items()})
     alone, servo_phase = policy_file.PHASES
     summary = {**summaries[alone], "with_fine_positioning": summaries[servo_phase]}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    (out / "summary.json").write_text(strict_json(summary))
     _write_csv(out / "per_problem.csv", scores[alone])
     _write_csv(out / "per_problem_fine_positioning.csv", scores[servo_phase])
     record, per_problem = records[alone], scores[alone]
@@ -152,6 +153,28 @@ def _problem_set(env, path, num_problems: int, seed: int, out: Path) -> problems
     return problem_set
 
 
+def problem_title(i: int, score: dict) -> str:
+    """A picture's title: the problem and its outcome under the strictest criterion it meets.
+
+    Args:
+      i: the problem's index.
+      score: its `scoring.score_trajectory` dict.
+
+    Returns:
+      E.g. ``problem 3: executable``, ``problem 3: eq. 17 only (not at rest)``,
+      ``problem 3: the env's own task only``, ``problem 3: collision`` or ``problem 3: missed``.
+    """
+    if score["success"]:
+        outcome = "executable"
+    elif score["success_eq17"]:
+        outcome = "eq. 17 only (not executable)"
+    elif score["success_task"]:
+        outcome = "the env's own task only (not eq. 17)"
+    else:
+        outcome = "collision" if score["collision"] else "missed"
+    return f"problem {i}: {outcome}"
+
+
 def _export(env, problem_set, record, per_problem, out: Path, count: int) -> None:
     folder = out / "trajectories"
     folder.mkdir(exist_ok=True)
@@ -163,16 +186,15 @@ def _export(env, problem_set, record, per_problem, out: Path, count: int) -> Non
         trajectory.save_json(folder / f"problem_{i:03d}.json", traj, meta={"problem": i})
         check = trajectory.validate(traj, env.limits)
         verdicts.append(f"problem {i}: {check}")
-        outcome = "executable" if per_problem[i]["success"] else "not executable"
-        plots.joint_plot(
-            q, env.dt, out / f"joints_{i:03d}.png", env.limits, f"problem {i} ({outcome})"
-        )
+        title = problem_title(i, per_problem[i])
+        plots.joint_plot(q, env.dt, out / f"joints_{i:03d}.png", env.limits, title)
         tool_paths.tool_path_3d(
             env,
             {"policy": q},
             out / f"tool_path_{i:03d}.png",
             obstacles=problems.problem_obstacles(problem_set, i),
             target_pos=np.asarray(problem_set.problems.target_pos[i]),
+            title=title,
         )
     (out / "validation.txt").write_text("\n".join(verdicts) + "\n")
     print("\n".join(f"  {v}" for v in verdicts))

@@ -113,7 +113,7 @@ def _tool_path_figure(
     paths: dict[str, np.ndarray],
     obs: dict[str, np.ndarray],
     target_pos: np.ndarray | None,
-    title: str | None,
+    title: str,
 ) -> Figure:
     """The 3D figure: ``paths`` are tool positions (T+1, 3) per planner."""
     points = [*paths.values(), _obstacle_points(obs), np.zeros((1, 3))]
@@ -149,7 +149,7 @@ def _tool_path_figure(
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
     ax.legend(loc="upper left", fontsize="small", title="o start, \u25a0 end")
-    ax.set_title(title or "tool-centre paths")
+    ax.set_title(title)
     return fig
 
 
@@ -175,7 +175,8 @@ def tool_path_3d(
     out_path: PathLike,
     obstacles: Obstacles | None = None,
     target_pos: np.ndarray | None = None,
-    title: str | None = None,
+    *,
+    title: str,
 ) -> Path:
     """Plots the tool-centre paths of joint trajectories in 3D among the obstacles.
 
@@ -190,7 +191,7 @@ def tool_path_3d(
         out_path: the picture file to write.
         obstacles: the obstacle layout to draw; None draws ``env.obstacles``.
         target_pos: the target position p_g (3,) in m, or None for no target marker.
-        title: axes title; None writes "tool-centre paths".
+        title: axes title: which problem, and how it ended (`report.problem_title`).
 
     Returns:
         ``out_path`` as a Path.
