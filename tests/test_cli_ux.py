@@ -15,7 +15,7 @@ import test_runner
 
 from td3x import cli, files
 from td3x.evaluation import report, tool_paths
-from td3x.training import runner
+from td3x.training import runner, settings
 
 TINY = [a for a in test_runner.TINY if a != "--quiet"]
 """test_runner's tiny run, printing its progress (the same compiled programs, shared through the
@@ -126,9 +126,9 @@ def test_quick_eval_and_report_agree_and_write_strict_json(trained, tmp_path, ca
     monkeypatch.setattr(
         tool_paths, "tool_path_3d", lambda *a, **k: titles.append(k["title"]) or draw(*a, **k)
     )
-    report = tmp_path / "report"
+    folder = tmp_path / "report"
     assert (
-        cli.main(["eval", str(out), "--episodes", "4", "--out", str(report), "--export", "2"]) == 0
+        cli.main(["eval", str(out), "--episodes", "4", "--out", str(folder), "--export", "2"]) == 0
     )
     full = capsys.readouterr().out
     assert "4 fresh problems (rates: fractions of them)" in quick
@@ -165,3 +165,18 @@ def test_problem_titles_name_the_outcome():
 def test_strict_json_writes_null_for_nan():
     text = files.strict_json({"a": float("nan"), "b": [np.float32(np.inf), 1.5], "c": np.int64(2)})
     assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": 2}
+
+
+# -- 8. a run names its scene file so that it is found from any folder -----------------------------
+
+
+def test_a_scene_given_by_relative_path_is_recorded_absolute(tmp_path, monkeypatch):
+    (tmp_path / "cell").mkdir()
+    scene = tmp_path / "cell" / "my_scene.xml"
+    scene.write_text("<mujoco/>")
+    monkeypatch.chdir(tmp_path)
+    spec, out = settings.layered({"scene": "cell/my_scene.xml"})
+    assert spec.scene == str(scene) and out == "runs/my_scene-paper-0"
+    assert settings.layered({"scene": "shelf"})[0].scene == "shelf"
+    monkeypatch.chdir(tmp_path / "cell")
+    assert settings.RunSpec.from_json(spec.to_json()).scene == str(scene)

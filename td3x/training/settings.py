@@ -60,7 +60,7 @@ class RunSpec:
     """Everything that defines a training run.
 
     Attributes:
-      scene: bundled scene name or MJCF path.
+      scene: bundled scene name or the absolute path of an MJCF file (`scene_reference`).
       mode: ``kinematic`` or ``dynamic``.
       preset: the preset the settings started from (`td3x.training.presets.PRESETS`), for the
         record.
@@ -144,7 +144,7 @@ def resolve(
     values.update({k: float(v) for k, v in hparam_overrides.items()})
     default_hparams(**values)  # rejects unknown names now, not at the first epoch
     return RunSpec(
-        scene=str(scene),
+        scene=scene_reference(scene),
         mode=mode,
         preset=preset,
         train=config,
@@ -153,6 +153,18 @@ def resolve(
         reward={**preset_reward, **dict(reward_overrides or {})},
         checkpoint_every=checkpoint_every,
     )
+
+
+def scene_reference(scene: str | os.PathLike) -> str:
+    """A scene as a run records it: a bundled name as given, a file by its absolute path.
+
+    A run's files (run.json, the policy's metadata) then name the same file wherever a later
+    ``td3x train --resume`` or ``td3x eval`` runs from.
+    """
+    path = Path(scene)
+    if path.suffix == ".xml" or path.exists():
+        return str(path.resolve())
+    return str(scene)
 
 
 def resolve_settings(settings: Mapping[str, Any]) -> RunSpec:
