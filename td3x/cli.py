@@ -33,7 +33,14 @@ from td3x.sim import env_config, reward, scenes
 from td3x.training import checkpoint, runner, sharding
 from td3x.training.config import HPARAM_FIELDS, Hparams, TrainConfig
 from td3x.training.presets import PRESETS
-from td3x.training.settings import SECTIONS, TOP_KEYS, RunSpec, layered, read_config_file
+from td3x.training.settings import (
+    SECTION_FIELDS,
+    SECTIONS,
+    TOP_KEYS,
+    RunSpec,
+    layered,
+    read_config_file,
+)
 
 _ENV_FLAGS = (
     "control_dt",
@@ -525,13 +532,54 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_CLASS_SECTIONS = {
+    "TrainConfig": "train",
+    "Hparams": "hparams",
+    "TD3Hparams": "hparams",
+    "EnvConfig": "env",
+    "RewardConfig": "reward",
+}
+"""The settings class a library message names -> the config file section of its fields."""
+
+
+def setting_name(section: str, name: str) -> str:
+    """A setting as the user writes it: its flag where it has one, and its config file key.
+
+    E.g. ``--num-envs (config file: train.num_envs)``, ``--reward-r-T (config file: reward.r_T)``,
+    ``env.shield_fractions in a config file`` (no flag).
+    """
+    key = f"{section}.{name}"
+    has_flag = section in ("train", "hparams", "reward") or name in (*_ENV_FLAGS, "servo")
+    if not has_flag:
+        return f"{key} in a config file"
+    flag = _flag(("reward_" if section == "reward" else "") + name)
+    return f"{flag} (config file: {key})"
+
+
+def in_user_words(message: str) -> str:
+    """An error message in the user's words: the flag and config key they wrote (`setting_name`).
+
+    Replaces the library's field names, ``TrainConfig.num_envs`` or an env check's leading
+    ``pool_size``.
+    """
+    message = re.sub(
+        r"\b(TrainConfig|TD3Hparams|Hparams|EnvConfig|RewardConfig)\.(\w+)",
+        lambda m: setting_name(_CLASS_SECTIONS[m[1]], m[2]),
+        message,
+    )
+    first = re.match(r"(\w+)( must |=)", message)
+    if first and first[1] in SECTION_FIELDS["env"]:
+        message = setting_name("env", first[1]) + message[len(first[1]) :]
+    return message
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``td3x`` command."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError) as err:
-        print(f"td3x: error: {err}", file=sys.stderr)
+        print(f"td3x: error: {in_user_words(str(err))}", file=sys.stderr)
         return 2
 
 

@@ -180,3 +180,28 @@ def test_a_scene_given_by_relative_path_is_recorded_absolute(tmp_path, monkeypat
     assert settings.layered({"scene": "shelf"})[0].scene == "shelf"
     monkeypatch.chdir(tmp_path / "cell")
     assert settings.RunSpec.from_json(spec.to_json()).scene == str(scene)
+
+
+# -- 10. errors name the flag and the config key the user typed ------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("flags", "words"),
+    [
+        (["--num-envs", "0"], "--num-envs (config file: train.num_envs) must be an int >= 1"),
+        (["--batch-size", "4096"], "--batch-size (config file: train.batch_size) (4096) must"),
+        (["--actor-lr", "-1"], "--actor-lr (config file: hparams.actor_lr) must be finite"),
+        (["--pool-size", "0"], "--pool-size (config file: env.pool_size) must be at least 1"),
+        (["--reward-r-T", "-1"], "--reward-r-T (config file: reward.r_T) must be"),
+    ],
+)
+def test_errors_name_the_flag_and_config_key(flags, words, tmp_path, capsys):
+    assert cli.main(["train", *TINY, *flags, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Config." not in err and "Hparams." not in err, err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_setting_without_a_flag_is_named_by_its_config_key():
+    message = "shield_fractions must start at 1.0 and decrease strictly within (0, 1], got (0.5,)"
+    assert cli.in_user_words(message).startswith("env.shield_fractions in a config file must")

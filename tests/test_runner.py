@@ -101,7 +101,10 @@ def test_kinematics_from_a_yaml_config_or_a_flag_and_a_bad_value_is_a_clear_erro
     config.write_text("env:\n  kinematics: fast\n")
     out = tmp_path / "run"
     assert cli.main(["train", *TINY, "--config", str(config), "--out", str(out)]) == 2
-    assert "kinematics must be one of ('tree', 'mjx'), got 'fast'" in capsys.readouterr().err
+    assert (
+        "--kinematics (config file: env.kinematics) must be one of ('tree', 'mjx'), got 'fast'"
+        in capsys.readouterr().err
+    )
     assert not out.exists()
 
 
