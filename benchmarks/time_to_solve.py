@@ -33,8 +33,8 @@ from typing import Any
 import jax
 from train_throughput import environment, write_rows
 
-from td3x import cli
 from td3x.baselines import brax_learners as brax_baselines
+from td3x.training import flags
 from td3x.training.config import check_config, default_hparams
 from td3x.training.loop import make_train
 from td3x.training.settings import RunSpec, build_env, merge_sections, read_config_file, resolve
@@ -223,9 +223,9 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         "--smoke", action="store_true", help="tiny CPU run: open scene, a few thousand steps"
     )
     parser.add_argument("--json", help="write the rows to this file")
-    cli.add_run_flags(parser, exclude=("seed",))
+    flags.add_run_flags(parser, exclude=("seed",))
     args = parser.parse_args(argv)
-    args.overrides = cli.run_overrides(args)
+    args.overrides = flags.run_overrides(args)
     if args.smoke:
         args.config = str(ROOT / "experiments/configs/open_cpu.yaml")
         args.seeds, args.time_limit_s = 1, min(args.time_limit_s, 120.0)

@@ -23,11 +23,11 @@ import argparse
 import dataclasses
 import sys
 
-from td3x import cli
 from td3x.compare.comparison import run_comparison
 from td3x.compare.config import load_config
 from td3x.compare.registry import PLANNERS
 from td3x.compare.results import load_reused, write_outputs
+from td3x.training import flags
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -70,7 +70,7 @@ def _parser() -> argparse.ArgumentParser:
         help="planners to run again although a --reuse folder holds them",
     )
     p.add_argument("--no-plots", action="store_true", help="write no pictures")
-    cli.add_reward_flags(
+    flags.add_reward_flags(
         p.add_argument_group(
             "reward overrides, as in td3x train (every planner is scored under them)"
         )
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     config = load_config(args.config)
     changes = {}
-    rewards = cli.run_overrides(args)["reward"]
+    rewards = flags.run_overrides(args)["reward"]
     if rewards:
         changes["reward"] = {**config.reward, **rewards}
     if args.scene:

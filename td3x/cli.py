@@ -1,144 +1,41 @@
 """The ``td3x`` command line: ``train``, ``eval``, ``demo`` and ``sweep``.
 
-``td3x train`` takes every `td3x.training.config.TrainConfig` field, every hyperparameter, the env
-options and the reward constants as flags (``--num-envs 4096``, ``--actor-lr 1e-3``,
-``--filter-cutoff-hz 2``, ``--reward-r-T 0.05``); their help text is the field's docstring. Settings
-resolve as: defaults, then ``--preset``, then ``--config FILE`` (YAML or JSON with sections
-``train``, ``hparams``, ``env``, ``reward`` and top-level ``scene``, ``mode``, ``preset``, ``out``,
-``checkpoint_every``), then flags.
+``td3x train`` takes every setting of a run as a flag (`td3x.training.flags`). Settings resolve
+as: defaults, then ``--preset``, then ``--config FILE`` (YAML or JSON with sections ``train``,
+``hparams``, ``env``, ``reward`` and top-level ``scene``, ``mode``, ``preset``, ``out``,
+``checkpoint_every``), then flags. What a user reads is in their words: errors name the flag and
+the config key they wrote, and every printed success rate names its criterion and conditions.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import inspect
-import re
 import sys
-import textwrap
 import time
 from pathlib import Path
-from typing import Any, get_type_hints
 
 import jax
 import numpy as np
 
-from td3x.agent import td3
 from td3x.evaluation import policy_file, report, rollout, scoring
-from td3x.files import as_tuples
 from td3x.search import members, sweep
 from td3x.sim import env as env_lib
-from td3x.sim import env_config, reward, scenes
-from td3x.training import checkpoint, runner, sharding
-from td3x.training.config import HPARAM_FIELDS, Hparams, TrainConfig
+from td3x.sim import env_config, scenes
+from td3x.training import checkpoint, flags, runner, sharding
 from td3x.training.presets import PRESETS
-from td3x.training.settings import (
-    SECTION_FIELDS,
-    SECTIONS,
-    TOP_KEYS,
-    RunSpec,
-    layered,
-    read_config_file,
-)
-
-_ENV_FLAGS = (
-    "control_dt",
-    "max_increment",
-    "max_joint_jerk",
-    "filter_order",
-    "filter_cutoff_hz",
-    "self_collision_margin",
-    "min_target_distance",
-    "obstacle_jitter",
-    "observation",
-    "filter_anti_windup",
-    "pool_size",
-    "pool_seed",
-    "start_curriculum",
-    "kinematics",
-    "shield",
-)
-
-
-def field_docs(cls: type) -> dict[str, str]:
-    """The docs of a dataclass's fields by name: its ``Attributes:`` section, then field docstrings."""
-    docs = _attribute_section(inspect.getdoc(cls) or "")
-    for klass in reversed(cls.__mro__):
-        try:
-            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
-        except (OSError, TypeError):
-            continue
-        body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
-        for node, nxt in zip(body, body[1:], strict=False):
-            if (
-                isinstance(node, ast.AnnAssign)
-                and isinstance(node.target, ast.Name)
-                and isinstance(nxt, ast.Expr)
-                and isinstance(nxt.value, ast.Constant)
-                and isinstance(nxt.value.value, str)
-            ):
-                docs[node.target.id] = " ".join(nxt.value.value.split())
-    return docs
-
-
-def _attribute_section(doc: str) -> dict[str, str]:
-    """``name: text`` entries of a Google-style ``Attributes:`` section, continuation lines joined."""
-    docs: dict[str, str] = {}
-    lines = doc.split("Attributes:", 1)[1].splitlines() if "Attributes:" in doc else []
-    name = None
-    for line in lines:
-        entry = re.match(r"^  (\w+): (.*)$", line)
-        if entry:
-            name, docs[entry[1]] = entry[1], entry[2]
-        elif name and line.startswith("    "):
-            docs[name] += " " + line.strip()
-        elif line.strip():
-            break
-    return docs
-
-
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
-def add_dataclass_flags(
-    group, cls: type, dest_prefix: str, names=None, flag_prefix: str = ""
-) -> None:
-    """One flag per field; only flags the user gives land in the namespace."""
-    hints = get_type_hints(cls)
-    docs = field_docs(cls)
-    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
-    for name in names or [f.name for f in dataclasses.fields(cls)]:
-        if name not in hints:
-            continue
-        hint, doc = hints[name], docs.get(name, "")
-        default = defaults.get(name, dataclasses.MISSING)
-        kwargs: dict[str, Any] = {"dest": f"{dest_prefix}{name}", "default": argparse.SUPPRESS}
-        shown = "" if default is dataclasses.MISSING else f" (default: {default})"
-        if hint is bool:
-            kwargs["action"] = argparse.BooleanOptionalAction
-        elif "tuple[str" in str(hint):
-            kwargs.update(nargs="+", type=str, metavar="NAME")
-        elif "tuple" in str(hint):
-            kwargs.update(nargs="+", type=float if "float" in str(hint) else int, metavar="N")
-        elif hint is int:
-            kwargs.update(type=int, metavar="N")
-        elif hint is str:
-            kwargs.update(type=str, metavar="NAME")
-        else:
-            kwargs.update(type=float, metavar="X")
-        group.add_argument(
-            _flag(flag_prefix + name), help=(doc + shown).replace("%", "%%"), **kwargs
-        )
+from td3x.training.settings import TOP_KEYS, RunSpec, layered, read_config_file
 
 
 def _add_train_parser(sub) -> None:
     p = sub.add_parser(
         "train",
         help="train TD3 on a scene (or resume a run)",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Train TD3 on a scene, or resume a run. Settings resolve in this order: "
+        "the defaults, then --preset, then --config FILE (YAML or JSON, see "
+        "experiments/configs/: top-level scene, mode, preset, out, checkpoint_every, and the "
+        "sections train, hparams, env, reward), then the flags. Where the presets differ, each "
+        "flag's help gives the value under each preset; the default preset is paper.",
     )
     p.add_argument(
         "--resume",
@@ -174,13 +71,6 @@ def _add_train_parser(sub) -> None:
         default=argparse.SUPPRESS,
         help="epochs between checkpoints; default 10",
     )
-    p.add_argument(
-        "--total-steps",
-        dest="train.total_env_steps",
-        type=int,
-        default=argparse.SUPPRESS,
-        help="alias of --total-env-steps",
-    )
     p.add_argument("--quiet", action="store_true", help="no console line per epoch")
     p.add_argument(
         "--devices",
@@ -201,56 +91,15 @@ def _add_train_parser(sub) -> None:
         metavar="X",
         help="stop (checkpointed, policy exported, resumable) after the first epoch past X minutes",
     )
-    add_run_flags(p)
+    flags.add_run_flags(p)
     p.set_defaults(func=_train)
-
-
-def add_run_flags(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()) -> None:
-    """td3x train's flags of a run's settings: training, hyperparameters, env and reward groups.
-
-    Args:
-      parser: the parser to add them to.
-      exclude: training fields the caller sets itself (e.g. ``("seed",)``), left without a flag.
-    """
-    names = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in exclude]
-    group = parser.add_argument_group("training (static)")
-    add_dataclass_flags(group, TrainConfig, "train.", names)
-    hp = parser.add_argument_group("hyperparameters (vmappable)")
-    add_dataclass_flags(hp, td3.TD3Hparams, "hparams.")
-    add_dataclass_flags(hp, Hparams, "hparams.", HPARAM_FIELDS)
-    group = parser.add_argument_group("environment")
-    add_dataclass_flags(group, env_config.EnvConfig, "env.", _ENV_FLAGS)
-    group.add_argument(
-        "--servo",
-        dest="env.servo",
-        default=argparse.SUPPRESS,
-        action=argparse.BooleanOptionalAction,
-        help="the terminal fine-positioning phase (td3x.sim.servo) with its default capture "
-        "region and gain; a config file's env.servo may set its fields",
-    )
-    add_reward_flags(parser.add_argument_group("reward (eqs. 9-17)"))
-
-
-def add_reward_flags(group) -> None:
-    """td3x train's reward flags (``--reward-v-T 1.0`` ...) on an argument group."""
-    add_dataclass_flags(group, reward.RewardConfig, "reward.", flag_prefix="reward_")
-
-
-def run_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
-    """The settings the user gave through `add_run_flags`: ``{"train": {...}, "hparams": ...}``."""
-    sections: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
-    for key, value in vars(args).items():
-        section, _, name = key.partition(".")
-        if name and section in sections:
-            sections[section][name] = as_tuples(value)
-    return sections
 
 
 def _settings(args: argparse.Namespace) -> tuple[RunSpec, str]:
     """The run ``td3x train`` asks for: its config file with the flags on top (`layered`)."""
     data = read_config_file(args.config) if args.config else {}
     top = {k: v for k, v in vars(args).items() if k in TOP_KEYS}
-    return layered(data, top, run_overrides(args))
+    return layered(data, top, flags.run_overrides(args))
 
 
 def _num_devices(text: str) -> int | None:
@@ -358,11 +207,14 @@ def _demo(args: argparse.Namespace) -> int:
     print(
         f"  control period {env.dt} s, episode limit {env.max_steps} steps, problem pool {len(env.pool.start_q)}"
     )
-    print(
-        f"  joint limits (deg): {np.round(np.degrees(np.stack([lim.q_min, lim.q_max], 1)), 0).tolist()}"
+    ranges = ", ".join(
+        f"[{low:.0f}, {high:.0f}]"
+        for low, high in zip(*np.degrees([lim.q_min, lim.q_max]), strict=True)
     )
+    print(f"  joint limits (deg): {ranges}")
     print(
-        f"  max velocity (rad/s) {np.round(lim.qd_max, 3).tolist()}, acceleration (rad/s^2) {np.round(lim.qdd_max, 3).tolist()}"
+        f"  max velocity (rad/s) {_numbers(lim.qd_max)}, "
+        f"acceleration (rad/s^2) {_numbers(lim.qdd_max)}"
     )
     print(
         f"  observation {env.observation_size} floats (eq. 1), action {env.action_size} increments (eq. 2)"
@@ -385,48 +237,77 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _numbers(values) -> str:
+    """A vector as a person reads it: ``[3.15, 3.15, 3.15]``, not float32's 3.1500000953674316."""
+    return "[" + ", ".join(f"{float(v):.4g}" for v in np.asarray(values).ravel()) + "]"
+
+
 def _add_sweep_parser(sub) -> None:
     p = sub.add_parser(
         "sweep",
-        help="hyperparameter search (grid, random, genetic algorithm) over vmapped TD3 runs",
-        description=sweep.__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        help="hyperparameter search (grid, random, genetic algorithm) over TD3 runs",
+        description="Search TD3's hyperparameters: a grid, random search or the paper's "
+        "genetic algorithm. A space file holds the run every configuration starts from (as a "
+        "td3x train --config file) and the settings to search (experiments/spaces/; open_cpu.yaml "
+        "runs on a laptop in minutes). Configurations that differ only in learning rates, noise, "
+        "PER exponents, reward weights or the filter cutoff train together as one program. Each "
+        "is scored on problems it never trained on: its success rate under the criterion the "
+        "space file names, then its execution time. The sweep folder gets results.csv, "
+        "fitness.png and best.yaml, the winner as a td3x train --config file.",
     )
-    p.add_argument("--space", metavar="FILE", help="search space YAML (experiments/spaces/)")
-    p.add_argument("--resume", metavar="SWEEP_DIR", help="continue the sweep in this directory")
-    p.add_argument("--method", choices=sweep.METHODS, default="ga", help="default ga")
-    p.add_argument("--population", type=int, default=32, metavar="N", help="members per generation")
-    p.add_argument("--generations", type=int, default=10, metavar="N", help="default 10")
-    p.add_argument("--scene", help="replaces the space file's scene")
-    p.add_argument("--mode", choices=env_config.MODES, help="replaces the space file's mode")
-    p.add_argument("--seed", type=int, default=0, help="seed of sampling and breeding")
+    p.add_argument("--space", metavar="FILE", help="the space file (experiments/spaces/)")
+    p.add_argument("--resume", metavar="SWEEP_DIR", help="continue the sweep in this folder")
+    p.add_argument(
+        "--method",
+        choices=sweep.METHODS,
+        default="ga",
+        help="ga: the genetic algorithm, random: random search, grid: every combination; "
+        "default ga",
+    )
+    p.add_argument(
+        "--population",
+        type=int,
+        default=32,
+        metavar="N",
+        help="configurations per generation; default 32",
+    )
+    p.add_argument(
+        "--generations", type=int, default=10, metavar="N", help="generations; default 10"
+    )
+    p.add_argument("--scene", help="train on this scene instead of the space file's")
+    p.add_argument(
+        "--mode", choices=env_config.MODES, help="simulate in this mode instead of the space file's"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of drawing and breeding configurations; default 0"
+    )
     p.add_argument(
         "--seeds-per-member",
         type=int,
         default=1,
         metavar="N",
-        help="training seeds per configuration (fitness averaged)",
+        help="training runs (seeds) per configuration, their scores averaged; default 1",
     )
     p.add_argument(
         "--memory-budget-gb",
         type=float,
         metavar="X",
-        help="device memory for the population; default the device's limit",
+        help="GPU/CPU memory the configurations trained at once may use; default all of it",
     )
     p.add_argument(
         "--devices",
         default="1",
         metavar="N|all",
-        help="devices the population is split over (its member axis); default 1",
+        help="devices to spread the configurations over; default 1",
     )
     p.add_argument(
         "--no-base",
         dest="include_base",
         action="store_false",
-        help="leave the base configuration out (by default generation 0's member 0 is the "
-        "space's base run, so the best is compared with it; random and ga only)",
+        help="do not score the space file's own run (by default it is the first configuration, "
+        "so the results say how much the best beats it; random and ga only)",
     )
-    p.add_argument("--out", help="sweep directory; default sweeps/<space>-<method>-<seed>")
+    p.add_argument("--out", help="sweep folder; default sweeps/<space>-<method>-<seed>")
     p.add_argument("--quiet", action="store_true", help="no console line per generation")
     p.set_defaults(func=_sweep)
 
@@ -532,54 +413,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-_CLASS_SECTIONS = {
-    "TrainConfig": "train",
-    "Hparams": "hparams",
-    "TD3Hparams": "hparams",
-    "EnvConfig": "env",
-    "RewardConfig": "reward",
-}
-"""The settings class a library message names -> the config file section of its fields."""
-
-
-def setting_name(section: str, name: str) -> str:
-    """A setting as the user writes it: its flag where it has one, and its config file key.
-
-    E.g. ``--num-envs (config file: train.num_envs)``, ``--reward-r-T (config file: reward.r_T)``,
-    ``env.shield_fractions in a config file`` (no flag).
-    """
-    key = f"{section}.{name}"
-    has_flag = section in ("train", "hparams", "reward") or name in (*_ENV_FLAGS, "servo")
-    if not has_flag:
-        return f"{key} in a config file"
-    flag = _flag(("reward_" if section == "reward" else "") + name)
-    return f"{flag} (config file: {key})"
-
-
-def in_user_words(message: str) -> str:
-    """An error message in the user's words: the flag and config key they wrote (`setting_name`).
-
-    Replaces the library's field names, ``TrainConfig.num_envs`` or an env check's leading
-    ``pool_size``.
-    """
-    message = re.sub(
-        r"\b(TrainConfig|TD3Hparams|Hparams|EnvConfig|RewardConfig)\.(\w+)",
-        lambda m: setting_name(_CLASS_SECTIONS[m[1]], m[2]),
-        message,
-    )
-    first = re.match(r"(\w+)( must |=)", message)
-    if first and first[1] in SECTION_FIELDS["env"]:
-        message = setting_name("env", first[1]) + message[len(first[1]) :]
-    return message
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``td3x`` command."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError) as err:
-        print(f"td3x: error: {in_user_words(str(err))}", file=sys.stderr)
+        print(f"td3x: error: {flags.in_user_words(str(err))}", file=sys.stderr)
         return 2
 
 

@@ -15,7 +15,7 @@ import test_runner
 
 from td3x import cli, files
 from td3x.evaluation import report, tool_paths
-from td3x.training import runner, settings
+from td3x.training import flags, runner, settings
 
 TINY = [a for a in test_runner.TINY if a != "--quiet"]
 """test_runner's tiny run, printing its progress (the same compiled programs, shared through the
@@ -204,4 +204,42 @@ def test_errors_name_the_flag_and_config_key(flags, words, tmp_path, capsys):
 
 def test_a_setting_without_a_flag_is_named_by_its_config_key():
     message = "shield_fractions must start at 1.0 and decrease strictly within (0, 1], got (0.5,)"
-    assert cli.in_user_words(message).startswith("env.shield_fractions in a config file must")
+    assert flags.in_user_words(message).startswith("env.shield_fractions in a config file must")
+
+
+# -- 9. the help reads as a user's manual; demo prints numbers as a person writes them -------------
+
+
+def _help(capsys, *command) -> str:
+    with pytest.raises(SystemExit):
+        cli.main([*command, "--help"])
+    return " ".join(capsys.readouterr().out.split())
+
+
+def test_train_help_gives_every_default_as_the_presets_set_it(capsys):
+    text = _help(capsys, "train")
+    assert "--noise-start X Exploration sigma" in text
+    assert "(default: 0.3 with presets paper, executable; 0.1 with preset vanilla)" in text
+    assert "--per-alpha X PER priority exponent" in text and "(default: 0.6)" in text
+    assert "(default: True with presets paper, executable; False with preset vanilla)" in text
+    assert "(default: 0.6 x total_env_steps with presets paper, executable; 1e+06" in text
+    assert "--total-steps" not in text and "``" not in text and "`td3x." not in text
+    parser = cli.build_parser()
+    train = next(a for a in parser._actions if a.dest == "command").choices["train"]
+    for action in train._actions:
+        if action.dest.startswith(("train.", "hparams.", "env.", "reward.")):
+            assert "default: " in action.help, action.option_strings
+
+
+def test_sweep_help_speaks_to_users(capsys):
+    text = _help(capsys, "sweep")
+    assert "open_cpu.yaml" in text and "best.yaml" in text
+    for internal in ("vmap", "SweepSettings", "member axis", "`", "generation 0's member 0"):
+        assert internal not in text, internal
+
+
+def test_demo_prints_short_numbers(capsys):
+    assert cli.main(["demo", "--num-envs", "2", "--steps", "3", "--pool-size", "8"]) == 0
+    printed = capsys.readouterr().out
+    assert "max velocity (rad/s) [3.15, 3.15, 3.15, 3.2, 3.2, 3.2]" in printed
+    assert not re.search(r"\d\.\d{7,}", printed), printed

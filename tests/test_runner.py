@@ -16,7 +16,7 @@ from td3x import cli
 from td3x.evaluation import policy_file
 from td3x.sim import env as env_lib
 from td3x.sim import reward
-from td3x.training import checkpoint, runner
+from td3x.training import checkpoint, flags, runner
 from td3x.training.settings import build_env
 
 TINY = [
@@ -201,8 +201,8 @@ def test_start_refuses_an_existing_run_and_resume_takes_no_settings(tmp_path, ca
 
 
 def test_flag_help_comes_from_attribute_sections_and_field_docstrings():
-    env_docs = cli.field_docs(env_lib.EnvConfig)
+    env_docs = flags.field_docs(env_lib.EnvConfig)
     assert env_docs["pool_seed"] == "seed of that draw."
     assert env_docs["observation"].startswith("the fields of the observation, in order")
     assert env_docs["observation"].endswith("so a policy cannot tell how to stop.")
-    assert "Paper: 0.01 m." in cli.field_docs(reward.RewardConfig)["r_T"]
+    assert "Paper: 0.01 m." in flags.field_docs(reward.RewardConfig)["r_T"]

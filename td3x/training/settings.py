@@ -32,7 +32,7 @@ from td3x.files import as_tuples, read_mapping
 from td3x.sim import env as env_lib
 from td3x.sim import reward
 from td3x.training.config import HPARAM_FIELDS, Hparams, TrainConfig, default_hparams
-from td3x.training.presets import apply_preset
+from td3x.training.presets import PRESETS, apply_preset
 
 TOP_KEYS: tuple[str, ...] = ("scene", "mode", "preset", "out", "checkpoint_every")
 """Top-level keys of a config file (``out``: the run directory)."""
@@ -256,6 +256,57 @@ def build_env(spec: RunSpec) -> env_lib.ArmReachEnv:
     if spec.reward:
         overrides["reward"] = reward.RewardConfig(**spec.reward)
     return env_lib.make_env(spec.scene, mode=spec.mode, **overrides)
+
+
+def default_words(section: str) -> dict[str, str]:
+    """Each field's default in words, as every preset sets it: the help of ``td3x train``.
+
+    A value the presets derive from ``total_env_steps`` is given as its fraction of it.
+
+    Args:
+      section: one of `SECTIONS`.
+
+    Returns:
+      field -> e.g. ``"256"``, ``"True with presets paper, executable; False with vanilla"``,
+      ``"0.6 x total_env_steps with presets paper, executable; 1e+06 with vanilla"``.
+    """
+    steps = TrainConfig().total_env_steps
+    specs = {name: (resolve(name), resolve(name, train_overrides={"total_env_steps": 2 * steps}))
+             for name in PRESETS}  # fmt: skip
+    out = {}
+    for field in sorted(SECTION_FIELDS[section]):
+        by_words: dict[str, list[str]] = {}
+        for name, (spec, doubled) in specs.items():
+            value, twice = _field_value(spec, section, field), _field_value(doubled, section, field)
+            scaled = value != twice and field != "total_env_steps"
+            words = f"{value / steps:g} x total_env_steps" if scaled else _value_words(value)
+            by_words.setdefault(words, []).append(name)
+        if len(by_words) == 1:
+            out[field] = next(iter(by_words))
+        else:
+            out[field] = "; ".join(
+                f"{words} with preset{'s' if len(names) > 1 else ''} {', '.join(names)}"
+                for words, names in by_words.items()
+            )
+    return out
+
+
+def _field_value(spec: RunSpec, section: str, field: str) -> Any:
+    if section == "train":
+        return getattr(spec.train, field)
+    if section == "hparams":
+        return spec.hparams[field]
+    given = spec.env if section == "env" else spec.reward
+    return given[field] if field in given else field_default(section, field)
+
+
+def _value_words(value: Any) -> str:
+    """A setting's value as one types it: ``128 128`` for a tuple, ``1e-06``, ``inf``, ``none``."""
+    if isinstance(value, tuple):
+        return " ".join(_value_words(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return "none" if value is None else str(value)
 
 
 def field_default(section: str, field: str) -> Any:
