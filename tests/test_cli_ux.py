@@ -8,6 +8,7 @@ import contextlib
 import io
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -243,3 +244,34 @@ def test_demo_prints_short_numbers(capsys):
     printed = capsys.readouterr().out
     assert "max velocity (rad/s) [3.15, 3.15, 3.15, 3.2, 3.2, 3.2]" in printed
     assert not re.search(r"\d\.\d{7,}", printed), printed
+
+
+# -- 12. every result the READMEs state names its criterion, tolerances and the filter -------------
+
+REPO = Path(__file__).resolve().parents[1]
+RESULT = re.compile(
+    r"(success|held[- ]out|holds? the target)[^.|]*?(?<![\w.])(0\.\d{2,}|\d{1,3}(\.\d)? ?%)", re.I
+)
+"""A success rate stated in prose: "success 0.871", "held out ... 87 %", "holds the target ... 0.84"."""
+
+
+def unqualified_results(text: str) -> list[str]:
+    """Paragraphs that state a success rate without a tolerance (N cm, eq. 17, executable) or
+    without saying whether the Butterworth filter was on."""
+    found = []
+    for paragraph in re.split(r"\n\s*\n", text):
+        if RESULT.search(paragraph) and not (
+            re.search(r"\d+ ?cm|eq\. 17|executabl", paragraph) and "filter" in paragraph
+        ):
+            found.append(paragraph[:160])
+    return found
+
+
+@pytest.mark.parametrize("name", ["README.md", "experiments/README.md"])
+def test_every_stated_result_names_its_criterion_and_filter(name):
+    assert unqualified_results((REPO / name).read_text()) == []
+
+
+def test_the_result_check_flags_a_bare_success_rate():
+    assert unqualified_results("The shelf policy held out: success 0.871.\n") != []
+    assert unqualified_results("Success 0.871 (within 5 cm; filter off).\n") == []
