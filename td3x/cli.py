@@ -347,7 +347,8 @@ def _sweep(args: argparse.Namespace) -> int:
     best = result.best
     print(
         f"done in {time.perf_counter() - t0:.0f} s: best held-out success "
-        f"{best['success_rate']:.4f}, execution time {best['execution_time_s']:.4g} s"
+        f"{best['success_rate']:.4f}, execution time {best['execution_time_s']:.4g} s\n"
+        f"  success: {search.success_words()}"
     )
     if result.base is not None:
         print(f"  {sweep.base_comparison(best, result.base)}")

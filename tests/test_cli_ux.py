@@ -16,6 +16,7 @@ import test_runner
 
 from td3x import cli, files
 from td3x.evaluation import report, tool_paths
+from td3x.search import members, population, sweep
 from td3x.training import flags, runner, settings
 
 TINY = [a for a in test_runner.TINY if a != "--quiet"]
@@ -275,3 +276,23 @@ def test_every_stated_result_names_its_criterion_and_filter(name):
 def test_the_result_check_flags_a_bare_success_rate():
     assert unqualified_results("The shelf policy held out: success 0.871.\n") != []
     assert unqualified_results("Success 0.871 (within 5 cm; filter off).\n") == []
+
+
+# -- a sweep a laptop runs: experiments/spaces/open_cpu.yaml ---------------------------------------
+
+
+def test_the_cpu_sweep_space_is_laptop_sized_and_names_its_success(tmp_path):
+    space = members.load_space(REPO / "experiments/spaces/open_cpu.yaml")
+    spec = members.member_spec(space, members.base_member(space))
+    assert spec.scene == "open" and spec.train.num_envs <= 16
+    assert spec.train.total_env_steps <= 12_000 and space.heldout.episodes <= 64
+    # Every dimension is a hyperparameter: the whole population is one compiled program.
+    assert {p.section for p in space.params} == {"hparams"}
+    assert population.shape_variants(space) == [{}]
+    settings = sweep.SweepSettings(method="ga", population=4, generations=2)
+    words = sweep.Sweep(space, settings, tmp_path / "sweep").success_words()
+    assert words == (
+        "each member's own task (the base's: the env's own task (5 cm, orientation free, speed "
+        "free)); filter off, fine positioning off, no shield (the base run's), on 64 held-out "
+        "problems (pool seed 1)"
+    )

@@ -65,6 +65,7 @@ from typing import Any
 import numpy as np
 
 from td3x.agent.replay import format_bytes
+from td3x.evaluation import scoring
 from td3x.files import as_lists, write_atomic
 from td3x.search.genetic import fitness_order, next_generation
 from td3x.search.members import (
@@ -82,6 +83,7 @@ from td3x.search.population import (
     plan_memory,
 )
 from td3x.search.space import SearchSpace, check_space, grid_members, sample_member
+from td3x.sim.criteria import EQ17, EXECUTABLE
 from td3x.training import progress, sharding
 from td3x.training.settings import RunSpec, build_env
 
@@ -181,6 +183,26 @@ class Sweep:
         self.groups = Groups(space.heldout, build_env, vmapped_names(space))
         # The base configuration's values when the sweep measures it (`measures_base`).
         self.base_values = base_member(space) if self.measures_base() else None
+
+    def success_words(self) -> str:
+        """What fitness counts as a success, in words, with the base run's conditions.
+
+        E.g. ``each member's own task (the base's: the env's own task (5 cm, orientation free,
+        speed free)); filter off, fine positioning off, no shield (the base run's), on 64
+        held-out problems (pool seed 1)``.
+        """
+        heldout = self.space.heldout
+        env = self.groups.env(member_spec(self.space, base_member(self.space)))
+        if heldout.criterion == "task":
+            criterion = (
+                f"each member's own task (the base's: {scoring.task_criterion(env).label()})"
+            )
+        else:
+            criterion = {"executable": EXECUTABLE, "eq17": EQ17}[heldout.criterion].label()
+        return (
+            f"{criterion}; {scoring.conditions(env)} (the base run's), on {heldout.episodes} "
+            f"held-out problems (pool seed {heldout.pool_seed})"
+        )
 
     @classmethod
     def start(
@@ -301,6 +323,7 @@ class Sweep:
                 f"{plan.max_population} members fit",
                 flush=True,
             )
+            print(f"  success: {self.success_words()}", flush=True)
         records = self.completed()
         rng = np.random.default_rng(settings.seed)
         cache: dict[str, dict[str, Any]] = {}
