@@ -134,6 +134,7 @@ def test_quick_eval_and_report_agree_and_write_strict_json(trained, tmp_path, ca
     )
     full = capsys.readouterr().out
     assert "4 fresh problems (rates: fractions of them)" in quick
+    assert "4 problems of scene 'open' (rates: fractions of them)" in full
     # 6: the same problems, scores and words with or without --out.
     assert len(_scores(quick)) == 8 and _scores(quick) == _scores(full)
     # 5: strict JSON, no bare NaN; an undefined mean (no success to time) is null.

@@ -116,7 +116,10 @@ def evaluate_run(
     policy, meta = policy_file.load_policy(policy_path)
     env = policy_file.phase_env(meta, servo=False, shield=shield)
     problem_set = _problem_set(env, problems, num_problems, seed, out)
-    print(f"{policy_path}: {problem_set.num_problems} problems of scene '{problem_set.scene}'")
+    print(
+        f"{policy_path}: {problem_set.num_problems} problems of scene '{problem_set.scene}' "
+        "(rates: fractions of them)"
+    )
     summaries, records, scores = {}, {}, {}
     for phase, servo in policy_file.PHASES.items():
         phase_env = policy_file.phase_env(meta, servo, shield)

@@ -84,6 +84,7 @@ from td3x.search.population import (
 )
 from td3x.search.space import SearchSpace, check_space, grid_members, sample_member
 from td3x.sim.criteria import EQ17, EXECUTABLE
+from td3x.sim.env import ArmReachEnv
 from td3x.training import progress, sharding
 from td3x.training.settings import RunSpec, build_env
 
@@ -193,16 +194,16 @@ class Sweep:
         """
         heldout = self.space.heldout
         env = self.groups.env(member_spec(self.space, base_member(self.space)))
+        problems = f"on {heldout.episodes} held-out problems (pool seed {heldout.pool_seed})"
+        if not isinstance(env, ArmReachEnv):  # any brax Env: its own success metric
+            return f"the env's own success metric, {problems}"
         if heldout.criterion == "task":
             criterion = (
                 f"each member's own task (the base's: {scoring.task_criterion(env).label()})"
             )
         else:
             criterion = {"executable": EXECUTABLE, "eq17": EQ17}[heldout.criterion].label()
-        return (
-            f"{criterion}; {scoring.conditions(env)} (the base run's), on {heldout.episodes} "
-            f"held-out problems (pool seed {heldout.pool_seed})"
-        )
+        return f"{criterion}; {scoring.conditions(env)} (the base run's), {problems}"
 
     @classmethod
     def start(
