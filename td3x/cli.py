@@ -126,8 +126,8 @@ def _train(args: argparse.Namespace) -> int:
         print(f"resuming '{args.resume}' after epoch {latest} of {run.trainer.num_epochs}")
     else:
         spec, out = _settings(args)
+        print(f"training '{spec.scene}' ({spec.mode}, preset {spec.preset}) into {out}", flush=True)
         run = runner.Run.start(spec, out, devices)
-        print(f"training '{spec.scene}' ({spec.mode}, preset {spec.preset}) into {out}")
         print(f"  {run.plan()}")
     task = scoring.task_criterion(run.env).label()
     looser = (
