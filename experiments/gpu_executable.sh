@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call on an offline GPU host: install the carried wheelhouse, then train the executable
 # preset (experiments/configs/<scene>_executable_gpu.yaml) on SCENES for MINUTES each and score the
-# exported policy on EPISODES held-out problems (seed 9137), policy alone and with the fine
+# exported policy on EPISODES held-out problems (seed 9137) without the shield, alone and with the fine
 # positioning, both under the executable criterion and the paper's eq. 17; with SHIELD_EPISODES > 0
 # it is scored again on that many problems with the safety shield on.
 #   SCENES="shelf" MINUTES=5 EPISODES=512 SHIELD_EPISODES=4096 OUT=$OUT bash experiments/gpu_executable.sh
@@ -19,7 +19,7 @@ for scene in $SCENES; do
     --out "$run" --time-limit-min "$MINUTES" "$@" 2>&1 | grep -v warp > "$OUT/${scene}_train.log"
   tail -25 "$OUT/${scene}_train.log"
   cp "$run"/metrics.jsonl "$run"/run.json "$run"/policy*.msgpack "$work"/ 2>/dev/null
-  python3 -m td3x.cli eval "$run" --episodes "$EPISODES" --seed 9137 --out "$work/eval" 2>&1 \
+  python3 -m td3x.cli eval "$run" --episodes "$EPISODES" --seed 9137 --no-shield --out "$work/eval" 2>&1 \
     | grep -v warp | tee "$OUT/${scene}_eval.log" | tail -30
   if [ "$SHIELD_EPISODES" -gt 0 ]; then
     python3 -m td3x.cli eval "$run" --episodes "$SHIELD_EPISODES" --seed 9137 --shield \

@@ -51,6 +51,8 @@ _ENV_FLAGS = (
     "start_curriculum",
     "kinematics",
     "shield",
+    "eval_shield",
+    "shield_fractions",
 )
 
 
@@ -293,7 +295,7 @@ def _train(args: argparse.Namespace) -> int:
     if best is not None:
         print(
             f"best evaluation: success {best['success_rate']:.4f} under {task} "
-            f"({scoring.conditions(run.env)}), at "
+            f"({scoring.conditions(run.env.evaluation_env)}), at "
             f"{best['env_steps']:,} env steps; that policy in {run.out / runner.BEST_POLICY_FILE}"
         )
     episodes = min(256, max(16, run.spec.train.eval_envs))
@@ -508,7 +510,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--shield",
         default=None,
         action=argparse.BooleanOptionalAction,
-        help="score with the safety shield (td3x.sim.shield) on or off; default: as trained",
+        help="score with the safety shield (td3x.sim.shield) on or off; default: as the run "
+        "evaluated (on where it trained with --shield or --eval-shield)",
     )
     ev.set_defaults(func=_eval)
     demo = sub.add_parser("demo", help="roll out a random policy and print what the env does")

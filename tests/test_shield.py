@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 import td3x
+from td3x.evaluation import policy_file
+from td3x.evaluation import scoring as evaluate
 from td3x.sim import limits, shield
 
 N_ENVS = 8
@@ -264,3 +266,55 @@ def test_scaled_candidates_keep_part_of_the_proposal_and_never_collide():
     _, brake_qd = limits.step_positions(on.limits, prev.q_cmd, prev.qd_cmd, 0 * prev.qd_cmd, on.dt)
     partial = (metrics["shield_intervened"] > 0) & np.any(arm.qd_cmd != np.asarray(brake_qd), -1)
     assert partial.any()
+
+
+# -- evaluation with the shield ----------------------------------------------------------------
+
+
+def test_eval_shield_scores_with_the_shield_an_env_that_trains_without():
+    env = td3x.make_env("shelf", pool_size=16, eval_shield=True, start_curriculum=0.5)
+    scored = env.evaluation_env
+    assert env.shield is None and not env.config.shield
+    assert scored.shield is not None and scored.config.shield
+    assert scored.config.start_curriculum == 0.0
+    assert evaluate.conditions(scored).endswith("shield on")
+    assert evaluate.conditions(env).endswith("no shield")
+    np.testing.assert_array_equal(scored.pool.target_pos, env.pool.target_pos)
+    # Without eval_shield and without a start curriculum it is the env itself.
+    plain = td3x.make_env("shelf", pool_size=16)
+    assert plain.evaluation_env is plain
+    with pytest.raises(ValueError, match="kinematic"):
+        td3x.make_env("open", mode="dynamic", pool_size=16, eval_shield=True)
+
+
+@pytest.mark.parametrize(
+    ("run_env", "asked", "expected"),
+    [
+        ({}, None, False),
+        ({"eval_shield": True}, None, True),
+        ({"eval_shield": True}, False, False),
+        ({}, True, True),
+        ({"shield": True}, None, True),
+    ],
+)
+def test_policy_scoring_shields_as_the_run_evaluated_unless_told(run_env, asked, expected):
+    meta = {"scene": "open", "mode": "kinematic", "reward": {}, "env": {"pool_size": 16, **run_env}}
+    for servo in policy_file.PHASES.values():
+        env = policy_file.phase_env(meta, servo, asked)
+        assert env.config.shield is expected and (env.shield is not None) is expected
+
+
+def test_the_servo_under_the_shield_never_collides():
+    """With the shield on the servo's own collision guard is skipped: the shield checks its steps."""
+    on = td3x.make_env("shelf", pool_size=64, shield=True, servo={"capture_radius": 10.0})
+    state = jax.jit(jax.vmap(on.reset))(jax.random.split(jax.random.PRNGKey(2), N_ENVS))
+    step = jax.jit(jax.vmap(on.step))
+    zero = jnp.zeros((N_ENVS, 6))
+    intervened = 0.0
+    for _ in range(STEPS):
+        state = step(state, zero)
+        assert np.all(np.asarray(state.pipeline_state.servo_active))
+        assert np.all(np.asarray(state.metrics["d_o"]) > on.config.reward.r_D)
+        assert np.all(np.asarray(state.metrics["collision"]) == 0)
+        intervened += float(np.sum(state.metrics["shield_intervened"]))
+    assert intervened > 0, "the servo's straight-line approaches must need the shield somewhere"

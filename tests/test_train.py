@@ -289,6 +289,7 @@ def test_presets():
     assert executable_env["filter_order"] == 2 and executable_env["filter_anti_windup"]
     assert executable_env["observation"] == ("markov", "joint_accelerations")
     assert executable_env["servo"] is True and executable_env["max_joint_jerk"] == 100.0
+    assert executable_env["eval_shield"] is True and "shield" not in executable_env
     assert executable_reward == {
         "r_T": 0.01,
         "theta_T": 0.01,
@@ -345,6 +346,37 @@ def test_evaluate_counts_each_env_first_episode_only():
     assert float(metrics["eval/episode_length"]) == 3.0
     assert float(metrics["eval/episode_return"]) == 3.0
     assert float(metrics["eval/execution_time_s"]) == pytest.approx(3 * env.dt)
+
+
+class ShieldedThreeStepEnv(ThreeStepEnv):
+    """ThreeStepEnv whose "shield" changes the 2nd step of every episode and no other."""
+
+    def reset(self, rng: jax.Array) -> State:
+        state = super().reset(rng)
+        return state.replace(metrics={**state.metrics, "shield_intervened": jnp.zeros(())})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        state = super().step(state, action)
+        second = (state.pipeline_state.t == 2).astype(jnp.float32)
+        return state.replace(metrics={**state.metrics, "shield_intervened": second})
+
+
+def test_shield_rates_count_the_steps_the_shield_changed():
+    """eval/shield_rate: 1 of each first episode's 3 steps. train/shield_rate: the prefill's 32
+    steps leave every env at t = 2, so the epoch's 25 steps run t = 3, 1, 2, 3, 1, 2, ...: the 2nd
+    steps are epoch steps 2, 5, ..., 23, 8 of 25."""
+    config = dataclasses.replace(PROBE_CONFIG, eval_envs=8)
+    trainer = make_train(config, ShieldedThreeStepEnv())
+    assert trainer.prefill_iterations == 32
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
+    evaluated = jax.jit(trainer.evaluate)(state, jax.random.PRNGKey(1))
+    assert float(evaluated["eval/shield_rate"]) == pytest.approx(1 / 3)
+    _, trained = jax.jit(trainer.epoch)(state, PROBE_HPARAMS)
+    assert float(trained["train/shield_rate"]) == pytest.approx(8 / 25)
+    # An env without the metric reports no shield at all.
+    plain = make_train(config, ThreeStepEnv())
+    state = jax.jit(plain.init)(jax.random.PRNGKey(0), PROBE_HPARAMS)
+    assert float(jax.jit(plain.evaluate)(state, jax.random.PRNGKey(1))["eval/shield_rate"]) == 0
 
 
 class PointMassScoredAsThreeSteps(PointMass):

@@ -164,8 +164,11 @@ def phase_env(
     With the phase (``servo``), the servo takes the run's own settings when it trained with one
     (else `td3x.sim.servo.ServoConfig`'s defaults), and episodes end on the executable arrival
     (`criteria.EXECUTABLE.task`): the servo's work is to finish what a looser task stops short of.
-    ``shield`` switches the safety shield (`EnvConfig.shield`) on or off; None keeps the run's.
+    ``shield`` switches the safety shield (`EnvConfig.shield`) on or off; None scores as the run
+    evaluated: with the shield where it trained or evaluated with one (``eval_shield``).
     """
+    if shield is None and meta["env"].get("eval_shield"):
+        shield = True
     extra = {} if shield is None else {"shield": bool(shield)}
     if not servo:
         return env_for_policy(meta, servo=None, **extra)

@@ -102,13 +102,7 @@ class ArmReachEnv(Env):
         self.arm = Arm(
             self.kinematics, self.limits, config.reward.r_D, config.self_collision_margin
         )
-        self.shield = (
-            shield.Shield(
-                self.arm, config.control_dt, config.reward.r_W, tuple(config.shield_fractions)
-            )
-            if config.shield
-            else None
-        )
+        self.shield = self._make_shield() if config.shield else None
         self._scene_pool = problem_pool.draw_pool(
             self.arm,
             config.pool_size,
@@ -314,17 +308,31 @@ class ArmReachEnv(Env):
 
     @functools.cached_property
     def evaluation_env(self) -> ArmReachEnv:
-        """This env on the scene's own starts (``start_curriculum`` off): what runs are scored on.
+        """This env as runs are scored: the scene's own starts, and the shield of ``eval_shield``.
 
-        It shares everything with this env but the pool: the one drawn before the curriculum moved
-        any start (same targets, unmoved starts equal).
+        It shares everything with this env but the pool (the one drawn before the start
+        curriculum moved any start: same targets, unmoved starts equal) and, with
+        ``eval_shield``, the shield.
         """
-        if self.config.start_curriculum == 0:
+        config = self.config
+        add_shield = config.eval_shield and not config.shield
+        if config.start_curriculum == 0 and not add_shield:
             return self
         plain = copy.copy(self)
-        plain.config = dataclasses.replace(self.config, start_curriculum=0.0)
+        plain.config = dataclasses.replace(
+            config, start_curriculum=0.0, shield=config.shield or config.eval_shield
+        )
         plain.pool = self._scene_pool
+        if add_shield:
+            plain.shield = self._make_shield()
         return plain
+
+    def _make_shield(self) -> shield.Shield:
+        """The safety shield of this env's arm, control period, r_W and `shield_fractions`."""
+        config = self.config
+        return shield.Shield(
+            self.arm, config.control_dt, config.reward.r_W, tuple(config.shield_fractions)
+        )
 
     def step(self, state: State, action: jax.Array) -> State:
         """Advances one control period.
@@ -366,7 +374,7 @@ class ArmReachEnv(Env):
                 self.limits, qd_desired, prev.qd_cmd, prev.qdd_cmd, self.config.max_joint_jerk, dt
             )
         q_cmd, qd_cmd = limits.step_positions(self.limits, prev.q_cmd, prev.qd_cmd, qd_desired, dt)
-        if self.config.servo is not None:
+        if self.config.servo is not None and self.shield is None:
             q_cmd, qd_cmd = self._guard(prev, servo_on, q_cmd, qd_cmd)
         intervened, change = jnp.zeros((), bool), jnp.zeros((), jnp.float32)
         if self.shield is not None:
@@ -519,7 +527,10 @@ class ArmReachEnv(Env):
     def _guard(
         self, prev: ArmState, servo_on: jax.Array, q_cmd: jax.Array, qd_cmd: jax.Array
     ) -> tuple[jax.Array, jax.Array]:
-        """A servo step whose new configuration nears a collision brakes instead (`ServoConfig`)."""
+        """A servo step whose new configuration nears a collision brakes instead (`ServoConfig`).
+
+        Without a shield only: the shield verifies every step, the servo's too, and more strictly.
+        """
         caps = self.kinematics.forward(q_cmd).capsules
         d_o, d_self = self.arm.distances(caps, prev.obstacles)
         margin = self.config.servo.margin

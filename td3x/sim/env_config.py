@@ -63,6 +63,9 @@ class EnvConfig:
         policy's own action in its replay, and the next state is the shielded one. It costs
         about (K + 1) S + 1 more forward kinematics and distance evaluations per step
         (`Shield.steps`, `Shield.substeps`).
+      eval_shield: the shield on in evaluation (`ArmReachEnv.evaluation_env`, `td3x eval`'s
+        default) even where training runs without it (``shield``), so a policy that learned
+        unshielded is scored as it would be run (kinematic mode only).
       shield_fractions: the steps the shield tries, largest first, checked in one vmapped batch:
         1.0 is the policy's proposal, f < 1 the braking step's velocity moved the fraction f of
         the way to the proposal's (within eq. 3's limits, which hold both), so a rejected
@@ -102,6 +105,7 @@ class EnvConfig:
     curriculum_start: tuple[float, float, float] = (0.05, 0.5, 1.0)
     servo: ServoConfig | None = None
     shield: bool = False
+    eval_shield: bool = False
     shield_fractions: tuple[float, ...] = (1.0,)
     pool_size: int = 4096
     pool_seed: int = 0
@@ -119,10 +123,10 @@ def check(config: EnvConfig) -> None:
         raise ValueError(f"mode must be one of {MODES}, got '{config.mode}'")
     if config.control_dt <= 0:
         raise ValueError(f"control_dt must be positive, got {config.control_dt}")
-    if config.shield and config.mode != "kinematic":
+    if (config.shield or config.eval_shield) and config.mode != "kinematic":
         raise ValueError(
-            "shield=True needs mode='kinematic': in dynamic mode the arm tracks the commanded "
-            "angles with an error the shield's bound does not cover"
+            "shield and eval_shield need mode='kinematic': in dynamic mode the arm tracks the "
+            "commanded angles with an error the shield's bound does not cover"
         )
     fractions = tuple(config.shield_fractions)
     if not (

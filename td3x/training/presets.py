@@ -96,8 +96,9 @@ def executable_preset(config: TrainConfig) -> Preset:
     Butterworth filter, with the filter's wind-up fixed; a jerk limit (`EXECUTABLE_JERK`), so
     accelerations ramp; the filter's state, the joint velocities and accelerations and the
     previous action observed (``"markov"`` and ``"joint_accelerations"``); eq. 12 as an exact
-    potential difference; the terminal fine-positioning servo; and the tolerance curriculum, from
-    (5 cm, 0.5 rad, 1 rad/s) to the task.
+    potential difference; the terminal fine-positioning servo; the tolerance curriculum, from
+    (5 cm, 0.5 rad, 1 rad/s) to the task; and evaluation with the safety shield on (training
+    without it: ``td3x train --shield`` adds it there too).
 
     Args:
         config: The config the preset is applied to (its total_env_steps sets the schedules).
@@ -115,6 +116,7 @@ def executable_preset(config: TrainConfig) -> Preset:
             "max_joint_jerk": EXECUTABLE_JERK,
             "observation": ("markov", "joint_accelerations"),
             "servo": True,
+            "eval_shield": True,
         },
         reward={**criteria.EXECUTABLE.task(), "precision_form": "potential"},
     )
