@@ -43,7 +43,7 @@ TINY = {
     "scene": "open",
     "num_problems": 4,
     "seeds": 2,
-    "planners": ["td3x", "rrt", "teaching", "td3x_toppra"],
+    "planners": ["td3x", "rrt", "teaching", "teaching_ruckig", "td3x_toppra"],
     "train": {
         "num_envs": 8,
         "total_env_steps": 256,
@@ -69,7 +69,7 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     comparison = run_comparison(config_from_mapping(TINY), log=lines.append)
     files = write_outputs(comparison, tmp_path)
     results = json.loads((tmp_path / "results.json").read_text())
-    assert list(results["planners"]) == ["td3x", "rrt", "teaching", "td3x_toppra"]
+    assert list(results["planners"]) == TINY["planners"]
     for name, planner in results["planners"].items():
         # Failures are scored, never dropped: every seed holds all four problems.
         assert planner["summary"]["num_problems"] == 4, name
@@ -87,6 +87,14 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     report = (tmp_path / "report.md").read_text()
     for name in ("td3x", "RRT-Connect + TOPP-RA", "Manual teaching", "td3x path + TOPP-RA"):
         assert f"| {name} | 2 | 4 |" in report
+    assert "| Manual teaching, jerk-limited (Ruckig) | 2 | 4 |" in report
+    # The same teach-pendant programs, played back within the executable preset's jerk limit.
+    smooth, sharp = (results["planners"][p]["scores"] for p in ("teaching_ruckig", "teaching"))
+    for smooth_seed, sharp_seed in zip(smooth, sharp, strict=True):
+        for a, b in zip(smooth_seed, sharp_seed, strict=True):
+            assert a["success"] and b["success"]
+            assert a["jerk_max"] <= 100.0 * (1 + 1e-6) < b["jerk_max"]
+            assert a["execution_time_s"] > b["execution_time_s"]
     assert "-57.03%" in report and "-22.94%" in report
     for picture in ("bars", "tool_paths", "joints_td3x", "joints_rrt"):
         assert files[picture].stat().st_size > 1000, picture
@@ -144,7 +152,7 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
         load_results(tmp_path, ["sac"])
     # Several folders: each planner from the first holding it; --rerun's planners are left out.
     _, runs = load_reused([tmp_path, tmp_path], rerun=["rrt"])
-    assert sorted(runs) == ["td3x", "td3x_toppra", "teaching"]
+    assert sorted(runs) == ["td3x", "td3x_toppra", "teaching", "teaching_ruckig"]
     assert all(run.info["reused_from"] == str(tmp_path) for run in runs.values())
 
 

@@ -151,3 +151,49 @@ def test_retime_toppra_rejects_bad_arguments(kwargs, match):
     args = {"path": np.zeros((2, 2)), "qd_max": 1.0, "qdd_max": 1.0, "dt": DT} | kwargs
     with pytest.raises(ValueError, match=match):
         retime.retime_toppra(**args)
+
+
+# -- jerk-limited (S-curve) moves from Ruckig --------------------------------------------------
+
+J = 16.0
+"""Jerk limit of the hand-computed S-curve: a / j = 0.25 s to reach full acceleration."""
+
+
+def _jerk(q: np.ndarray, dt: float) -> np.ndarray:
+    """Jerk by finite differences, at rest before q[0] and after q[-1]."""
+    _, acceleration = _finite_differences(np.concatenate([q[:1], q, q[-1:]]), dt)
+    return np.diff(acceleration, axis=0) / dt
+
+
+def test_jerk_limited_segment_hand_computed_duration_and_limits():
+    # Every limit is reached (v >= a^2 / j = 1, distance >= v (v / a + a / j) = 1.5): the
+    # duration is distance / v + v / a + a / j = 1.5 + 0.5 + 0.25 = 2.25 s.
+    dt = 0.01
+    q = retime.jerk_limited_segment([0.0], [3.0], V, A, J, dt)
+    assert q.shape == (227, 1)  # 225 periods, then the period at rest on the goal
+    assert q[0, 0] == 0.0 and q[-2, 0] == q[-1, 0] == 3.0
+    velocity, acceleration = _finite_differences(q, dt)
+    jerk = _jerk(q, dt)
+    assert np.max(np.abs(velocity)) <= V * (1 + 1e-9) and np.max(velocity) >= 0.999 * V
+    assert np.max(np.abs(acceleration)) <= A * (1 + 1e-9)
+    assert np.max(np.abs(acceleration)) >= 0.99 * A
+    assert np.max(np.abs(jerk)) <= J * (1 + 1e-6)
+    # Hand-computed: the jerk phase ends at t = 0.25 s with s = j t^3 / 6 = 16 / 6 / 64.
+    assert q[25, 0] == pytest.approx(J * 0.25**3 / 6, abs=1e-9)
+    # The trapezoid of the same v, a is a / j faster and its jerk is unbounded (A / dt per step).
+    trapezoid = retime.trapezoidal_segment([0.0], [3.0], V, A, dt)
+    assert len(q) - len(trapezoid) == 25
+    assert np.max(np.abs(_jerk(trapezoid, dt))) > 10 * J
+
+
+def test_jerk_limited_segment_synchronizes_joints_on_a_straight_line():
+    q0, q1 = np.array([0.0, 1.0, 0.5]), np.array([3.0, -0.5, 0.5])
+    q = retime.jerk_limited_segment(q0, q1, V, A, J, 0.01)
+    phase = (q[:, 0] - q0[0]) / (q1[0] - q0[0])
+    np.testing.assert_allclose(q, q0 + phase[:, None] * (q1 - q0), atol=1e-12)
+    assert q.shape == (227, 3)  # joint 1 (3 rad) sets the time
+    assert np.max(np.abs(_jerk(q, 0.01))) <= J * (1 + 1e-6)
+    still = retime.jerk_limited_segment([0.3, 0.2], [0.3, 0.2], V, A, J, DT)
+    assert still.shape == (1, 2)
+    with pytest.raises(ValueError, match="jerk_max"):
+        retime.jerk_limited_segment([0.0], [1.0], V, A, [1.0, 2.0], DT)

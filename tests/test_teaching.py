@@ -96,3 +96,23 @@ def test_teaching_goal_in_collision_fails_cleanly():
 def test_plan_teaching_rejects_malformed_input():
     with pytest.raises(ValueError, match="start_q"):
         teaching.plan_teaching(_env(), np.zeros(3), np.zeros(6))
+
+
+def test_jerk_limited_teaching_runs_the_same_program_within_the_jerk_limit():
+    env = _env()
+    pool = env.pool
+    start, goal = np.asarray(pool.start_q[PROBLEM]), np.asarray(pool.target_q[PROBLEM])
+    smooth = teaching.plan_teaching(env, start, goal, jerk_max=100.0)
+    sharp = _plan()
+    assert smooth.success and smooth.status == sharp.status
+    np.testing.assert_array_equal(smooth.via_points, sharp.via_points)
+    np.testing.assert_array_equal(smooth.q[-1], goal)
+    for index, via in zip(smooth.via_indices, smooth.via_points, strict=True):
+        np.testing.assert_array_equal(smooth.q[index], via)
+    padded = np.concatenate([smooth.q[:1]] * 3 + [smooth.q] + [smooth.q[-1:]] * 3)
+    jerk = np.diff(padded, n=3, axis=0) / env.dt**3
+    assert np.max(np.abs(jerk)) <= 100.0 * (1 + 1e-6)
+    assert len(smooth.q) > len(sharp.q)  # ramping the acceleration costs time
+    assert np.all(env.arm.configurations_free(rrt.densify_path(smooth.q, 0.01)))
+    with pytest.raises(ValueError, match="jerk_max"):
+        teaching.plan_teaching(env, start, goal, jerk_max=0.0)

@@ -9,7 +9,7 @@ problem_seed: 0
 seeds: 2
 # brax compiles SAC and PPO afresh for every seed (about a minute each here): one seed each on CPU.
 brax_seeds: 1
-planners: [td3x, td3, sac, ppo, rrt, teaching, td3x_toppra]
+planners: [td3x, td3, sac, ppo, rrt, teaching, teaching_ruckig, td3x_toppra]
 # Shared by td3x (preset paper) and TD3 (preset vanilla); the presets set noise, PER and filter.
 train:
   num_envs: 16

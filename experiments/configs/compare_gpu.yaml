@@ -12,7 +12,7 @@ problem_seed: 0
 seeds: 3
 # brax compiles SAC and PPO afresh for each seed; one seed each keeps both scenes in one command.
 brax_seeds: 1
-planners: [td3x, td3, sac, ppo, rrt, teaching, td3x_toppra]
+planners: [td3x, td3, sac, ppo, rrt, teaching, teaching_ruckig, td3x_toppra]
 # Shared by td3x (preset paper) and TD3 (preset vanilla), S = 3 seeds vmapped in one program.
 train:
   num_envs: 2048

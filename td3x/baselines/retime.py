@@ -307,3 +307,66 @@ def trapezoidal_segment(
         lambda ts: q0 + _unit_profile(ts, speed, accel)[:, None] * delta, duration, dt, q0, q1
     )
     return q
+
+
+def jerk_limited_segment(  # noqa: PLR0913
+    q0: ArrayLike,
+    q1: ArrayLike,
+    qd_max: ArrayLike,
+    qdd_max: ArrayLike,
+    jerk_max: ArrayLike,
+    dt: float,
+) -> np.ndarray:
+    """A synchronized point-to-point move q0 -> q1 under velocity, acceleration and jerk limits.
+
+    As `trapezoidal_segment`, q(t) = q0 + s(t) (q1 - q0), a straight line in joint space with all
+    joints starting and finishing together, but s(t) is the time-optimal jerk-limited (S-curve)
+    rest-to-rest profile from Ruckig under s' <= min_i qd_max_i / |dq_i|, s'' <= min_i qdd_max_i /
+    |dq_i| and s''' <= min_i jerk_max_i / |dq_i|.
+
+    Args:
+      q0: start configuration, shape (n,), rad.
+      q1: end configuration, shape (n,), rad.
+      qd_max: velocity limits, scalar or (n,), rad/s, > 0.
+      qdd_max: acceleration limits, scalar or (n,), rad/s^2, > 0.
+      jerk_max: jerk limits, scalar or (n,), rad/s^3, > 0.
+      dt: sampling period, s, > 0.
+
+    Returns:
+      q, shape (T+1, n), float64, sampled as in `trapezoidal_segment` (the last sample is the
+      period at rest on q1); shape (1, n) if q0 == q1.
+
+    Raises:
+      RuntimeError: Ruckig finds no profile (it always should for a rest-to-rest move).
+    """
+    import ruckig
+
+    q0 = np.asarray(q0, np.float64)
+    q1 = np.asarray(q1, np.float64)
+    if q0.ndim != 1 or q1.shape != q0.shape:
+        raise ValueError(f"q0 and q1 must both have shape (n,), got {q0.shape} and {q1.shape}")
+    n = q0.size
+    bounds = [
+        _per_joint_limit(v, n, name)
+        for v, name in ((qd_max, "qd_max"), (qdd_max, "qdd_max"), (jerk_max, "jerk_max"))
+    ]
+    _check_dt(dt)
+    delta = q1 - q0
+    distance = np.abs(delta)
+    if not np.any(distance > 0):
+        return q0[None].copy()
+    moving = distance > 0
+    request = ruckig.InputParameter(1)
+    request.current_position, request.target_position = [0.0], [1.0]
+    request.max_velocity, request.max_acceleration, request.max_jerk = (
+        [float(np.min(b[moving] / distance[moving]))] for b in bounds
+    )
+    profile = ruckig.Trajectory(1)
+    if ruckig.Ruckig(1).calculate(request, profile) != ruckig.Result.Working:
+        raise RuntimeError(f"Ruckig found no profile from {q0} to {q1}")
+
+    def phase(ts: np.ndarray) -> np.ndarray:
+        s = np.array([profile.at_time(float(t))[0][0] for t in ts])
+        return q0 + np.clip(s, 0.0, 1.0)[:, None] * delta
+
+    return _sample(phase, profile.duration, dt, q0, q1)

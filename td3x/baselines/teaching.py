@@ -4,7 +4,8 @@ The paper compares its learned trajectories with manual teaching. An operator te
 confined cell records a few via points and plays them back as PTP moves: each move a straight line
 in joint space, all joints synchronized, at the controller's velocity and acceleration limits,
 coming to rest at every taught point (a "fine" point, no blending). This module builds that program:
-start -> via point(s) -> goal, each move a `td3x.baselines.retime.trapezoidal_segment`, the whole
+start -> via point(s) -> goal, each move a `td3x.baselines.retime.trapezoidal_segment` (or, with a
+jerk limit, the S-curve `jerk_limited_segment` a jerk-limited controller runs), the whole
 trajectory sampled at the env's control period.
 
 Via points follow the operator's rule of thumb, "retreat, traverse, approach". The approach is
@@ -177,12 +178,21 @@ def _program_free(checker: CollisionChecker, points: np.ndarray) -> bool:
     return all(checker.segment_free(a, b) for a, b in zip(points[:-1], points[1:], strict=True))
 
 
-def _program_trajectory(env: ArmReachEnv, points: np.ndarray) -> tuple[np.ndarray, list[int]]:
-    """PTP moves through the points, each at rest at both ends; returns (q, index of each point)."""
+def _program_trajectory(
+    env: ArmReachEnv, points: np.ndarray, jerk_max: float | None
+) -> tuple[np.ndarray, list[int]]:
+    """PTP moves through the points, each at rest at both ends; returns (q, index of each point).
+
+    Each move is trapezoidal, or jerk-limited (`retime.jerk_limited_segment`) with ``jerk_max``.
+    """
     qd_max, qdd_max = np.asarray(env.limits.qd_max), np.asarray(env.limits.qdd_max)
     pieces, ends = [points[:1]], [0]
     for a, b in zip(points[:-1], points[1:], strict=True):
-        move = retime.trapezoidal_segment(a, b, qd_max, qdd_max, env.dt)
+        move = (
+            retime.trapezoidal_segment(a, b, qd_max, qdd_max, env.dt)
+            if jerk_max is None
+            else retime.jerk_limited_segment(a, b, qd_max, qdd_max, jerk_max, env.dt)
+        )
         pieces.append(move[1:])
         ends.append(ends[-1] + len(move) - 1)
     return np.concatenate(pieces), ends
@@ -196,6 +206,7 @@ def plan_teaching(
     seed: int = 0,
     resolution: float = 0.02,
     random_tries: int = 256,
+    jerk_max: float | None = None,
 ) -> TeachingResult:
     """Builds the teach-pendant program start -> via point(s) -> goal and samples it at env.dt.
 
@@ -207,6 +218,9 @@ def plan_teaching(
       seed: seed of the random via points tried after the rule-of-thumb candidates.
       resolution: joint resolution of the move checks, rad, > 0.
       random_tries: how many random via points to draw at most, >= 0.
+      jerk_max: None: trapezoidal PTP moves (velocity and acceleration limits); a number
+        (rad/s^3): jerk-limited S-curve moves from Ruckig, as a controller with a jerk limit runs
+        them. The path is the same straight lines either way.
 
     Returns:
       The program; success False, with the reason in ``status``, when start or goal is invalid
@@ -223,6 +237,8 @@ def plan_teaching(
             raise ValueError(f"{name} must be {n} finite joint angles, got shape {q.shape}: {q}")
     if random_tries < 0:
         raise ValueError(f"random_tries must be >= 0, got {random_tries}")
+    if jerk_max is not None and not jerk_max > 0:
+        raise ValueError(f"jerk_max must be > 0 (or None for trapezoidal moves), got {jerk_max}")
     checker = CollisionChecker(env, obstacles, resolution)
     checker.warm_up()
     begin = time.perf_counter()
@@ -231,7 +247,8 @@ def plan_teaching(
         if vias is None:
             q, via_points, indices = np.zeros((0, n)), np.zeros((0, n)), ()
         else:
-            q, ends = _program_trajectory(env, np.concatenate([start[None], vias, goal[None]]))
+            points = np.concatenate([start[None], vias, goal[None]])
+            q, ends = _program_trajectory(env, points, jerk_max)
             via_points, indices = vias, tuple(ends[1:-1])
         return TeachingResult(
             q=q,

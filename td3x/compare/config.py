@@ -9,6 +9,7 @@ from typing import Any
 
 from td3x.compare.registry import PLANNERS
 from td3x.files import as_tuples, read_mapping
+from td3x.training.presets import EXECUTABLE_JERK
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,7 +37,10 @@ class CompareConfig:
       sac: `brax_baselines.train_sac` keyword arguments (num_timesteps, num_envs, ...).
       ppo: `brax_baselines.train_ppo` keyword arguments.
       rrt: `rrt.plan_rrt_connect` keyword arguments (time_limit_s, resolution, simplify).
-      teaching: `teaching.plan_teaching` keyword arguments (resolution, random_tries).
+      teaching: `teaching.plan_teaching` keyword arguments (resolution, random_tries), for
+        teaching and teaching_ruckig.
+      teaching_jerk_max: the jerk limit of teaching_ruckig's moves, rad/s^3 (default: the
+        `executable` preset's, `td3x.training.presets.EXECUTABLE_JERK`).
       toppra: `retime.retime_toppra` keyword arguments (safety, spacing), for rrt and td3x_toppra.
       path_stride: k, td3x_toppra keeps every k-th sample of td3x's path plus the last.
     """
@@ -58,6 +62,7 @@ class CompareConfig:
     ppo: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     rrt: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     teaching: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    teaching_jerk_max: float = EXECUTABLE_JERK
     toppra: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     path_stride: int = 5
 
@@ -65,6 +70,8 @@ class CompareConfig:
         unknown = sorted(set(self.planners) - set(PLANNERS))
         if unknown:
             raise ValueError(f"unknown planner(s) {unknown}; planners: {list(PLANNERS)}")
+        if not self.teaching_jerk_max > 0:
+            raise ValueError(f"teaching_jerk_max must be > 0, got {self.teaching_jerk_max}")
         if self.seeds < 1 or self.num_problems < 1 or self.path_stride < 1:
             raise ValueError("seeds, num_problems and path_stride must each be at least 1")
         if self.brax_seeds is not None and not 1 <= self.brax_seeds <= self.seeds:

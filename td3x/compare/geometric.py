@@ -1,5 +1,7 @@
 """The comparison's geometric planners: RRT-Connect, manual teaching, td3x's path, retimed.
 
+Manual teaching runs with trapezoidal moves and with Ruckig's jerk-limited ones.
+
 Each plans every problem of the set for every seed with the scoring env's collision test and
 joint limits, and is scored alike (`td3x.compare.runs.scored_run`). Their packages (OMPL,
 TOPP-RA) are the optional ``baselines`` extra, imported when a planner runs.
@@ -57,7 +59,7 @@ def run_rrt(ctx: Context) -> PlannerRun:
 
 
 def run_teaching(ctx: Context) -> PlannerRun:
-    """The teach-pendant program (`teaching.plan_teaching`) per seed and problem.
+    """The teach-pendant program (`teaching.plan_teaching`), trapezoidal moves, per seed and problem.
 
     Args:
       ctx: the comparison (its ``teaching`` section; `planner_seed` picks the random via points).
@@ -65,6 +67,25 @@ def run_teaching(ctx: Context) -> PlannerRun:
     Returns:
       The run; a problem without a collision-free program is a failure.
     """
+    return _teaching_run(ctx, jerk_max=None)
+
+
+def run_teaching_jerk_limited(ctx: Context) -> PlannerRun:
+    """The same program with Ruckig's jerk-limited S-curve moves (``teaching_jerk_max``).
+
+    As a controller with a jerk limit plays it back.
+
+    Args:
+      ctx: the comparison (its ``teaching`` section and ``teaching_jerk_max``).
+
+    Returns:
+      The run; a problem without a collision-free program is a failure.
+    """
+    return _teaching_run(ctx, jerk_max=ctx.config.teaching_jerk_max)
+
+
+def _teaching_run(ctx: Context, jerk_max: float | None) -> PlannerRun:
+    """`teaching.plan_teaching` with the given move profile for every seed and problem."""
     from td3x.baselines import teaching
 
     config, env, ps = ctx.config, ctx.env, ctx.problem_set
@@ -77,6 +98,7 @@ def run_teaching(ctx: Context) -> PlannerRun:
             task.target_q,
             obstacles=problems.problem_obstacles(ps, i),
             seed=planner_seed(seed, i),
+            jerk_max=jerk_max,
             **config.teaching,
         )
         return (result.q if result.success else None), result.planning_time_s, result.status

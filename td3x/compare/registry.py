@@ -39,6 +39,9 @@ PLANNERS: dict[str, Planner] = {
     "ppo": Planner("PPO", learners.run_brax, learner=True),
     "rrt": Planner("RRT-Connect + TOPP-RA", geometric.run_rrt),
     "teaching": Planner("Manual teaching", geometric.run_teaching),
+    "teaching_ruckig": Planner(
+        "Manual teaching, jerk-limited (Ruckig)", geometric.run_teaching_jerk_limited
+    ),
     "td3x_toppra": Planner("td3x path + TOPP-RA", geometric.run_path_retimed, needs=("td3x",)),
 }
 """Planner id (config and command line) -> its `Planner`, in run and table order."""

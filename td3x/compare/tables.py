@@ -27,7 +27,15 @@ PAPER_REDUCTIONS_PERCENT: dict[str, float] = {
     "sac": -20.5,
 }
 """The paper's execution-time change of its method against each baseline, percent."""
-REDUCTION_BASELINES: tuple[str, ...] = ("rrt", "teaching", "td3", "sac", "ppo", "td3x_toppra")
+REDUCTION_BASELINES: tuple[str, ...] = (
+    "rrt",
+    "teaching",
+    "td3",
+    "sac",
+    "ppo",
+    "teaching_ruckig",
+    "td3x_toppra",
+)
 """Planners td3x's execution time is compared against, in table order (the paper's four first)."""
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("success_rate", "executable success"),
