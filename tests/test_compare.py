@@ -43,7 +43,7 @@ TINY = {
     "scene": "open",
     "num_problems": 4,
     "seeds": 2,
-    "planners": ["td3x", "rrt", "teaching", "teaching_ruckig", "td3x_toppra"],
+    "planners": ["td3x", "td3x_unshielded", "rrt", "teaching", "teaching_ruckig", "td3x_toppra"],
     "train": {
         "num_envs": 8,
         "total_env_steps": 256,
@@ -88,6 +88,14 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
     for name in ("td3x", "RRT-Connect + TOPP-RA", "Manual teaching", "td3x path + TOPP-RA"):
         assert f"| {name} | 2 | 4 |" in report
     assert "| Manual teaching, jerk-limited (Ruckig) | 2 | 4 |" in report
+    assert "| td3x, shield off | 2 | 4 |" in report
+    # td3x ran with the executable preset, scored with the shield on; the same policies again
+    # without it.
+    assert results["planners"]["td3x"]["info"]["preset"] == "executable"
+    assert any("td3x seed 0: executable success" in line and "shield on" in line for line in lines)
+    assert any("shield off seed 0" in line and "no shield" in line for line in lines)
+    shielded = results["planners"]["td3x"]["scores"]
+    assert not any(s["collision"] for seed in shielded for s in seed)
     # The same teach-pendant programs, played back within the executable preset's jerk limit.
     smooth, sharp = (results["planners"][p]["scores"] for p in ("teaching_ruckig", "teaching"))
     for smooth_seed, sharp_seed in zip(smooth, sharp, strict=True):
@@ -152,7 +160,13 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
         load_results(tmp_path, ["sac"])
     # Several folders: each planner from the first holding it; --rerun's planners are left out.
     _, runs = load_reused([tmp_path, tmp_path], rerun=["rrt"])
-    assert sorted(runs) == ["td3x", "td3x_toppra", "teaching", "teaching_ruckig"]
+    assert sorted(runs) == [
+        "td3x",
+        "td3x_toppra",
+        "td3x_unshielded",
+        "teaching",
+        "teaching_ruckig",
+    ]
     assert all(run.info["reused_from"] == str(tmp_path) for run in runs.values())
 
 

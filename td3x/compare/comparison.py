@@ -31,8 +31,9 @@ def run_comparison(
 ) -> Comparison:
     """Runs every planner of ``config`` on one problem set and scores them all the same way.
 
-    The scoring env is td3x's (preset paper with the config's overrides); TD3 rolls out in its own
-    env (the vanilla preset's filter setting), SAC and PPO train and roll out in td3x's env, and
+    The scoring env is td3x's (preset executable with the config's overrides); each TD3 variant
+    rolls out in its own env as its runs are scored (td3x with the shield on, by the preset's
+    ``eval_shield``), SAC and PPO train and roll out in td3x's training env, and
     the geometric planners use td3x's env's collision test and joint limits. The problem set is
     drawn from the scoring env (`problems.make_problem_set`) or loaded from ``problems_path``.
 

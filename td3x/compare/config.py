@@ -26,8 +26,8 @@ class CompareConfig:
       seed_base: first seed.
       brax_seeds: seeds for SAC and PPO, which brax compiles afresh for each seed (None: S).
       planners: planner ids (keys of `PLANNERS`) to run, in any order.
-      train: `TrainConfig` overrides shared by td3x and TD3 (the preset fills the rest).
-      hparams: hyperparameter overrides shared by td3x and TD3.
+      train: `TrainConfig` overrides shared by the TD3 learners (each preset fills the rest).
+      hparams: hyperparameter overrides shared by the TD3 learners.
       env: `td3x.make_env` overrides (pool, filter, jitter...), applied after the preset's.
       reward: `reward.RewardConfig` overrides (r_T, theta_T, max_steps_one_episode...).
       train_time_limit_s: None trains td3x and TD3 with one `jax.vmap(trainer.train)` program;

@@ -1,12 +1,16 @@
-"""The comparison's learners: td3x (``paper`` preset), plain TD3 (``vanilla``), brax SAC and PPO.
+"""The comparison's learners: td3x, the paper's TD3, plain TD3, brax SAC and PPO.
 
-Each is trained here for S seeds (td3x and TD3 all at once, one vmapped program) or loaded
+td3x trains with the ``executable`` preset, the paper's TD3 with ``paper``, TD3 with ``vanilla``.
+Each is trained here for S seeds (a TD3 variant's all at once, one vmapped program) or loaded
 from ``td3x train`` run directories, and its deterministic policy pi(s) is rolled out on the
-problem set by `td3x.evaluation.scoring.rollout_policy`.
+problem set by `td3x.evaluation.scoring.rollout_policy`, in its env as runs are scored
+(`ArmReachEnv.evaluation_env`: td3x with the safety shield on). ``td3x_unshielded`` rolls td3x's
+own policies out again with the shield off.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -30,17 +34,17 @@ from td3x.training.settings import RunSpec, build_env, resolve
 if TYPE_CHECKING:
     from td3x.compare.config import CompareConfig
 
-PRESETS: dict[str, str] = {"td3x": "paper", "td3": "vanilla"}
+PRESETS: dict[str, str] = {"td3x": "executable", "td3x_paper": "paper", "td3": "vanilla"}
 """The TD3 learners by planner id: the preset each trains with."""
 _BRAX_TRAINERS = {"sac": "train_sac", "ppo": "train_ppo"}
 
 
 def run_spec(config: CompareConfig, planner: str) -> RunSpec:
-    """The `RunSpec` of td3x (preset paper) or TD3 (preset vanilla) under ``config``.
+    """The `RunSpec` of a TD3 learner (`PRESETS`) under ``config``.
 
     Args:
       config: the comparison settings.
-      planner: ``td3x`` or ``td3``.
+      planner: a key of `PRESETS`.
 
     Returns:
       The resolved spec (defaults, the preset, then the config's overrides).
@@ -168,8 +172,8 @@ def run_td3(ctx: Context) -> PlannerRun:
     """td3x or TD3: trained here for every seed at once (`train_td3_seeds`), or loaded; scored.
 
     Args:
-      ctx: the planner (``td3x``: preset paper; ``td3``: preset vanilla), the comparison, and
-        the run directories to load instead of training (one seed each).
+      ctx: the planner (a key of `PRESETS`), the comparison, and the run directories to load
+        instead of training (one seed each).
 
     Returns:
       The run; a training that raises is scored as failures, with the error kept.
@@ -178,7 +182,8 @@ def run_td3(ctx: Context) -> PlannerRun:
     if ctx.run_dirs:
         policies, env, info = load_runs(ctx.run_dirs, ctx.problem_set)
         log(f"{ctx.name}: loaded {len(policies)} runs")
-        return policy_run(ctx, env, policies, list(range(len(policies))), info)
+        seeds = list(range(len(policies)))
+        return policy_run(ctx, env.evaluation_env, policies, seeds, info)
     spec = run_spec(config, ctx.planner)
     key = env_key(spec)
     if key not in envs:
@@ -196,7 +201,32 @@ def run_td3(ctx: Context) -> PlannerRun:
         log(f"{ctx.name}: {error}")
         return failed_run(ctx, config.seed_list, error)
     log(f"{ctx.name}: trained in {info['wall_time_s']:.1f} s, {info['env_steps']:,} steps")
-    return policy_run(ctx, envs[key], policies, config.seed_list, info)
+    return policy_run(ctx, envs[key].evaluation_env, policies, config.seed_list, info)
+
+
+def run_unshielded(ctx: Context) -> PlannerRun:
+    """td3x's own policies (its run just before) rolled out again with the safety shield off.
+
+    Args:
+      ctx: the comparison, with td3x's run among its runs.
+
+    Returns:
+      The run; every problem a failure, with the reason, when td3x's policies are not in memory
+      (td3x taken from saved results: run td3x here, or load it with its run directories).
+    """
+    source = ctx.runs["td3x"]
+    seeds = [row[0]["seed"] for row in source.scores]
+    if source.policies is None:
+        return failed_run(
+            ctx, seeds, "td3x's policies are not in memory (its run was taken from saved results)"
+        )
+    spec = run_spec(ctx.config, "td3x")
+    spec = dataclasses.replace(spec, env={**spec.env, "shield": False, "eval_shield": False})
+    key = env_key(spec)
+    if key not in ctx.envs:
+        ctx.envs[key] = build_env(spec)
+    info = {"policies_of": "td3x", "preset": source.info.get("preset")}
+    return policy_run(ctx, ctx.envs[key].evaluation_env, source.policies, seeds, info)
 
 
 def run_brax(ctx: Context) -> PlannerRun:

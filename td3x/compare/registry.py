@@ -34,6 +34,10 @@ class Planner:
 
 PLANNERS: dict[str, Planner] = {
     "td3x": Planner("td3x", learners.run_td3, learner=True),
+    "td3x_unshielded": Planner(
+        "td3x, shield off", learners.run_unshielded, learner=True, needs=("td3x",)
+    ),
+    "td3x_paper": Planner("Paper's TD3 (preset paper)", learners.run_td3, learner=True),
     "td3": Planner("TD3", learners.run_td3, learner=True),
     "sac": Planner("SAC", learners.run_brax, learner=True),
     "ppo": Planner("PPO", learners.run_brax, learner=True),

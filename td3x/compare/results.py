@@ -82,6 +82,8 @@ def _run_note(run: PlannerRun) -> str | None:
     info = run.info
     if "error" in info:
         return info["error"]
+    if "policies_of" in info:
+        return f"{registry.name(info['policies_of'])}'s policies, rolled out again"
     if "run_dirs" in info:
         return f"loaded from {', '.join(info['run_dirs'])}"
     if "env_steps" in info:

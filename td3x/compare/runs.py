@@ -41,12 +41,15 @@ class PlannerRun:
         None where the planner found none.
       info: what the run reports besides the scores (training wall time, env steps, training's
         own final evaluation, errors).
+      policies: a learner's policies, one per seed, while in memory (a planner that rolls them
+        out again reads them; never saved, so a run taken from saved results has None).
     """
 
     planner: str
     scores: list[list[dict]]
     trajectories: list[list[np.ndarray | None]]
     info: dict[str, Any] = dataclasses.field(default_factory=dict)
+    policies: list[scoring.DeterministicPolicy] | None = None
 
 
 def log_to(log: Log | None, began: float) -> Log:
@@ -150,7 +153,7 @@ def scored_run(ctx: Context, seeds: Sequence[int], plan: Plan) -> PlannerRun:
         scores.append(seed_scores)
         trajectories.append(seed_q)
         rate = np.mean([s["success"] for s in seed_scores])
-        ctx.log(f"{ctx.name} seed {seed}: success {rate:.2f}")
+        ctx.log(f"{ctx.name} seed {seed}: executable success {rate:.2f}")
     return PlannerRun(ctx.planner, scores, trajectories)
 
 
@@ -186,8 +189,11 @@ def policy_run(
         scores.append(seed_scores)
         trajectories.append(seed_q)
         rate = np.mean([s["success"] for s in seed_scores])
-        ctx.log(f"{ctx.name} seed {seed}: success {rate:.2f} on {ps.num_problems} problems")
-    return PlannerRun(ctx.planner, scores, trajectories, info)
+        ctx.log(
+            f"{ctx.name} seed {seed}: executable success {rate:.2f} on {ps.num_problems} "
+            f"problems ({scoring.conditions(rollout_env)})"
+        )
+    return PlannerRun(ctx.planner, scores, trajectories, info, list(policies))
 
 
 def planner_seed(seed: int, problem: int) -> int:

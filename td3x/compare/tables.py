@@ -34,6 +34,8 @@ REDUCTION_BASELINES: tuple[str, ...] = (
     "sac",
     "ppo",
     "teaching_ruckig",
+    "td3x_paper",
+    "td3x_unshielded",
     "td3x_toppra",
 )
 """Planners td3x's execution time is compared against, in table order (the paper's four first)."""
