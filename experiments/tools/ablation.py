@@ -1,16 +1,21 @@
-"""The executable preset's levers, one removed at a time, scored on the same held-out problems.
+"""Ablations, one lever removed at a time, every variant scored on the same held-out problems.
 
-    python experiments/tools/executable_ablation.py OUT [--config FILE] [--only NAME ...]
-        [--episodes N] [--seeds N]
-    e.g. python experiments/tools/executable_ablation.py /tmp/ablation   (~30 min on 2 CPU cores)
+    python experiments/tools/ablation.py OUT [--family executable|paper] [--config FILE]
+        [--only NAME ...] [--episodes N] [--seeds N]
+    e.g. python experiments/tools/ablation.py /tmp/ablation   (~30 min on 2 CPU cores)
+         python experiments/tools/ablation.py /tmp/paper --family paper --seeds 3
 
-Each variant is `td3x train --config FILE` (default: experiments/configs/open_executable_cpu.yaml)
-with its flags, then `td3x eval` on EPISODES problems drawn with seed 9137; runs go to
+Two families: ``executable``, the executable preset's levers (`EXECUTABLE_VARIANTS`, from
+experiments/configs/open_executable_cpu.yaml); ``paper``, the paper's improvements each switched
+off alone from the ``paper`` preset as printed (`PAPER_VARIANTS`, from
+experiments/configs/open_paper_cpu.yaml; on a GPU use shelf_paper_gpu.yaml): what the paper's
+-26 % against TD3 is made of. Each variant is `td3x train --config FILE` with its flags, then
+`td3x eval` (no shield) on EPISODES problems drawn with seed 9137; runs go to
 OUT/<variant>[-s<seed>], finished ones are reused. The table (markdown, printed and written to
 OUT/ablation.md) gives, for the policy alone and with the fine-positioning phase, the executable
-success rate and the paper's eq. 17 rate (both at 1 cm / 0.01 rad), the collision rate, and the
-mean and max joint jerk over all problems (rad/s^3, policy alone): it names the criteria and the
-filter, servo and shield state of each row.
+success rate and the paper's eq. 17 rate (both at 1 cm / 0.01 rad), the collision rate, the mean
+execution time of the executable successes, and the mean and max joint jerk over all problems
+(rad/s^3, policy alone): it names the criteria and the filter, servo and shield state of each row.
 """
 
 from __future__ import annotations
@@ -24,11 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-CONFIG = "experiments/configs/open_executable_cpu.yaml"
-"""The executable preset at the CPU budget of the README's main job."""
 EVAL_SEED = 9137
 """Seed of the held-out problem draw (the same problems for every variant)."""
-VARIANTS: dict[str, list[str]] = {
+DEFAULT_HPARAMS = "default hyperparameters"
+"""The variant that trains with the config file's ``hparams`` section left out (td3x's defaults):
+against a config holding a sweep's best (`td3x sweep`'s best.yaml), the GA's contribution."""
+EXECUTABLE_VARIANTS: dict[str, list[str]] = {
     "executable": [],
     "filter off": ["--filter-order", "0"],
     "no jerk limit": ["--max-joint-jerk", "inf"],
@@ -51,26 +57,60 @@ VARIANTS: dict[str, list[str]] = {
     ],
 }
 """Variant name -> the `td3x train` flags that make it from the executable preset."""
+PAPER_VARIANTS: dict[str, list[str]] = {
+    "paper preset": [],
+    "filter off": ["--filter-order", "0"],
+    # Plain TD3's exploration (the vanilla preset's constant 0.1) instead of 0.3 decaying to 0.05.
+    "no noise decay": [
+        "--noise-schedule", "constant", "--noise-start", "0.1", "--noise-floor", "0.1",
+    ],
+    "uniform replay": ["--no-prioritized"],
+    # Eq. 12's distance and orientation progress, eq. 16 and R_suc only: no eq. 13-15 terms.
+    "distance-only reward": ["--reward-w-s", "0", "--reward-w-t", "0", "--reward-w-l", "0"],
+    DEFAULT_HPARAMS: [],
+    "vanilla preset": ["--preset", "vanilla"],
+}  # fmt: skip
+"""Variant name -> the `td3x train` flags that make it from the paper preset as printed."""
+FAMILIES: dict[str, tuple[str, dict[str, list[str]]]] = {
+    "executable": ("experiments/configs/open_executable_cpu.yaml", EXECUTABLE_VARIANTS),
+    "paper": ("experiments/configs/open_paper_cpu.yaml", PAPER_VARIANTS),
+}
+"""Family -> (its default config, its variants)."""
 
 
 def _td3x(*args: str) -> None:
     subprocess.run([sys.executable, "-m", "td3x.cli", *args], check=True)
 
 
-def run_variant(root: Path, name: str, seed: int, config: str, episodes: int) -> Path:
+def without_hparams(config: str, out: Path) -> str:
+    """The config file with its ``hparams`` section left out, written to OUT; returns its path."""
+    import yaml
+
+    data = yaml.safe_load(Path(config).read_text())
+    data.pop("hparams", None)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "config_default_hparams.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return str(path)
+
+
+def run_variant(  # noqa: PLR0913
+    root: Path, name: str, flags: list[str], seed: int, config: str, episodes: int
+) -> Path:
     """Trains and scores one variant (skipped where its report exists); returns its report dir."""
     slug = name.replace(" ", "_").replace(".", "").replace(",", "").replace("/", "")
     run = root / (slug if seed == 0 else f"{slug}-s{seed}")
     report = run / "eval"
     if (report / "summary.json").exists():
         return report
+    if name == DEFAULT_HPARAMS:
+        config = without_hparams(config, root)
     print(f"[ablation] {name}, seed {seed}: training into {run}", flush=True)
     _td3x(
-        "train", "--config", config, "--out", str(run), "--seed", str(seed), "--quiet",
-        *VARIANTS[name],
+        "train", "--config", config, "--out", str(run), "--seed", str(seed), "--quiet", *flags,
     )  # fmt: skip
     _td3x(
-        "eval", str(run), "--episodes", str(episodes), "--seed", str(EVAL_SEED),
+        "eval", str(run), "--episodes", str(episodes), "--seed", str(EVAL_SEED), "--no-shield",
         "--out", str(report), "--export", "0",
     )  # fmt: skip
     return report
@@ -94,8 +134,8 @@ def table(rows: list[tuple[str, list[Path]]]) -> str:
         "",
         "| variant | filter, jerk limit | servo in training | executable alone | eq. 17 alone "
         "| executable + fine pos. | eq. 17 + fine pos. | collisions alone | collisions + fine pos. "
-        "| mean / max jerk rad/s^3 |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| exec. time s alone / + fine pos. | mean / max jerk rad/s^3 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, reports in rows:
         summaries = [json.loads((r / "summary.json").read_text()) for r in reports]
@@ -107,6 +147,10 @@ def table(rows: list[tuple[str, list[Path]]]) -> str:
         def mean(items, key):
             return float(np.mean([item[key] for item in items]))
 
+        def time_s(items) -> str:
+            values = [s["execution_time_s_mean"] for s in items if s["num_success"] > 0]
+            return f"{np.mean(values):.2f}" if values else "-"
+
         jerk_mean, jerk_max = np.mean([_jerk_all(r) for r in reports], axis=0)
         lines.append(
             f"| {name} | {summaries[0]['conditions'].split(', fine positioning')[0]} "
@@ -114,7 +158,7 @@ def table(rows: list[tuple[str, list[Path]]]) -> str:
             f"| {mean(summaries, 'success_rate'):.3f} | {mean(summaries, 'success_eq17_rate'):.3f} "
             f"| {mean(servo, 'success_rate'):.3f} | {mean(servo, 'success_eq17_rate'):.3f} "
             f"| {mean(summaries, 'collision_rate'):.3f} | {mean(servo, 'collision_rate'):.3f} "
-            f"| {jerk_mean:.0f} / {jerk_max:.0f} |"
+            f"| {time_s(summaries)} / {time_s(servo)} | {jerk_mean:.0f} / {jerk_max:.0f} |"
         )
     return "\n".join(lines)
 
@@ -123,16 +167,22 @@ def main(argv: list[str] | None = None) -> int:
     """Runs the variants asked for and prints (and writes) their table."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("out", type=Path)
-    parser.add_argument("--config", default=CONFIG)
-    parser.add_argument("--only", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument("--family", choices=list(FAMILIES), default="executable")
+    parser.add_argument("--config", help="the base config (default: the family's)")
+    parser.add_argument("--only", nargs="+", metavar="VARIANT", help="variants (default: all)")
     parser.add_argument("--episodes", type=int, default=128)
     parser.add_argument("--seeds", type=int, default=1)
     args = parser.parse_args(argv)
+    default_config, variants = FAMILIES[args.family]
+    config = args.config or default_config
+    unknown = sorted(set(args.only or ()) - set(variants))
+    if unknown:
+        parser.error(f"unknown {args.family} variant(s) {unknown}; variants: {list(variants)}")
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for name in args.only:
+    for name in args.only or list(variants):
         reports = [
-            run_variant(args.out, name, seed, args.config, args.episodes)
+            run_variant(args.out, name, variants[name], seed, config, args.episodes)
             for seed in range(args.seeds)
         ]
         rows.append((name, reports))

@@ -1,0 +1,97 @@
+"""The experiments' configs and ablation variants resolve to the runs they say they are."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from td3x import cli
+from td3x.compare.config import load_config
+from td3x.sim import criteria
+from td3x.training.settings import read_config_file, resolve_settings
+
+ROOT = Path(__file__).parents[1]
+CONFIGS = sorted((ROOT / "experiments/configs").glob("*.yaml"))
+
+
+def _ablation():
+    spec = importlib.util.spec_from_file_location(
+        "ablation", ROOT / "experiments/tools/ablation.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_every_config_resolves(path):
+    if path.name.startswith("compare_"):
+        assert load_config(path).planners
+    else:
+        spec = resolve_settings(read_config_file(path))
+        assert spec.scene in {"open", "shelf", "pillars", "overhead"}
+
+
+def test_paper_configs_are_the_paper_as_printed():
+    for name in ("open_paper_cpu.yaml", "shelf_paper_gpu.yaml"):
+        spec = resolve_settings(read_config_file(ROOT / "experiments/configs" / name))
+        assert spec.preset == "paper" and spec.env["filter_order"] == 2, name
+        assert (spec.reward["r_T"], spec.reward["theta_T"]) == (
+            criteria.EQ17.r_T,
+            criteria.EQ17.theta_T,
+        ), name
+
+
+def _variant_spec(config: str, flags: list[str]):
+    args = cli.build_parser().parse_args(["train", "--config", config, *flags])
+    return cli._settings(args)[0]
+
+
+def test_each_paper_variant_switches_off_its_improvement_alone(tmp_path):
+    ablation = _ablation()
+    config, variants = ablation.FAMILIES["paper"]
+    config = str(ROOT / config)
+    base = _variant_spec(config, [])
+    changed = {}
+    for name, flags in variants.items():
+        source = (
+            ablation.without_hparams(config, tmp_path)
+            if name == ablation.DEFAULT_HPARAMS
+            else config
+        )
+        spec = _variant_spec(source, flags)
+        diff = {
+            f"env.{k}"
+            for k in base.env.keys() | spec.env.keys()
+            if base.env.get(k) != spec.env.get(k)
+        }
+        diff |= {
+            f"reward.{k}"
+            for k in base.reward.keys() | spec.reward.keys()
+            if base.reward.get(k) != spec.reward.get(k)
+        }
+        diff |= {f"hparams.{k}" for k in base.hparams if base.hparams[k] != spec.hparams[k]}
+        diff |= {
+            f"train.{k}"
+            for k in vars(base.train)
+            if getattr(base.train, k) != getattr(spec.train, k)
+        }
+        changed[name] = diff
+    assert changed["paper preset"] == set()
+    assert changed["filter off"] == {"env.filter_order"}
+    assert changed["uniform replay"] == {"train.prioritized"}
+    assert changed["no noise decay"] == {
+        "train.noise_schedule",
+        "hparams.noise_start",
+        "hparams.noise_floor",
+    }
+    assert changed["distance-only reward"] == {"reward.w_s", "reward.w_t", "reward.w_l"}
+    assert changed[ablation.DEFAULT_HPARAMS] == {"hparams.critic_lr"}  # the config's only one
+    assert "env.filter_order" in changed["vanilla preset"]
+
+
+def test_every_executable_variant_parses():
+    ablation = _ablation()
+    config, variants = ablation.FAMILIES["executable"]
+    for flags in variants.values():
+        assert _variant_spec(str(ROOT / config), flags).train.num_envs == 32
