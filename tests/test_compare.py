@@ -104,7 +104,7 @@ def test_tiny_comparison_writes_tables_results_and_plots(tmp_path):
             assert a["jerk_max"] <= 100.0 * (1 + 1e-6) < b["jerk_max"]
             assert a["execution_time_s"] > b["execution_time_s"]
     assert "-57.03%" in report and "-22.94%" in report
-    for picture in ("bars", "tool_paths", "joints_td3x", "joints_rrt"):
+    for picture in ("bars", "time_vs_success", "tool_paths", "joints_td3x", "joints_rrt"):
         assert files[picture].stat().st_size > 1000, picture
     header = (tmp_path / "trajectories" / "rrt_problem0.csv").read_text().splitlines()[0]
     assert header.split(",")[:2] == ["t", "q1"]

@@ -234,6 +234,24 @@ def test_comparison_bars_heights_and_error_bars(tmp_path):
         plots.comparison_bars(table, tmp_path / "x.png", metrics=["jerk"])
 
 
+def test_time_against_success_places_each_planner_at_its_rate_and_time(tmp_path):
+    table = {
+        "td3x": {"success_rate": (0.9, 0.05), "execution_time_s": (1.2, 0.1)},
+        "rrt": {"success_rate": 1.0, "execution_time_s": 2.5},
+        "sac": {"success_rate": (0.0, 0.0), "execution_time_s": (math.nan, math.nan)},
+    }
+    fig = plots._time_success_figure(table, "executable: 1 cm", None)
+    (ax,) = fig.axes
+    points = [line for line in ax.lines if line.get_gid() == "planner"]
+    centres = [tuple(np.asarray(line.get_xydata())[0]) for line in points]
+    assert centres == [(0.9, 1.2), (1.0, 2.5)]
+    assert [t.get_text() for t in ax.texts] == ["td3x", "rrt", "sac (no success)"]
+    assert ax.get_xlabel() == "success rate (executable: 1 cm)"
+    _assert_png(plots.time_against_success(table, tmp_path / "t.png", "executable"))
+    with pytest.raises(ValueError, match="no success_rate"):
+        plots.time_against_success({"x": {}}, tmp_path / "y.png", "executable")
+
+
 # ---------------------------------------------------------------------------------------------
 # render
 # ---------------------------------------------------------------------------------------------

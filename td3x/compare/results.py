@@ -27,6 +27,7 @@ from td3x.evaluation import plots as plots_lib
 from td3x.evaluation import problems, tool_paths, trajectory
 from td3x.evaluation.problems import ProblemSet
 from td3x.sim import env as env_lib
+from td3x.sim.criteria import EXECUTABLE
 
 BAR_METRICS: tuple[str, ...] = (
     "success_rate",
@@ -193,7 +194,8 @@ def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = Tru
 
     Files: ``report.md`` (both tables), ``results.json`` (`results_json`), ``problems.npz``,
     ``trajectories.npz`` (every planner's joint trajectory of every seed and problem, for
-    `load_results`), ``trajectories/<planner>_problem0.csv``, and with ``plots``: ``comparison_bars.png``,
+    `load_results`), ``trajectories/<planner>_problem0.csv``, and with ``plots``:
+    ``time_vs_success.png`` (execution time against executable success), ``comparison_bars.png``,
     ``tool_paths_problem0.png``, ``joints_<planner>_problem0.png`` for td3x and rrt.
 
     Args:
@@ -243,6 +245,12 @@ def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = Tru
         }
     files["bars"] = plots_lib.comparison_bars(
         table, out / "comparison_bars.png", metrics=BAR_METRICS, title=title
+    )
+    files["time_vs_success"] = plots_lib.time_against_success(
+        table,
+        out / "time_vs_success.png",
+        criterion=f"executable: {EXECUTABLE.label()}",
+        title=f"{title}: execution time against executable success",
     )
     if first:
         files["tool_paths"] = tool_paths.tool_path_3d(

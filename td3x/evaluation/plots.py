@@ -438,3 +438,70 @@ def comparison_bars(
     if missing or not chosen:
         raise ValueError(f"metrics {missing or chosen} not in the table; it has {seen}")
     return save(_bars_figure(table, chosen, title), out_path)
+
+
+def _time_success_figure(
+    table: Mapping[str, Mapping[str, Any]], criterion: str, title: str | None
+) -> Figure:
+    """One point per planner: success rate (x) against execution time (y), +-std bars."""
+    fig = new_figure(7.0, 5.0)
+    ax = fig.add_subplot()
+    for j, (planner, row) in enumerate(table.items()):
+        rate, rate_std = _mean_and_std(row["success_rate"])
+        time_s, time_std = _mean_and_std(row.get("execution_time_s", (math.nan, math.nan)))
+        if not np.isfinite(time_s):  # no success: drawn on the axis, marked hollow
+            ax.scatter([rate], [0.0], s=60, facecolors="none", edgecolors=f"C{j % 10}")
+            ax.annotate(f"{planner} (no success)", (rate, 0.0), fontsize="small",
+                        xytext=(4, 4), textcoords="offset points")  # fmt: skip
+            continue
+        marker = ax.errorbar(
+            [rate],
+            [time_s],
+            xerr=[rate_std] if np.isfinite(rate_std) else None,
+            yerr=[time_std] if np.isfinite(time_std) else None,
+            fmt="o",
+            color=f"C{j % 10}",
+            capsize=3,
+        )
+        marker.lines[0].set_gid("planner")
+        ax.annotate(planner, (rate, time_s), fontsize="small", xytext=(4, 4),
+                    textcoords="offset points")  # fmt: skip
+    ax.set_xlim(-0.05, 1.05)
+    ax.set_ylim(bottom=0.0)
+    ax.set_xlabel(f"success rate ({criterion})")
+    ax.set_ylabel("execution time of the successes (s)")
+    ax.grid(alpha=0.3)
+    ax.set_title(title or "execution time against success")
+    return fig
+
+
+def time_against_success(
+    table: Mapping[str, Mapping[str, Any]],
+    out_path: PathLike,
+    criterion: str,
+    title: str | None = None,
+) -> Path:
+    """Scatter of planners: success rate against the mean execution time of their successes.
+
+    The reader's first look at a comparison: down and to the right is better (faster and more
+    often successful). A planner without a success is a hollow marker on the time axis.
+
+    Args:
+        table: planner -> ``{"success_rate": (mean, std), "execution_time_s": (mean, std)}``
+            (std over seeds; bare numbers are means without error bars).
+        out_path: the picture file to write.
+        criterion: the success criterion in words, for the axis label.
+        title: figure title, or None.
+
+    Returns:
+        ``out_path`` as a Path.
+
+    Raises:
+        ValueError: an empty table, or a planner without ``success_rate``.
+    """
+    if not table:
+        raise ValueError("time_against_success needs at least one planner")
+    missing = [p for p, row in table.items() if "success_rate" not in row]
+    if missing:
+        raise ValueError(f"planners {missing} have no success_rate")
+    return save(_time_success_figure(table, criterion, title), out_path)
