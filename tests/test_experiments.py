@@ -95,3 +95,16 @@ def test_every_executable_variant_parses():
     config, variants = ablation.FAMILIES["executable"]
     for flags in variants.values():
         assert _variant_spec(str(ROOT / config), flags).train.num_envs == 32
+
+
+def test_the_executable_comparison_keeps_each_learner_preset_task_and_filter():
+    from td3x.compare.learners import run_spec
+
+    config = load_config(ROOT / "experiments/configs/compare_executable_gpu.yaml")
+    td3x_spec, paper, vanilla = (run_spec(config, p) for p in ("td3x", "td3x_paper", "td3"))
+    assert td3x_spec.preset == "executable" and td3x_spec.env["eval_shield"]
+    assert td3x_spec.reward["v_T"] == criteria.EXECUTABLE.v_rest
+    assert paper.preset == "paper" and paper.env["filter_order"] == 2
+    assert (paper.reward.get("r_T", 0.01), paper.reward.get("theta_T", 0.01)) == (0.01, 0.01)
+    assert vanilla.env["filter_order"] == 0
+    assert {"td3x_unshielded", "teaching_ruckig"} <= set(config.planners)
