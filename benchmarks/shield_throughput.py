@@ -4,7 +4,8 @@ Each measurement is one jitted rollout of random actions with auto-reset (`rollo
 timed after a warm-up call that compiles it; the figure is the median over ``--repeats`` calls.
 For every scene and batch size the env without the shield and with it (`EnvConfig.shield`) run
 one after the other on the same machine and problems; each row also reports how often the shield
-changed a step of the random policy and how many collisions ended an episode.
+changed a step of the random policy and how many collisions ended an episode over all timed
+rollouts (``fuzzed_env_steps`` steps: with the shield on, a fuzz of that many steps).
 
     python benchmarks/shield_throughput.py --scene shelf pillars --num-envs 8 64 256
     python benchmarks/shield_throughput.py --num-envs 4096 65536 --steps 100 --json out.json  # GPU
@@ -14,13 +15,13 @@ changed a step of the random policy and how many collisions ended an episode.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import time
 
 import jax
 import numpy as np
+from train_throughput import environment, write_rows
 
 from td3x.evaluation import rollout
 from td3x.sim import env as env_lib
@@ -34,13 +35,15 @@ def measure(scene: str, shield: bool, num_envs: int, steps: int, repeats: int) -
     t0 = time.perf_counter()
     jax.block_until_ready(run(key))
     compile_s = time.perf_counter() - t0
-    times, metrics = [], None
+    times, collisions, rates = [], 0, []
     for i in range(repeats):
         t0 = time.perf_counter()
         _, metrics = jax.block_until_ready(run(jax.random.fold_in(key, i + 1)))
         times.append(time.perf_counter() - t0)
+        done = np.asarray(metrics["done"]) > 0
+        collisions += int(np.sum(np.asarray(metrics["collision"])[done]))
+        rates.append(float(np.mean(metrics["shield_intervened"])))
     seconds = statistics.median(times)
-    done = np.asarray(metrics["done"]) > 0
     return {
         "scene": scene,
         "shield": shield,
@@ -49,8 +52,9 @@ def measure(scene: str, shield: bool, num_envs: int, steps: int, repeats: int) -
         "compile_s": round(compile_s, 2),
         "median_s": round(seconds, 4),
         "env_steps_per_s": round(num_envs * steps / seconds, 1),
-        "shield_rate": round(float(np.mean(metrics["shield_intervened"])), 4),
-        "collisions": int(np.sum(np.asarray(metrics["collision"])[done])),
+        "shield_rate": round(float(np.mean(rates)), 4),
+        "fuzzed_env_steps": num_envs * steps * repeats,
+        "collisions": collisions,
     }
 
 
@@ -67,8 +71,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.smoke:
         args.scene, args.num_envs, args.steps, args.repeats = ["shelf"], [8], 20, 2
     rows = []
-    print(f"device {jax.devices()[0].device_kind}, {platform.node()}")
-    print(f"{'scene':8s} {'envs':>6s} {'off steps/s':>12s} {'on steps/s':>12s} {'cost':>6s} rate")
+    header, _ = environment()
+    print(f"{header}, {platform.node()}")
+    print(
+        f"{'scene':8s} {'envs':>6s} {'off steps/s':>12s} {'on steps/s':>12s} {'cost':>6s} "
+        "rate  collisions off / on"
+    )
     for scene in args.scene:
         for num_envs in args.num_envs:
             off, on = (
@@ -76,14 +84,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 for shield in (False, True)
             )
             rows += [off, on]
+            write_rows(args.json, header, args, rows)  # after every row: a cut run keeps them
             cost = off["env_steps_per_s"] / on["env_steps_per_s"]
             print(
                 f"{scene:8s} {num_envs:6d} {off['env_steps_per_s']:12,.0f} "
-                f"{on['env_steps_per_s']:12,.0f} {cost:5.1f}x {on['shield_rate']:.3f}"
+                f"{on['env_steps_per_s']:12,.0f} {cost:5.1f}x {on['shield_rate']:.3f} "
+                f"{off['collisions']} / {on['collisions']}"
             )
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": jax.devices()[0].device_kind, "rows": rows}, f, indent=1)
     return rows
 
 

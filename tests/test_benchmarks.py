@@ -256,3 +256,13 @@ def test_native_workers_that_die_raise_instead_of_hanging():
         match=r"native nowhere: 0 of 2 workers reported \(worker exit .*\); 0 had built their env",
     ):
         native_baselines.measure(task, "nowhere", steps=5, workers=2, timeout_s=120)
+
+
+def test_shield_throughput_smoke_counts_the_fuzzed_steps_and_no_shielded_collision(tmp_path):
+    out = tmp_path / "shield.json"
+    importlib.import_module("shield_throughput").main(["--smoke", "--json", str(out)])
+    off, on = _rows(out)
+    assert (off["shield"], on["shield"]) == (False, True)
+    assert on["fuzzed_env_steps"] == 8 * 20 * 2  # --smoke: 8 envs, 20 steps, 2 timed rollouts
+    assert on["collisions"] == 0 and off["shield_rate"] == 0
+    assert on["env_steps_per_s"] > 0 and off["env_steps_per_s"] > 0
