@@ -147,7 +147,7 @@ def _train(args: argparse.Namespace) -> int:
         print(
             f"best evaluation ({run.out / runner.BEST_POLICY_FILE}, at {best['env_steps']:,} env "
             f"steps): success {best['success_rate']:.4f} of {run.spec.train.eval_envs} episodes\n"
-            f"  under {task}; {scoring.conditions(run.env)}"
+            f"  under {task}; {scoring.conditions(run.env.evaluation_env)}"
         )
     episodes = min(256, max(16, run.spec.train.eval_envs))
     print(
@@ -397,7 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--shield",
         default=None,
         action=argparse.BooleanOptionalAction,
-        help="score with the safety shield (td3x.sim.shield) on or off; default: as trained",
+        help="score with the safety shield (td3x.sim.shield) on or off; default: as the run "
+        "evaluated (on where it trained with --shield or --eval-shield)",
     )
     ev.set_defaults(func=_eval)
     demo = sub.add_parser("demo", help="roll out a random policy and print what the env does")

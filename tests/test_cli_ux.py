@@ -206,8 +206,8 @@ def test_errors_name_the_flag_and_config_key(flags, words, tmp_path, capsys):
 
 
 def test_a_setting_without_a_flag_is_named_by_its_config_key():
-    message = "shield_fractions must start at 1.0 and decrease strictly within (0, 1], got (0.5,)"
-    assert flags.in_user_words(message).startswith("env.shield_fractions in a config file must")
+    message = "curriculum_start must be three positive finite numbers (r_T m, theta_T rad, ...)"
+    assert flags.in_user_words(message).startswith("env.curriculum_start in a config file must")
 
 
 # -- 9. the help reads as a user's manual; demo prints numbers as a person writes them -------------

@@ -34,11 +34,18 @@ class Planner:
 
 PLANNERS: dict[str, Planner] = {
     "td3x": Planner("td3x", learners.run_td3, learner=True),
+    "td3x_unshielded": Planner(
+        "td3x, shield off", learners.run_unshielded, learner=True, needs=("td3x",)
+    ),
+    "td3x_paper": Planner("Paper's TD3 (preset paper)", learners.run_td3, learner=True),
     "td3": Planner("TD3", learners.run_td3, learner=True),
     "sac": Planner("SAC", learners.run_brax, learner=True),
     "ppo": Planner("PPO", learners.run_brax, learner=True),
     "rrt": Planner("RRT-Connect + TOPP-RA", geometric.run_rrt),
     "teaching": Planner("Manual teaching", geometric.run_teaching),
+    "teaching_ruckig": Planner(
+        "Manual teaching, jerk-limited (Ruckig)", geometric.run_teaching_jerk_limited
+    ),
     "td3x_toppra": Planner("td3x path + TOPP-RA", geometric.run_path_retimed, needs=("td3x",)),
 }
 """Planner id (config and command line) -> its `Planner`, in run and table order."""

@@ -39,6 +39,8 @@ _ENV_FLAGS = (
     "start_curriculum",
     "kinematics",
     "shield",
+    "eval_shield",
+    "shield_fractions",
 )
 
 
