@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import math
 import os
 import platform
 from collections.abc import Iterable, Mapping
@@ -29,15 +30,28 @@ def read_mapping(path: str | os.PathLike, what: str = "settings file") -> dict[s
 
     Raises:
       FileNotFoundError: no such file.
-      ValueError: the file does not hold a mapping.
+      ValueError: the file is not valid YAML or JSON (the message names the file and the line),
+        or does not hold a mapping.
     """
     text = Path(path).read_text()
     if str(path).endswith((".yaml", ".yml")):
         import yaml
 
-        data = yaml.safe_load(text) or {}
+        try:
+            data = yaml.safe_load(text) or {}
+        except yaml.YAMLError as err:
+            mark = getattr(err, "problem_mark", None)
+            where = f", line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            problem = getattr(err, "problem", None) or str(err)
+            raise ValueError(f"{what} '{path}' is not valid YAML{where}: {problem}") from None
     else:
-        data = json.loads(text)
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ValueError(
+                f"{what} '{path}' is not valid JSON, line {err.lineno}, column {err.colno}: "
+                f"{err.msg}"
+            ) from None
     if not isinstance(data, dict):
         raise ValueError(f"{what} '{path}' must hold a mapping")
     return data
@@ -57,6 +71,31 @@ def as_lists(value: Any) -> Any:
     if isinstance(value, Mapping):
         return {k: as_lists(v) for k, v in value.items()}
     return value
+
+
+def strict_json(data: Any, indent: int | None = 2) -> str:
+    """JSON text any reader takes: NaN and infinities written as ``null``, not Python's tokens.
+
+    Args:
+      data: mappings, sequences and scalars (numpy scalars as their Python values).
+      indent: as `json.dumps`'s.
+
+    Returns:
+      The text (`json.dumps` with ``allow_nan=False``).
+    """
+
+    def finite(value: Any) -> Any:
+        if isinstance(value, Mapping):
+            return {k: finite(v) for k, v in value.items()}
+        if isinstance(value, list | tuple):
+            return [finite(v) for v in value]
+        if hasattr(value, "item") and not isinstance(value, str):
+            value = value.item()
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        return value
+
+    return json.dumps(finite(data), indent=indent, allow_nan=False)
 
 
 def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
