@@ -13,8 +13,14 @@ from td3x.compare.comparison import run_comparison
 from td3x.compare.config import config_from_mapping
 from td3x.compare.geometric import subsample_path
 from td3x.compare.learners import run_spec, train_td3_seeds
-from td3x.compare.results import TRAJECTORIES_FILE, load_results, load_reused, write_outputs
-from td3x.compare.runs import planner_seed
+from td3x.compare.results import (
+    TRAJECTORIES_FILE,
+    load_results,
+    load_reused,
+    solved_by_both,
+    write_outputs,
+)
+from td3x.compare.runs import PlannerRun, planner_seed
 from td3x.evaluation import problems
 
 
@@ -28,6 +34,20 @@ def test_subsample_path_keeps_the_last_sample():
     q = np.arange(12.0)[:, None] * np.ones((1, 6))
     np.testing.assert_array_equal(subsample_path(q, 5)[:, 0], [0, 5, 10, 11])
     np.testing.assert_array_equal(subsample_path(q[:11], 5)[:, 0], [0, 5, 10])
+
+
+def test_solved_by_both_takes_the_first_problem_both_first_seeds_solved():
+    def run(name, flags):
+        scores = [[{"success": f} for f in flags], [{"success": True} for _ in flags]]
+        trajectories = [[np.full((2, 6), float(i)) for i in range(len(flags))]] * 2
+        return PlannerRun(name, scores, trajectories)
+
+    runs = {"td3x": run("td3x", [False, True, True]), "rrt": run("rrt", [True, False, True])}
+    i, paths = solved_by_both(runs, ("td3x", "rrt"))
+    assert i == 2 and sorted(paths) == ["rrt", "td3x"] and paths["td3x"][0, 0] == 2.0
+    runs["rrt"] = run("rrt", [True, False, False])
+    assert solved_by_both(runs, ("td3x", "rrt")) is None
+    assert solved_by_both({"td3x": runs["td3x"]}, ("td3x", "rrt")) is None
 
 
 def test_config_rejects_unknown_settings():

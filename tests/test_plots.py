@@ -199,6 +199,19 @@ def test_tool_path_3d_draws_the_tool_positions_and_the_obstacles(tmp_path):
     _assert_png(out)
 
 
+def test_tool_paths_side_by_side_one_panel_each_on_one_scale():
+    env = _env()
+    q, target = _problem_trajectory()
+    paths = {name: np.asarray(env.arm.tool_poses(x)[0]) for name, x in (("a", q), ("b", q[::-1]))}
+    obs = tool_paths._obstacle_arrays(env.obstacles)
+    fig = tool_paths._tool_path_figure(paths, obs, target, "problem 0", side_by_side=True)
+    assert len(fig.axes) == 2 and fig.get_suptitle() == "problem 0"
+    for ax, name in zip(fig.axes, "ab", strict=True):
+        assert ax.get_title() == name
+        assert [line.get_label() for line in ax.lines if line.get_gid() == "path"] == [name]
+    assert fig.axes[0].get_xlim() == fig.axes[1].get_xlim()
+
+
 def test_tool_path_3d_rejects_a_wrong_shape(tmp_path):
     with pytest.raises(ValueError, match=r"shape \(T\+1, 6\)"):
         tool_paths.tool_path_3d(_env(), np.zeros((5, 3)), tmp_path / "x.png", title="x")

@@ -189,13 +189,31 @@ def _problem0(run: PlannerRun) -> np.ndarray | None:
     return None
 
 
+def solved_by_both(
+    runs: dict[str, PlannerRun], planners: tuple[str, ...]
+) -> tuple[int, dict[str, np.ndarray]] | None:
+    """The first problem every planner's first seed solved (executable), with their trajectories.
+
+    None where a planner did not run or no problem was solved by all of them.
+    """
+    if any(p not in runs for p in planners):
+        return None
+    first_seeds = [runs[p].scores[0] for p in planners]
+    for i in range(len(first_seeds[0])):
+        if all(seed[i]["success"] for seed in first_seeds):
+            return i, {p: runs[p].trajectories[0][i] for p in planners}
+    return None
+
+
 def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = True) -> dict:
     """Writes the report, the raw results, the problem set, problem 0's trajectories and plots.
 
     Files: ``report.md`` (both tables), ``results.json`` (`results_json`), ``problems.npz``,
     ``trajectories.npz`` (every planner's joint trajectory of every seed and problem, for
     `load_results`), ``trajectories/<planner>_problem0.csv``, and with ``plots``:
-    ``time_vs_success.png`` (execution time against executable success), ``comparison_bars.png``,
+    ``time_vs_success.png`` (execution time against executable success),
+    ``td3x_and_rrt_problem<i>.png`` (side by side, the first problem both solved),
+    ``comparison_bars.png``,
     ``tool_paths_problem0.png``, ``joints_<planner>_problem0.png`` for td3x and rrt.
 
     Args:
@@ -260,6 +278,18 @@ def write_outputs(comparison: Comparison, out_dir: str | Path, plots: bool = Tru
             obstacles=problems.problem_obstacles(ps, 0),
             target_pos=np.asarray(ps.problems.target_pos[0]),
             title=f"problem 0 of {ps.scene}",
+        )
+    pair = solved_by_both(comparison.runs, ("td3x", "rrt"))
+    if pair is not None:
+        i, paths = pair
+        files["td3x_and_rrt"] = tool_paths.tool_path_3d(
+            env,
+            {registry.name(name): q for name, q in paths.items()},
+            out / f"td3x_and_rrt_problem{i}.png",
+            obstacles=problems.problem_obstacles(ps, i),
+            target_pos=np.asarray(ps.problems.target_pos[i]),
+            title=f"problem {i} of {ps.scene}, an executable success of both",
+            side_by_side=True,
         )
     for name in ("td3x", "rrt"):
         q = first.get(name)

@@ -114,42 +114,51 @@ def _tool_path_figure(
     obs: dict[str, np.ndarray],
     target_pos: np.ndarray | None,
     title: str,
+    side_by_side: bool = False,
 ) -> Figure:
-    """The 3D figure: ``paths`` are tool positions (T+1, 3) per planner."""
+    """The 3D figure of ``paths``, tool positions (T+1, 3) per planner.
+
+    All in one panel, or one panel each (``side_by_side``: one scale, each titled by its planner).
+    """
     points = [*paths.values(), _obstacle_points(obs), np.zeros((1, 3))]
     if target_pos is not None:
         points.append(target_pos[None])
     cloud = np.vstack(points)
     centre = 0.5 * (cloud.min(axis=0) + cloud.max(axis=0))
     half = 0.5 * float(np.max(cloud.max(axis=0) - cloud.min(axis=0))) * 1.05 + 1e-3
-
-    fig = plots.new_figure(7.5, 7.0)
-    ax = fig.add_subplot(projection="3d")
-    _draw_obstacles(ax, obs, centre, half)
-    ax.scatter([0.0], [0.0], [0.0], color="k", marker="^", s=40, label="robot base")
-    for j, (name, pos) in enumerate(paths.items()):
-        ax.plot(*pos.T, color=f"C{j}", linewidth=2.0, label=name, gid="path")
-        ax.scatter(*pos[0], color=f"C{j}", marker="o", s=40, edgecolor="k", depthshade=False)
-        ax.scatter(*pos[-1], color=f"C{j}", marker="s", s=30, edgecolor="k", depthshade=False)
-    if target_pos is not None:
-        ax.scatter(
-            *target_pos,
-            color="gold",
-            marker="*",
-            s=220,
-            edgecolor="k",
-            label="target",
-            depthshade=False,
-        )
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(centre[2] - half, centre[2] + half)
-    ax.set_box_aspect((1.0, 1.0, 1.0))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.legend(loc="upper left", fontsize="small", title="o start, \u25a0 end")
-    ax.set_title(title)
+    names = list(paths)
+    panels = [[name] for name in names] if side_by_side else [names]
+    fig = plots.new_figure(7.5 * len(panels), 7.0)
+    for k, panel in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), k + 1, projection="3d")
+        _draw_obstacles(ax, obs, centre, half)
+        ax.scatter([0.0], [0.0], [0.0], color="k", marker="^", s=40, label="robot base")
+        for name in panel:
+            pos, color = paths[name], f"C{names.index(name) % 10}"
+            ax.plot(*pos.T, color=color, linewidth=2.0, label=name, gid="path")
+            ax.scatter(*pos[0], color=color, marker="o", s=40, edgecolor="k", depthshade=False)
+            ax.scatter(*pos[-1], color=color, marker="s", s=30, edgecolor="k", depthshade=False)
+        if target_pos is not None:
+            ax.scatter(
+                *target_pos,
+                color="gold",
+                marker="*",
+                s=220,
+                edgecolor="k",
+                label="target",
+                depthshade=False,
+            )
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_zlim(centre[2] - half, centre[2] + half)
+        ax.set_box_aspect((1.0, 1.0, 1.0))
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_zlabel("z (m)")
+        ax.legend(loc="upper left", fontsize="small", title="o start, \u25a0 end")
+        ax.set_title(panel[0] if side_by_side else title)
+    if side_by_side:
+        fig.suptitle(title)
     return fig
 
 
@@ -177,6 +186,7 @@ def tool_path_3d(
     target_pos: np.ndarray | None = None,
     *,
     title: str,
+    side_by_side: bool = False,
 ) -> Path:
     """Plots the tool-centre paths of joint trajectories in 3D among the obstacles.
 
@@ -191,7 +201,10 @@ def tool_path_3d(
         out_path: the picture file to write.
         obstacles: the obstacle layout to draw; None draws ``env.obstacles``.
         target_pos: the target position p_g (3,) in m, or None for no target marker.
-        title: axes title: which problem, and how it ended (`report.problem_title`).
+        title: axes title: which problem, and how it ended (`report.problem_title`); the
+            figure's with ``side_by_side``.
+        side_by_side: one panel per trajectory, on one scale, each titled by its name, instead
+            of all paths in one panel.
 
     Returns:
         ``out_path`` as a Path.
@@ -213,4 +226,4 @@ def tool_path_3d(
         paths[str(name)] = np.asarray(env.arm.tool_poses(q)[0], np.float64)
     obs = _obstacle_arrays(env.obstacles if obstacles is None else obstacles)
     target = None if target_pos is None else np.asarray(target_pos, np.float64).reshape(3)
-    return plots.save(_tool_path_figure(paths, obs, target, title), out_path)
+    return plots.save(_tool_path_figure(paths, obs, target, title, side_by_side), out_path)
