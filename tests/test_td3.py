@@ -362,6 +362,25 @@ def test_policy_delay_one_updates_actor_every_step(nets, state0, batch):
         assert leaves_all_differ(new.actor_params, old.actor_params)
 
 
+def test_static_actor_step_overrides_the_traced_delay(nets, state0, batch):
+    h, key = default_hparams(), jax.random.key(14)
+    step = jax.jit(update, static_argnames=("networks", "policy_delay", "actor_step"))
+    # update_step 0 -> 1 with policy_delay 1 would be a delayed step; False skips it.
+    skipped, _, _ = step(nets, h, state0, batch, jnp.ones(B), key, 1, False)
+    assert leaves_equal(skipped.actor_params, state0.actor_params)
+    assert leaves_equal(skipped.target_critic_params, state0.target_critic_params)
+    traced, _, _ = step(nets, h, state0, batch, jnp.ones(B), key, 1)
+    assert leaves_equal(skipped.critic_params, traced.critic_params)
+    # With policy_delay 2 step 1 is not delayed; True runs the actor and targets anyway.
+    forced, _, _ = step(nets, h, state0, batch, jnp.ones(B), key, 2, True)
+    assert leaves_all_differ(forced.actor_params, state0.actor_params)
+    assert leaves_all_differ(forced.target_actor_params, state0.target_actor_params)
+    for got, want in zip(
+        jax.tree.leaves(forced.actor_params), jax.tree.leaves(traced.actor_params), strict=True
+    ):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+
+
 def test_each_learning_rate_drives_its_own_network(nets, state0, batch):
     key = jax.random.key(13)
     frozen_actor, _, _ = jit_update(

@@ -464,6 +464,86 @@ def test_epoch_compiles_once_and_hparams_are_traced():
     assert int(state.agent.update_step) == 3 * config.steps_per_epoch * config.updates_per_step
 
 
+# --- the static schedule of delayed actor updates ---
+
+SCHEDULE_CONFIG = dataclasses.replace(
+    PROBE_CONFIG,
+    num_envs=4,
+    prefill_env_steps=128,
+    steps_per_epoch=3,
+    updates_per_step=4,
+    batch_size=32,
+    buffer_capacity=512,
+    prioritized=True,
+    actor_hidden=(24,),
+    critic_hidden=(16,),
+)
+"""Four updates per env step with policy_delay 2: two static groups; actor width 24 only."""
+
+
+def schedule_epoch(config: TrainConfig):
+    trainer = make_train(config, PointMass())
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(3), PROBE_HPARAMS)
+    return jax.jit(trainer.epoch)(state, PROBE_HPARAMS)
+
+
+def test_static_schedule_runs_the_traced_delay_updates(monkeypatch):
+    # Same updates in the same order; under jit XLA fuses the critic step differently beside a
+    # cond than beside the inlined actor step, so a few float leaves differ by an ulp or two
+    # (run eagerly under jax.disable_jit() the two epochs are bit-identical, ~40 s on 2 cores).
+    static = schedule_epoch(SCHEDULE_CONFIG)
+    monkeypatch.setattr(td3x.agent.td3, "has_static_schedule", lambda *_: False)
+    traced = schedule_epoch(SCHEDULE_CONFIG)
+    for (path, a), (_, b) in zip(leaves_with_paths(static), leaves_with_paths(traced), strict=True):
+        if np.issubdtype(a.dtype, np.floating) and "actor" not in path:
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7, err_msg=path)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=path)
+    agent = static[0].agent
+    assert int(agent.update_step) == 3 * 4
+    assert int(agent.actor_opt_state.count) == 3 * 4 // 2
+
+
+def vmapped_epoch_primitives(config: TrainConfig, members: int = 2) -> list:
+    """(primitive name, output shapes) of every equation of vmap(epoch) over stacked states."""
+    trainer = make_train(config, PointMass())
+    keys = jnp.stack([jax.random.PRNGKey(i) for i in range(members)])
+    states = jax.eval_shape(jax.vmap(trainer.init, in_axes=(0, None)), keys, PROBE_HPARAMS)
+    vmapped = jax.vmap(trainer.epoch, in_axes=(0, None))
+    found = []
+
+    def walk(jaxpr) -> None:
+        for eqn in jaxpr.eqns:
+            found.append((eqn.primitive.name, [tuple(v.aval.shape) for v in eqn.outvars]))
+            for param in eqn.params.values():
+                for sub in param if isinstance(param, (tuple, list)) else (param,):
+                    if isinstance(sub, jax.extend.core.ClosedJaxpr):
+                        walk(sub.jaxpr)
+                    elif isinstance(sub, jax.extend.core.Jaxpr):
+                        walk(sub)
+
+    walk(jax.make_jaxpr(vmapped)(states, PROBE_HPARAMS).jaxpr)
+    return found
+
+
+def test_vmapped_static_schedule_selects_no_actor_and_keeps_the_fallback_select():
+    actor_kernel = (2, PointMass().observation_size, 24)
+    selects = [
+        shapes
+        for name, shapes in vmapped_epoch_primitives(SCHEDULE_CONFIG)
+        if name == "select_n" and actor_kernel in shapes
+    ]
+    assert selects == []
+    names = {name for name, _ in vmapped_epoch_primitives(SCHEDULE_CONFIG)}
+    assert "cond" not in names
+    # Three updates per env step with policy_delay 2 keep the traced phase: a batched select.
+    fallback = dataclasses.replace(SCHEDULE_CONFIG, updates_per_step=3)
+    assert any(
+        name == "select_n" and actor_kernel in shapes
+        for name, shapes in vmapped_epoch_primitives(fallback)
+    )
+
+
 # --- NaN containment ---
 
 

@@ -301,6 +301,27 @@ def actor_loss(
 # --- update ---
 
 
+def has_static_schedule(updates_per_step: int, policy_delay: int) -> bool:
+    """Whether one env step's updates form static groups of policy_delay critic steps.
+
+    When updates_per_step is a multiple of policy_delay, and the update count starts at 0 (as a
+    fresh `TD3State` does), every env step's updates fall into updates_per_step / policy_delay
+    groups of policy_delay critic steps whose last one also runs the actor and target update:
+    exactly the steps `update`'s traced count picks, so a caller may scan over the groups with
+    `actor_step` static. Otherwise the delay's phase moves from env step to env step
+    (updates_per_step 3, policy_delay 2: the actor runs after updates 2, 4, 6, ...) and only the
+    traced count (`actor_step` None) keeps it.
+
+    Args:
+        updates_per_step: Critic updates per env step, an int >= 1.
+        policy_delay: Critic updates per actor update, an int >= 1.
+
+    Returns:
+        True when updates_per_step is a multiple of policy_delay.
+    """
+    return updates_per_step % policy_delay == 0
+
+
 def _adam_step(
     params: dict,
     grads: dict,
@@ -327,16 +348,21 @@ def update(
     weights: jax.Array,
     key: jax.Array,
     policy_delay: int,
+    actor_step: bool | None = None,
 ) -> tuple[TD3State, dict[str, jax.Array], jax.Array]:
     """One TD3 step: a critic update, and on every policy_delay-th one an actor and target update.
 
-    The delayed step happens when the critic update count after this step, state.update_step + 1,
-    is a multiple of policy_delay (steps policy_delay, 2 * policy_delay, ...). On other steps the
-    actor, its optimizer state and both target networks are returned bit-for-bit unchanged. The
-    actor step uses the critics just updated, and the targets follow the new online networks.
+    With `actor_step` None the delayed step happens when the critic update count after this
+    step, state.update_step + 1, is a multiple of policy_delay (steps policy_delay,
+    2 * policy_delay, ...), decided by a `lax.cond` on that traced count. Under `jax.vmap` with
+    a batched `state` that cond becomes a select: both branches run on every step. A caller
+    that knows the schedule statically (`has_static_schedule`) passes `actor_step` True or False
+    instead, and no predicate is traced. On steps without the actor step the actor, its
+    optimizer state and both target networks are returned bit-for-bit unchanged. The actor step
+    uses the critics just updated, and the targets follow the new online networks.
 
-    Jit with `networks` and `policy_delay` static, e.g.
-    `jax.jit(update, static_argnames=("networks", "policy_delay"))`.
+    Jit with `networks`, `policy_delay` and `actor_step` static, e.g.
+    `jax.jit(update, static_argnames=("networks", "policy_delay", "actor_step"))`.
 
     Args:
         networks: The modules (static).
@@ -346,6 +372,8 @@ def update(
         weights: Importance-sampling weights of shape (B,) (ones without PER).
         key: PRNG key, consumed by the target smoothing noise.
         policy_delay: Critic updates per actor update, a Python int >= 1 (static).
+        actor_step: Static override of the delayed step: True runs the actor and target update,
+            False skips it, None decides from state.update_step and policy_delay.
 
     Returns:
         (new_state, metrics, td_error): metrics holds scalars "critic_loss", "actor_loss" (the
@@ -390,8 +418,11 @@ def update(
             last_actor_loss=a_loss,
         )
 
-    is_delayed_step = state.update_step % policy_delay == 0
-    state = jax.lax.cond(is_delayed_step, actor_and_targets, lambda s: s, state)
+    if actor_step is None:
+        is_delayed_step = state.update_step % policy_delay == 0
+        state = jax.lax.cond(is_delayed_step, actor_and_targets, lambda s: s, state)
+    elif actor_step:
+        state = actor_and_targets(state)
 
     metrics = {"critic_loss": c_loss, "actor_loss": state.last_actor_loss, "q_mean": aux.q_mean}
     return state, metrics, aux.td_error

@@ -49,7 +49,12 @@ class TrainConfig:
     buffer_capacity: int = 1_000_000
     """Replay buffer slots; the oldest transitions are overwritten once it is full."""
     policy_delay: int = 2
-    """Critic updates per actor (and target) update, TD3's d, an int >= 1."""
+    """Critic updates per actor (and target) update, TD3's d, an int >= 1. Keep updates_per_step
+    a multiple of it: then each env step's updates are static groups of d critic steps ending in
+    the actor step (`td3.has_static_schedule`), and a vmapped population runs the actor only on
+    those steps; otherwise the delay follows the traced update count, which a vmap over stacked
+    states (`compare.learners`' time-limited runs) turns into a select that runs the actor on
+    every update."""
     actor_hidden: tuple[int, ...] = (256, 256)
     """Hidden-layer widths of the actor pi(s)."""
     critic_hidden: tuple[int, ...] = (256, 256)

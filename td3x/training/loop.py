@@ -230,9 +230,13 @@ def _prefill_step(setup: _Setup, state: TrainState, _: None) -> tuple[TrainState
 
 
 def _sgd_step(
-    setup: _Setup, hparams: Hparams, state: TrainState, key: jax.Array
+    setup: _Setup, hparams: Hparams, actor_step: bool | None, state: TrainState, key: jax.Array
 ) -> tuple[TrainState, dict[str, jax.Array]]:
-    """Samples a batch (PER or uniform), normalizes it and runs one TD3 update."""
+    """Samples a batch (PER or uniform), normalizes it and runs one TD3 update.
+
+    `actor_step` is `td3.update`'s: True or False fixes the delayed actor step statically, None
+    leaves it to the traced update count.
+    """
     config = setup.config
     k_sample, k_update = jax.random.split(key)
     beta = prioritized.beta_schedule(
@@ -253,11 +257,38 @@ def _sgd_step(
         sample.weights,
         k_update,
         config.policy_delay,
+        actor_step,
     )
     buffer = state.buffer
     if config.prioritized:
         buffer = replay.update_priorities(buffer, sample.indices, td_error, hparams.per_eps)
     return state.replace(agent=agent, buffer=buffer), metrics
+
+
+def _updates(
+    setup: _Setup, hparams: Hparams, state: TrainState, keys: jax.Array
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """One env step's updates_per_step TD3 updates, one key each, in TD3's delayed order.
+
+    Where `td3.has_static_schedule` holds, a scan over updates_per_step / policy_delay groups,
+    each policy_delay - 1 critic steps and then one critic, actor and target step, every
+    `actor_step` static: no traced predicate, so under `jax.vmap` the actor runs only on its own
+    steps. Otherwise a scan of `td3.update`'s traced delay (a select under a batched vmap).
+    """
+    config = setup.config
+    delay = config.policy_delay
+    if not td3.has_static_schedule(config.updates_per_step, delay):
+        return jax.lax.scan(functools.partial(_sgd_step, setup, hparams, None), state, keys)
+
+    def group(state: TrainState, group_keys: jax.Array) -> tuple[TrainState, dict]:
+        critic_only = functools.partial(_sgd_step, setup, hparams, False)
+        state, first = jax.lax.scan(critic_only, state, group_keys[:-1])
+        state, last = _sgd_step(setup, hparams, True, state, group_keys[-1])
+        return state, jax.tree.map(lambda f, x: jnp.concatenate([f, x[None]]), first, last)
+
+    grouped = keys.reshape(-1, delay, *keys.shape[1:])
+    state, losses = jax.lax.scan(group, state, grouped)
+    return state, jax.tree.map(lambda x: x.reshape(-1), losses)
 
 
 def _sigma(setup: _Setup, state: TrainState, hparams: Hparams) -> jax.Array:
@@ -285,9 +316,7 @@ def _train_step(
     action = noise.exploration_action(k_act, mean_action, sigma)
     out = _collect(setup, state.replace(key=key), action)
     update_keys = jax.random.split(k_update, setup.config.updates_per_step)
-    state, losses = jax.lax.scan(
-        functools.partial(_sgd_step, setup, hparams), out.state, update_keys
-    )
+    state, losses = _updates(setup, hparams, out.state, update_keys)
     finished = out.finished.astype(jnp.float32)
     stats = _StepStats(
         episodes=jnp.sum(finished),
