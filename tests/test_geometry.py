@@ -318,6 +318,48 @@ def test_capsule_box_against_brute_force():
     assert np.sum(dist > 0.0) > 20 and np.sum(dist < 0.0) > 20
 
 
+def test_capsule_box_penetration_and_axis_aligned_against_brute_force():
+    # Penetrating segments (one or both ends inside), segments inside a face's slab, axis-aligned
+    # ones in the box frame (zero direction components: guarded divisions), corner grazes.
+    rng = np.random.default_rng(15)
+    n = 160
+    pos, rot, half = random_boxes(rng, n)
+    a_l = f32(rng.uniform(-1.0, 1.0, (n, 3)) * half * 1.3)
+    b_l = f32(rng.uniform(-1.0, 1.0, (n, 3)) * half * 1.3)
+    b_l[:40, 1:] = a_l[:40, 1:]  # along the box's x axis
+    b_l[40:60, :2] = a_l[40:60, :2]  # along its z axis
+    b_l[60:80] = f32(2.5 * b_l[60:80] - 1.5 * a_l[60:80])  # long, mostly through the box
+    corner = half[80:100] * np.sign(rng.normal(size=(20, 3)))
+    a_l[80:100] = f32(corner + rng.normal(size=(20, 3)) * 0.02)
+    a = f32(np.einsum("nij,nj->ni", rot, a_l) + pos)  # world = R x_l + pos
+    b = f32(np.einsum("nij,nj->ni", rot, b_l) + pos)
+    r = f32(rng.uniform(0.0, 0.1, n))
+    dist = np.asarray(jax.jit(g.capsule_box_distance)(a, b, r, pos, rot, half))
+    for i in range(n):
+        local_a, local_b = (a[i] - pos[i]) @ rot[i], (b[i] - pos[i]) @ rot[i]
+        ref = min_along_segment(lambda x, i=i: np_box_sdf(x, half[i]), local_a, local_b) - r[i]
+        assert abs(dist[i] - ref) < DIST_TOL, (i, dist[i], ref)
+    assert np.sum(dist + r < 0.0) > 60
+
+
+def test_capsule_box_gradient_finite_inside_at_contact_and_for_spheres():
+    grad = jax.jit(jax.grad(g.capsule_box_distance, argnums=(0, 1, 3, 4, 5)))
+    h, pos, rot, r = jnp.array([0.3, 0.2, 0.1]), jnp.zeros(3), jnp.eye(3), jnp.array(0.05)
+    cases = (
+        (jnp.array([-1.0, 0.0, 0.0]), jnp.array([1.0, 0.0, 0.0])),  # through the centre
+        (jnp.array([0.0, 0.0, 0.1]), jnp.array([0.2, 0.0, 0.1])),  # lying on the top face
+        (jnp.array([0.3, 0.2, 0.1]), jnp.array([0.3, 0.2, 0.1])),  # a sphere at a corner
+        (jnp.zeros(3), jnp.zeros(3)),  # a sphere at the centre
+        (jnp.array([0.5, 0.5, 0.5]), jnp.array([0.6, 0.7, 0.5])),  # outside, off a corner
+    )
+    for a, b in cases:
+        for leaf in jax.tree.leaves(grad(a, b, r, pos, rot, h)):
+            assert np.all(np.isfinite(leaf)), (a, b)
+    # Outside, the gradient is the unit direction from the nearest box point (Danskin).
+    d_a, d_b, *_ = grad(jnp.array([0.5, 0.0, 0.0]), jnp.array([0.5, 0.0, 0.0]), r, pos, rot, h)
+    np.testing.assert_allclose(d_a + d_b, [1.0, 0.0, 0.0], atol=1e-6)
+
+
 def test_capsule_box_hand_values():
     dist = jax.jit(g.capsule_box_distance)
     h, pos, rot = jnp.array([0.3, 0.2, 0.1]), jnp.zeros(3), jnp.eye(3)

@@ -44,8 +44,8 @@ with every F <= 2 (r_W - r_D - slack), so in particular a motion whose every nod
 and every pair more than r_W - r_D beyond its margin is never touched.
 
 The bound is a statement about td3x's own distances (`Arm.capsule_clearances`,
-`Arm.pair_distances`: exact for spheres, capsules and planes, golden-section search accurate to
-~1e-8 m for boxes) and its kinematic model; in dynamic mode the measured motion follows the
+`Arm.pair_distances`: exact for spheres, capsules and planes, and for boxes a closed form exact
+to float32 rounding, below 1e-6 m) and its kinematic model; in dynamic mode the measured motion follows the
 commanded one with a tracking error the shield does not bound, so `EnvConfig.check` refuses it.
 """
 
