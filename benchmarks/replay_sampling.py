@@ -4,12 +4,13 @@ One cycle is what the trainer does per update: insert `--insert-size` rows, draw
 importance weights, write back new priorities |delta| + eps (delta is a stand-in computed from the
 sampled batch, so nothing is optimised away). Each implementation's cycle is jitted with the
 buffer state donated (updated in place), warmed up twice, then timed `--repeats` times with
-`block_until_ready`; the table shows the median milliseconds per cycle and the ratio
-flashbax / td3x (> 1: td3x is faster). Both buffers start empty: the work of every operation
+`block_until_ready`; the table shows the median milliseconds per cycle and the ratio of each
+implementation to td3x-per (> 1: td3x-per is faster). Both buffers start empty: the work of every operation
 depends on the capacity, not on how full the buffer is.
 
 Implementations:
     td3x-per      td3x.agent.replay: insert (all rows valid) + sample_prioritized + update_priorities
+    td3x-tree     the same with the buffer's sum tree (`init_buffer(..., tree_alpha=ALPHA)`)
     fbx-scan      flashbax.make_prioritised_item_buffer, device="cpu" (sum tree set by lax.scan)
     fbx-bincount  the same with device="gpu" (sum tree set by bincount, flashbax's GPU/TPU path)
     td3x-uniform  td3x.agent.replay: insert + sample_uniform, no priorities (reference)
@@ -58,9 +59,9 @@ def stand_in_td(items: dict[str, jax.Array], weights: jax.Array) -> jax.Array:
 
 
 def td3x_cycle(
-    capacity: int, batch_size: int, example: Any, prioritized: bool
+    capacity: int, batch_size: int, example: Any, prioritized: bool, tree: bool = False
 ) -> tuple[Any, Cycle]:
-    state = replay.init_buffer(capacity, example)
+    state = replay.init_buffer(capacity, example, ALPHA if tree else None)
 
     def cycle(state: replay.BufferState, key: jax.Array, items: Any) -> tuple[Any, jax.Array]:
         valid = jnp.ones(jax.tree.leaves(items)[0].shape[:1], bool)
@@ -109,6 +110,7 @@ def flashbax_cycle(capacity: int, batch_size: int, example: Any, device: str) ->
 
 IMPLEMENTATIONS: dict[str, Callable[[int, int, Any], tuple[Any, Cycle]]] = {
     "td3x-per": lambda c, b, e: td3x_cycle(c, b, e, prioritized=True),
+    "td3x-tree": lambda c, b, e: td3x_cycle(c, b, e, prioritized=True, tree=True),
     "fbx-scan": lambda c, b, e: flashbax_cycle(c, b, e, device="cpu"),
     "fbx-bincount": lambda c, b, e: flashbax_cycle(c, b, e, device="gpu"),
     "td3x-uniform": lambda c, b, e: td3x_cycle(c, b, e, prioritized=False),
@@ -163,7 +165,7 @@ def main() -> None:
         f"over {args.repeats} repeats"
     )
     header = f"{'capacity':>9} {'batch':>6} " + " ".join(f"{n:>12}" for n in args.impls)
-    ratios = [n for n in args.impls if n.startswith("fbx") and "td3x-per" in args.impls]
+    ratios = [n for n in args.impls if n != "td3x-per" and "td3x-per" in args.impls]
     header += "".join(f" {n + '/td3x':>17}" for n in ratios)
     print(header)
     for capacity in args.capacities:

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from td3x.agent import prioritized, replay
+from td3x.agent import prioritized, replay, sum_tree
 from td3x.agent.replay import BufferState
 
 EXAMPLE = {"obs": jnp.zeros((2,)), "reward": jnp.zeros(())}
@@ -19,14 +19,14 @@ def rows(values, valid=None):
     return items, mask
 
 
-def filled_buffer(capacity, values):
-    state = replay.init_buffer(capacity, EXAMPLE)
+def filled_buffer(capacity, values, tree_alpha=None):
+    state = replay.init_buffer(capacity, EXAMPLE, tree_alpha)
     return replay.insert(state, *rows(values))
 
 
-def per_buffer():
+def per_buffer(tree_alpha=None):
     """Capacity 6 (two blocks of 4 in the two-level CDF), 4 filled slots with p = [1, 2, 3, 4]."""
-    state = filled_buffer(6, [10.0, 11.0, 12.0, 13.0])
+    state = filled_buffer(6, [10.0, 11.0, 12.0, 13.0], tree_alpha)
     return replay.update_priorities(state, jnp.arange(4), jnp.array([0.9, -1.9, 2.9, 3.9]), 0.1)
 
 
@@ -120,6 +120,108 @@ def test_beta_schedule_anneals_linearly_to_one():
     values = [float(schedule(0.4, step, 100)) for step in (0, 50, 100, 250)]
     np.testing.assert_allclose(values, [0.4, 0.7, 1.0, 1.0], rtol=1e-6)
     assert float(prioritized.beta_schedule(0.4, 3, 0)) == pytest.approx(1.0)  # T < 1 counts as 1
+
+
+# --- the sum tree: exact against the CDF sampler, no drift ------------------------------------
+
+
+def test_sum_tree_hand_values_and_set_leaves_equals_build():
+    tree = sum_tree.build(jnp.array([1.0, 2.0, 3.0, 4.0, 5.0]))  # P = 8, three padding leaves
+    np.testing.assert_array_equal(tree[:8], [0, 15, 10, 5, 3, 7, 5, 0])
+    np.testing.assert_array_equal(tree[8:], [1, 2, 3, 4, 5, 0, 0, 0])
+    # Slot -1 and slot 8 (= P) are dropped; duplicates carry equal masses.
+    new = sum_tree.set_leaves(
+        tree, jnp.array([1, -1, 4, 8, 4]), jnp.array([0.5, 9.0, 2.0, 9.0, 2.0])
+    )
+    np.testing.assert_array_equal(new, sum_tree.build(jnp.array([1.0, 0.5, 3.0, 4.0, 2.0])))
+    # Descending from the root with targets in [0, 10.5): slot boundaries at 1, 1.5, 4.5, 8.5.
+    leaves = sum_tree.descend(
+        new, jnp.ones(5, jnp.int32), jnp.array([0.0, 1.2, 4.4, 8.5, 10.49]), 3
+    )
+    np.testing.assert_array_equal(leaves - 8, [0, 1, 2, 4, 4])
+
+
+def tree_cycles(state, key, alpha, n):
+    """n cycles of insert (some rows invalid) -> tree draw -> priority update, in one scan."""
+
+    def body(state, key):
+        k_rows, k_valid, k_draw, k_td = jax.random.split(key, 4)
+        items, _ = rows(jax.random.normal(k_rows, (96,)))
+        state = replay.insert(state, items, jax.random.bernoulli(k_valid, 0.8, (96,)))
+        batch = replay.sample_prioritized(state, k_draw, 64, alpha, 0.4)
+        td = jax.random.normal(k_td, (64,)) * 3.0
+        return replay.update_priorities(state, batch.indices, td, 1e-3), None
+
+    return jax.lax.scan(body, state, jax.random.split(key, n))[0]
+
+
+def test_tree_stays_bit_identical_to_a_rebuild_and_to_the_priorities():
+    # 300 cycles of 96 inserts and 64 updates on a capacity that is not a power of two (1000:
+    # wraps twenty times; duplicate indices in most batches).
+    state = replay.init_buffer(1000, EXAMPLE, 0.7)
+    state = jax.jit(tree_cycles, static_argnums=3)(state, jax.random.key(4), 0.7, 300)
+    rebuilt = replay.with_tree_alpha(state, 0.7).mass_tree
+    np.testing.assert_array_equal(state.mass_tree, rebuilt)
+    masses = prioritized.sampling_masses(state.priorities, state.size, 0.7)
+    np.testing.assert_array_equal(state.mass_tree[1024 : 1024 + 1000], masses)
+    assert int(state.size) == 1000 and len(np.unique(np.asarray(state.priorities))) > 300
+
+
+@pytest.mark.parametrize("alpha", [1.0, 0.5, 0.0])
+def test_tree_frequencies_match_hand_probabilities(alpha):
+    state = replay.with_tree_alpha(per_buffer(0.3), alpha)
+    keys = jax.random.split(jax.random.key(0), 50_000)
+    draw = jax.jit(jax.vmap(lambda k: replay.sample_prioritized(state, k, 4, 9.0, 1.0).indices))
+    expected = {
+        1.0: [0.1, 0.2, 0.3, 0.4],
+        0.5: [0.162700, 0.230094, 0.281808, 0.325400],
+        0.0: [0.25, 0.25, 0.25, 0.25],
+    }[alpha]
+    np.testing.assert_allclose(frequencies(draw(keys), 6), [*expected, 0, 0], atol=0.005)
+    weights = replay.importance_weights(state, jnp.array([0, 3]), 9.0, 1.0)
+    np.testing.assert_allclose(weights, [1.0, (expected[0] / expected[3])], rtol=1e-6)
+
+
+def test_tree_draws_the_cdf_samplers_slots_with_the_same_key():
+    capacity, size = 50_000, 43_210
+    priorities = jax.random.exponential(jax.random.key(7), (capacity,)) + 1e-3
+    priorities = jnp.where(jnp.arange(capacity) < size, priorities, 0.0)
+    cdf = replay.init_buffer(capacity, EXAMPLE).replace(priorities=priorities, size=size)
+    tree = replay.with_tree_alpha(replay.init_buffer(capacity, EXAMPLE, 0.0), 0.6)
+    tree = replay.with_tree_alpha(tree.replace(priorities=priorities, size=size), 0.6)
+    key = jax.random.key(8)
+    a = replay.sample_prioritized(cdf, key, 20_000, 0.6, 0.4)
+    b = replay.sample_prioritized(tree, key, 20_000, 0.0, 0.4)
+    same = np.asarray(a.indices) == np.asarray(b.indices)
+    assert same.mean() > 0.999 and np.asarray(b.indices).max() < size
+    np.testing.assert_allclose(a.weights[same], b.weights[same], rtol=1e-5)
+
+
+def test_tree_keeps_tiny_priorities_behind_a_huge_one():
+    capacity = (1 << 20) + 1  # as the CDF's test: P = 2^21 leaves, blocks of 2048
+    priorities = jnp.ones((capacity,), jnp.float32).at[0].set(2.0**24)
+    state = replay.init_buffer(capacity, jnp.zeros(()), 1.0)
+    state = replay.with_tree_alpha(state.replace(priorities=priorities, size=capacity), 1.0)
+    indices = np.asarray(replay.sample_prioritized(state, jax.random.key(1), 200_000, 1.0, 1.0)[1])
+    assert abs(np.mean(indices > 0) - 1.0 / 17.0) < 0.005
+    outside_heavy_block = indices[indices >= 2048]
+    residues = np.bincount(outside_heavy_block % 4, minlength=4) / len(outside_heavy_block)
+    np.testing.assert_allclose(residues, [0.25] * 4, atol=0.03)
+
+
+def test_tree_alpha_is_a_vmapped_leaf():
+    # Two members with different alpha in one vmapped program, each equal to its own run.
+    def run(alpha, key):
+        state = replay.insert(replay.init_buffer(64, EXAMPLE, alpha), *rows(jnp.arange(40.0)))
+        state = replay.update_priorities(state, jnp.arange(40), jnp.arange(40.0), 1e-2)
+        return replay.sample_prioritized(state, key, 16, alpha, 0.5), state.mass_tree
+
+    alphas, keys = jnp.array([0.0, 1.0]), jax.random.split(jax.random.key(9), 2)
+    batched = jax.jit(jax.vmap(run))(alphas, keys)
+    for i in range(2):
+        assert_trees_equal(unstack(batched, i), jax.jit(run)(alphas[i], keys[i]))
+    # Roots: alpha 0 counts the 40 filled slots; alpha 1 sums p = |delta| + 0.01 = 780.4.
+    np.testing.assert_allclose(batched[1][:, 1], [40.0, 780.4], rtol=1e-6)
 
 
 # --- insert, fill and priorities --------------------------------------------------------------
@@ -267,10 +369,13 @@ def test_state_round_trips_through_orbax(tmp_path):
 
 def test_buffer_nbytes_and_check_buffer_fits_hand_values():
     item = {"obs": jnp.zeros((3,), jnp.float32), "done": jnp.zeros((), bool)}
-    # Row: 3 * 4 + 1 = 13 bytes, + 4 for its priority; x 10 slots; + 3 int32/float32 scalars.
-    assert replay.buffer_nbytes(10, item) == 10 * 17 + 12
+    # Row: 3 * 4 + 1 = 13 bytes, + 4 for its priority; x 10 slots; + 4 int32/float32 scalars.
+    assert replay.buffer_nbytes(10, item) == 10 * 17 + 16
     # + batch 2 * (13 + 4 + 4) + scratch 2 * 4 * (3 blocks of 4 slots).
-    assert replay.check_buffer_fits(10, 2, item, 10_000) == 182 + 42 + 96
+    assert replay.check_buffer_fits(10, 2, item, 10_000) == 186 + 42 + 96
+    # A sum tree: 2 * 16 float32 nodes; its rebuild's scratch: 10 masses and 32 nodes.
+    assert replay.buffer_nbytes(10, item, tree=True) == 186 + 128
+    assert replay.check_buffer_fits(10, 2, item, 10_000, tree=True) == 314 + 42 + 4 * 42
 
 
 def test_check_buffer_fits_refuses_too_large_with_the_size():

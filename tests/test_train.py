@@ -544,6 +544,24 @@ def test_vmapped_static_schedule_selects_no_actor_and_keeps_the_fallback_select(
     )
 
 
+def test_sum_tree_trainer_follows_per_alpha_and_matches_the_cdf_trainer():
+    tree_config = dataclasses.replace(SCHEDULE_CONFIG, per_sum_tree=True)
+    trainer = make_train(tree_config, PointMass())
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(3), PROBE_HPARAMS)
+    assert state.buffer.mass_tree.shape == (2 * 512,)
+    hparams = default_hparams(actor_lr=1e-3, critic_lr=1e-3, per_alpha=0.3)
+    state, _ = jax.jit(trainer.epoch)(state, hparams)
+    assert float(state.buffer.tree_alpha) == pytest.approx(0.3)
+    rebuilt = td3x.agent.replay.with_tree_alpha(state.buffer, 0.3).mass_tree
+    np.testing.assert_array_equal(state.buffer.mass_tree, rebuilt)
+    # With the CDF sampler the same key draws the same slots; only float32 rounding differs.
+    tree_run, cdf_run = schedule_epoch(tree_config), schedule_epoch(SCHEDULE_CONFIG)
+    for (path, a), (_, b) in zip(
+        leaves_with_paths(tree_run[0].agent), leaves_with_paths(cdf_run[0].agent), strict=True
+    ):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6, err_msg=path)
+
+
 # --- NaN containment ---
 
 

@@ -21,6 +21,24 @@ drawn); in two levels the error is ~ulp relative to a block sum, about sqrt(capa
 smaller. The expected count of slot i in a batch is still batch_size * P(i) (up to float32
 rounding); only the stratification is at block rather than slot granularity.
 
+The sum-tree sampler (`tree_draw`, for a buffer built with a tree: `td3x.agent.replay`) draws
+the same distribution in O(B log C) instead of O(C). It stores the masses p_i^alpha, which a
+traced alpha at sample time forbids, so alpha moves into the buffer state instead: a float32
+leaf (`BufferState.tree_alpha`; per member under vmap, so still traced and vmappable) whose
+tree is rebuilt in O(C) only when alpha is set (`replay.with_tree_alpha`; the trainer does it
+at every epoch's start, so a change of `Hparams.per_alpha` between epochs takes effect and
+alpha is constant within one). Inserts and priority writes set their leaves' masses and
+recompute the touched ancestors from their children (`td3x.agent.sum_tree`: no drift, the
+tree is always bit-identical to a rebuild). The draw keeps the two-level precision and
+stratification above: the stratified draw walks the tree's upper levels down to a block of
+`cdf_block_size` slots (the same blocks as the CDF's), and a fresh uniform draw times the
+block's mass walks the rest, so with the same key it returns the CDF sampler's slots except
+where float32 rounding puts a draw on the other side of a boundary. A blocked two-level
+structure with incrementally kept block sums was the other option; it needs O(B sqrt C) per
+draw (one in-block CDF per drawn slot), more than O(C) once B > sqrt C (the shelf recipe's
+batch of 8192 against sqrt(4M) = 2048), so the tree it is. Not kept: the per-draw choice of
+alpha, and alpha schedules within an epoch.
+
 Why our own implementation and not flashbax's prioritised buffer (flashbax 0.1.3, sum tree). Speed
 does not decide it on CPU: flashbax is as fast at capacity 1e4-1e5 and 2-10x faster at 1e6, because
 its sum tree is updated incrementally (O((N + B) log C) per cycle) while this sampler re-derives
@@ -55,26 +73,38 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from td3x.agent import sum_tree
+
 
 def cdf_block_size(capacity: int) -> int:
     """Slots per block of the two-level CDF: the power of two at or above sqrt(capacity)."""
     return 1 << math.ceil(math.log2(math.sqrt(capacity)))
 
 
+def masses_of(priorities: jax.Array, alpha: jax.Array | float) -> jax.Array:
+    """p^alpha where p > 0, else 0 (also when alpha = 0), elementwise.
+
+    Computed as exp(alpha * log p): with a traced alpha, XLA's `pow` is ~6x slower on CPU.
+
+    Args:
+        priorities: Stored p, any shape.
+        alpha: The priority exponent (may be traced).
+    """
+    alpha = jnp.asarray(alpha, jnp.float32)
+    positive = priorities > 0.0
+    return jnp.where(positive, jnp.exp(alpha * jnp.log(jnp.where(positive, priorities, 1.0))), 0.0)
+
+
 def sampling_masses(priorities: jax.Array, size: jax.Array, alpha: jax.Array | float) -> jax.Array:
     """(capacity,) p_i^alpha on filled slots with p_i > 0, else 0 (also when alpha = 0).
-
-    Computed as exp(alpha * log p_i): with a traced alpha, XLA's `pow` is ~6x slower on CPU.
 
     Args:
         priorities: (capacity,) stored p_i.
         size: the number of filled slots [0, size).
         alpha: the priority exponent (may be traced).
     """
-    alpha = jnp.asarray(alpha, jnp.float32)
-    sampleable = (jnp.arange(priorities.shape[0]) < size) & (priorities > 0.0)
-    safe_log = jnp.log(jnp.where(sampleable, priorities, 1.0))
-    return jnp.where(sampleable, jnp.exp(alpha * safe_log), 0.0)
+    filled = jnp.arange(priorities.shape[0]) < size
+    return masses_of(jnp.where(filled, priorities, 0.0), alpha)
 
 
 def _normalized_weights(probs: jax.Array, beta: jax.Array | float) -> jax.Array:
@@ -176,6 +206,44 @@ def draw(  # noqa: PLR0913
     cdfs = mass_cdfs(masses)
     indices = stratified_indices(cdfs, size, key, batch_size)
     return indices, _normalized_weights(masses[indices] / cdfs.blocks[-1], beta)
+
+
+def tree_draw(
+    tree: jax.Array, size: jax.Array, key: jax.Array, batch_size: int, beta: jax.Array | float
+) -> tuple[jax.Array, jax.Array]:
+    """`draw` from a sum tree of the masses (`td3x.agent.sum_tree`), in O(B log C).
+
+    The stratified draw walks the upper levels to a block of `cdf_block_size` slots, a fresh
+    uniform draw the block's own levels (the module docstring says why), with the same keys as
+    `stratified_indices`; the result is clipped to the filled prefix [0, size).
+
+    Args:
+        tree: (2P,) sum tree of the masses p_i^alpha.
+        size: the number of filled slots.
+        key: PRNG key.
+        batch_size: slots to draw (static).
+        beta: importance-sampling exponent in [0, 1] (may be traced / vmapped).
+
+    Returns:
+        (indices, weights) as `draw`'s.
+    """
+    leaves = tree.shape[0] // 2
+    block = cdf_block_size(leaves)  # = cdf_block_size(capacity) for every capacity in (P/2, P]
+    top_levels, block_levels = int(math.log2(leaves // block)), int(math.log2(block))
+    k_stratum, k_in_block = jax.random.split(key)
+    strata = jnp.arange(batch_size, dtype=jnp.float32)
+    fractions = (strata + jax.random.uniform(k_stratum, (batch_size,))) / batch_size
+    roots = jnp.ones((batch_size,), jnp.int32)
+    blocks = sum_tree.descend(tree, roots, fractions * tree[1], top_levels)
+    targets = jax.random.uniform(k_in_block, (batch_size,)) * tree[blocks]
+    slots = sum_tree.descend(tree, blocks, targets, block_levels) - leaves
+    indices = jnp.minimum(slots, jnp.maximum(size, 1) - 1)
+    return indices, _normalized_weights(tree[leaves + indices] / tree[1], beta)
+
+
+def tree_weights_of(tree: jax.Array, indices: jax.Array, beta: jax.Array | float) -> jax.Array:
+    """The importance weights `tree_draw` gives the slots ``indices`` (normalised over them)."""
+    return _normalized_weights(tree[tree.shape[0] // 2 + indices] / tree[1], beta)
 
 
 def weights_of(

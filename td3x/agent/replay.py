@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from td3x.agent import prioritized
+from td3x.agent import prioritized, sum_tree
 
 Transition = Any
 """A pytree of arrays (one transition unbatched, or with a leading batch axis)."""
@@ -66,6 +66,15 @@ class BufferState:
     max_priority: jax.Array
     """float32 scalar: the largest p_i ever written (starts at 1.0); given to new rows. It never
     decreases, even after the row that set it is overwritten or updated."""
+
+    mass_tree: jax.Array
+    """Sum tree of the sampling masses p_i^tree_alpha (`td3x.agent.sum_tree`): (2P,) float32 for
+    a buffer built with a `tree_alpha` (PER draws in O(B log C)), else (1,) zeros, no tree
+    (O(C) draws; one element, as orbax saves no empty array)."""
+
+    tree_alpha: jax.Array
+    """float32 scalar: the alpha of mass_tree's masses (0 without a tree); set only by
+    `init_buffer` and `with_tree_alpha`, which rebuild the tree."""
 
 
 class ReplaySample(NamedTuple):
@@ -133,31 +142,41 @@ def _row_nbytes(example_item: Transition) -> int:
     return total
 
 
-def buffer_nbytes(capacity: int, example_item: Transition) -> int:
+def buffer_nbytes(capacity: int, example_item: Transition, tree: bool = False) -> int:
     """Bytes of the `BufferState` for `capacity` rows of `example_item`, from shapes and dtypes.
 
     Args:
         capacity: Number of slots.
         example_item: One unbatched transition (arrays or `jax.ShapeDtypeStruct`s).
+        tree: Whether the buffer keeps a sum tree (`init_buffer`'s tree_alpha).
 
     Returns:
-        capacity * (bytes of one transition + 4 for its float32 priority) + 12 for the scalars.
+        capacity * (bytes of one transition + 4 for its float32 priority) + 16 for the scalars,
+        + 4 * 2P for the sum tree's float32 nodes if it has one.
 
     Raises:
         ValueError: If `capacity` is not an int >= 1 or `example_item` has no leaves.
     """
     _check_positive_int("capacity", capacity)
-    return int(capacity) * (_row_nbytes(example_item) + _INDEX_BYTES) + 3 * _INDEX_BYTES
+    tree_bytes = 2 * sum_tree.num_leaves(capacity) * _INDEX_BYTES if tree else 0
+    return (
+        int(capacity) * (_row_nbytes(example_item) + _INDEX_BYTES) + 4 * _INDEX_BYTES + tree_bytes
+    )
 
 
 def check_buffer_fits(
-    capacity: int, batch_size: int, example_item: Transition, memory_budget_bytes: int
+    capacity: int,
+    batch_size: int,
+    example_item: Transition,
+    memory_budget_bytes: int,
+    tree: bool = False,
 ) -> int:
     """Refuse, before any work starts, a buffer that cannot work or does not fit a memory budget.
 
     The bytes counted are the buffer itself (`buffer_nbytes`), one sampled batch (transitions,
-    int32 indices, float32 weights) and the prioritized sampler's scratch (two float32 arrays over
-    the block-padded capacity: the masses p^alpha and their in-block CDF). Not counted: XLA's
+    int32 indices, float32 weights) and the prioritized sampler's scratch: two float32 arrays over
+    the block-padded capacity (the masses p^alpha and their in-block CDF), or with a sum tree
+    the tree rebuild's (the masses and a second tree). Not counted: XLA's
     copy of the buffer when a jitted insert does not donate its input state (run inserts inside a
     `lax.scan` or jit them with `donate_argnums`).
 
@@ -166,6 +185,7 @@ def check_buffer_fits(
         batch_size: Transitions per sampled batch.
         example_item: One unbatched transition (arrays or `jax.ShapeDtypeStruct`s).
         memory_budget_bytes: Bytes the buffer may use on its device.
+        tree: Whether the buffer keeps a sum tree (`init_buffer`'s tree_alpha).
 
     Returns:
         The number of bytes counted, when it fits.
@@ -178,10 +198,13 @@ def check_buffer_fits(
     _check_positive_int("capacity", capacity)
     _check_batch_size(batch_size, capacity)
     _check_positive_int("memory_budget_bytes", memory_budget_bytes)
-    state_bytes = buffer_nbytes(capacity, example_item)
+    state_bytes = buffer_nbytes(capacity, example_item, tree)
     batch_bytes = int(batch_size) * (_row_nbytes(example_item) + 2 * _INDEX_BYTES)
-    block = prioritized.cdf_block_size(capacity)
-    scratch_bytes = 2 * _INDEX_BYTES * block * math.ceil(capacity / block)
+    if tree:
+        scratch_bytes = _INDEX_BYTES * (capacity + 2 * sum_tree.num_leaves(capacity))
+    else:
+        block = prioritized.cdf_block_size(capacity)
+        scratch_bytes = 2 * _INDEX_BYTES * block * math.ceil(capacity / block)
     needed = state_bytes + batch_bytes + scratch_bytes
     if needed > memory_budget_bytes:
         raise ValueError(
@@ -198,12 +221,17 @@ def check_buffer_fits(
 # Init and insert
 
 
-def init_buffer(capacity: int, example_item: Transition) -> BufferState:
+def init_buffer(
+    capacity: int, example_item: Transition, tree_alpha: jax.Array | float | None = None
+) -> BufferState:
     """An empty buffer for `capacity` transitions shaped like `example_item`.
 
     Args:
         capacity: Number of slots (static).
         example_item: One unbatched transition; only its structure, shapes and dtypes are used.
+        tree_alpha: With a value (a float or a traced scalar), the buffer keeps a sum tree of
+            p_i^tree_alpha, and prioritized draws use it (`sample_prioritized`); None (the
+            default) keeps none.
 
     Returns:
         A `BufferState` with zero data and priorities, insert_pos = size = 0 and
@@ -225,6 +253,29 @@ def init_buffer(capacity: int, example_item: Transition) -> BufferState:
         insert_pos=jnp.zeros((), jnp.int32),
         size=jnp.zeros((), jnp.int32),
         max_priority=jnp.asarray(INITIAL_MAX_PRIORITY, jnp.float32),
+        mass_tree=jnp.zeros((1 if tree_alpha is None else 2 * sum_tree.num_leaves(capacity),)),
+        tree_alpha=jnp.asarray(0.0 if tree_alpha is None else tree_alpha, jnp.float32),
+    )
+
+
+def has_tree(state: BufferState) -> bool:
+    """Whether the buffer keeps a sum tree (static: read from its shape)."""
+    return state.mass_tree.shape[-1] > 1
+
+
+def with_tree_alpha(state: BufferState, alpha: jax.Array | float) -> BufferState:
+    """The buffer with its sum tree rebuilt from the priorities at exponent alpha, in O(C).
+
+    Args:
+        state: A buffer with a sum tree (`has_tree`).
+        alpha: The new priority exponent alpha >= 0 (may be traced / vmapped).
+
+    Returns:
+        The buffer with mass_tree = the tree of p_i^alpha and tree_alpha = alpha.
+    """
+    masses = prioritized.sampling_masses(state.priorities, state.size, alpha)
+    return state.replace(
+        mass_tree=sum_tree.build(masses), tree_alpha=jnp.asarray(alpha, jnp.float32)
     )
 
 
@@ -306,6 +357,11 @@ def insert(state: BufferState, items: Transition, valid: jax.Array) -> BufferSta
     slots = jnp.where(stored, (state.insert_pos + rank) % capacity, capacity)
     data = jax.tree.map(lambda buf, item: buf.at[slots].set(item, mode="drop"), state.data, items)
     num_stored = jnp.sum(stored, dtype=jnp.int32)
+    if has_tree(state):
+        mass = prioritized.masses_of(state.max_priority, state.tree_alpha)
+        tree_slots = jnp.where(stored, slots, -1)
+        masses = jnp.broadcast_to(mass, slots.shape)
+        state = state.replace(mass_tree=sum_tree.set_leaves(state.mass_tree, tree_slots, masses))
     return state.replace(
         data=data,
         priorities=state.priorities.at[slots].set(state.max_priority, mode="drop"),
@@ -355,7 +411,9 @@ def sample_prioritized(
     """Draw `batch_size` transitions with P(i) = p_i^alpha / sum_{j < size} p_j^alpha (PER).
 
     Stratified: one draw per equal-mass segment of the total (see the module docstring for the
-    two-level CDF). Unfilled slots have probability 0.
+    two-level CDF). Unfilled slots have probability 0. A buffer with a sum tree draws from it in
+    O(B log C) at its own `tree_alpha`, and `alpha` is not used (`td3x.agent.prioritized` says
+    why; set the tree's alpha with `with_tree_alpha`).
 
     Args:
         state: The buffer; size must be >= 1 (an empty buffer returns slot 0 and NaN weights).
@@ -373,7 +431,12 @@ def sample_prioritized(
         ValueError: At trace time, if batch_size is not an int in [1, capacity].
     """
     _check_batch_size(batch_size, _capacity(state))
-    indices, weights = prioritized.draw(state.priorities, state.size, key, batch_size, alpha, beta)
+    if has_tree(state):
+        indices, weights = prioritized.tree_draw(state.mass_tree, state.size, key, batch_size, beta)
+    else:
+        indices, weights = prioritized.draw(
+            state.priorities, state.size, key, batch_size, alpha, beta
+        )
     return ReplaySample(items=_gather(state.data, indices), indices=indices, weights=weights)
 
 
@@ -393,8 +456,11 @@ def importance_weights(
         beta: Importance-sampling exponent beta in [0, 1] (may be traced).
 
     Returns:
-        (B,) float32 weights in (0, 1], the largest exactly 1.
+        (B,) float32 weights in (0, 1], the largest exactly 1. A buffer with a sum tree gives
+        them at its `tree_alpha` (alpha is not used), as `sample_prioritized` does.
     """
+    if has_tree(state):
+        return prioritized.tree_weights_of(state.mass_tree, indices, beta)
     return prioritized.weights_of(state.priorities, state.size, indices, alpha, beta)
 
 
@@ -451,9 +517,13 @@ def update_priorities(
         eps: eps > 0, so that every filled slot keeps a nonzero probability (may be traced).
 
     Returns:
-        The buffer with the new priorities and max_priority.
+        The buffer with the new priorities and max_priority (and, with a sum tree, the slots'
+        masses at tree_alpha, read back from the written priorities so duplicates agree).
     """
     priorities, max_priority = prioritized.updated(
         state.priorities, state.max_priority, indices, td_errors, eps
     )
+    if has_tree(state):
+        masses = prioritized.masses_of(priorities[indices], state.tree_alpha)
+        state = state.replace(mass_tree=sum_tree.set_leaves(state.mass_tree, indices, masses))
     return state.replace(priorities=priorities, max_priority=max_priority)

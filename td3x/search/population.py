@@ -298,7 +298,9 @@ def member_nbytes(
     cfg = trainer.config
     state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), hparams)
     item = example_transition(trainer.networks.obs_size, action_size)
-    replay_bytes = replay.check_buffer_fits(cfg.buffer_capacity, cfg.batch_size, item, 2**62)
+    replay_bytes = replay.check_buffer_fits(
+        cfg.buffer_capacity, cfg.batch_size, item, 2**62, cfg.prioritized and cfg.per_sum_tree
+    )
     env_bytes = tree_nbytes(state.env_state) // cfg.num_envs
     widths = sum(cfg.actor_hidden) + 2 * sum(cfg.critic_hidden)
     activations = 3 * 4 * cfg.batch_size * widths

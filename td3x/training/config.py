@@ -65,6 +65,11 @@ class TrainConfig:
     """Standardize observations with running statistics (for acting and for updates)."""
     prioritized: bool = False
     """Prioritized experience replay (PER, proportional) instead of uniform sampling."""
+    per_sum_tree: bool = False
+    """With PER, draw from a sum tree of p^alpha kept in the buffer (O(batch log capacity) per
+    draw) instead of re-deriving a two-level CDF over the whole buffer (O(capacity)); the same
+    distribution. Alpha stays `Hparams.per_alpha`, set into the tree at every epoch's start
+    (`td3x.agent.prioritized` says why), so it may change between epochs but not within one."""
     noise_schedule: str = "constant"
     """Exploration-noise decay ("dynamic noise attenuation"): one of `td3x.agent.noise.SCHEDULES`,
     "constant", "linear", "exponential" or "cosine", over env steps."""
@@ -314,6 +319,7 @@ def check_config(config: TrainConfig, hparams: Hparams, env: Env) -> None:
             config.batch_size,
             item,
             max(1, int(config.memory_budget_gb * GIB)),
+            tree=config.prioritized and config.per_sum_tree,
         )
     except ValueError as err:
         raise ValueError(

@@ -375,7 +375,9 @@ def _init(setup: _Setup, key: jax.Array, hparams: Hparams) -> TrainState:
     state = TrainState(
         agent=td3.init_td3_state(networks, k_net),
         buffer=replay.init_buffer(
-            config.buffer_capacity, example_transition(networks.obs_size, networks.action_size)
+            config.buffer_capacity,
+            example_transition(networks.obs_size, networks.action_size),
+            hparams.per_alpha if config.prioritized and config.per_sum_tree else None,
         ),
         env_state=_reset(setup, k_reset, hparams, level),
         normalizer=init_normalizer(networks.obs_size),
@@ -396,7 +398,13 @@ def _init(setup: _Setup, key: jax.Array, hparams: Hparams) -> TrainState:
 def _epoch(
     setup: _Setup, state: TrainState, hparams: Hparams
 ) -> tuple[TrainState, dict[str, jax.Array]]:
-    """`Trainer.epoch`: steps_per_epoch training steps, reduced into "train/..." metrics."""
+    """`Trainer.epoch`: steps_per_epoch training steps, reduced into "train/..." metrics.
+
+    A buffer with a sum tree gets this epoch's `Hparams.per_alpha` first (one O(capacity)
+    rebuild per epoch).
+    """
+    if replay.has_tree(state.buffer):
+        state = state.replace(buffer=replay.with_tree_alpha(state.buffer, hparams.per_alpha))
     state, stats = jax.lax.scan(
         functools.partial(_train_step, setup, hparams),
         state,
