@@ -100,6 +100,38 @@ def test_networks_are_static_and_hashable(nets):
     assert jax.tree.leaves(nets) == [nets]  # not a pytree: a single opaque leaf
 
 
+def test_bf16_matmuls_stay_close_to_float32_with_float32_params(batch):
+    f32 = make_networks(OBS, ACT, (64, 64), (64, 64))
+    bf16 = make_networks(OBS, ACT, (64, 64), (64, 64), matmul_dtype="bfloat16")
+    params = f32.init(jax.random.key(5))
+    bf16_params = bf16.init(jax.random.key(5))
+    assert jax.tree.structure(params) == jax.tree.structure(bf16_params)
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(bf16_params), strict=True):
+        assert b.dtype == jnp.float32
+        np.testing.assert_array_equal(a, b)  # the same initialization
+    action, bf16_action = (n.policy(params.actor, batch.obs) for n in (f32, bf16))
+    q, bf16_q = (n.q_values(params.critic, batch.obs, batch.action) for n in (f32, bf16))
+    assert bf16_action.dtype == jnp.float32 and bf16_q.dtype == jnp.float32
+    # bfloat16 keeps 8 significant bits: relative rounding 2^-9 per operand.
+    np.testing.assert_allclose(bf16_action, action, atol=2e-2)
+    np.testing.assert_allclose(bf16_q, q, atol=2e-2 * float(jnp.max(jnp.abs(q))) + 1e-3)
+    assert not np.array_equal(bf16_q, q)  # the bfloat16 path really ran
+    state = init_td3_state(bf16, jax.random.key(5))
+    h = default_hparams(actor_lr=1e-3, critic_lr=1e-3)
+    new, metrics, _ = jit_update(bf16, h, state, batch, jnp.ones(B), jax.random.key(6), 1)
+    for leaf in jax.tree.leaves((new.actor_params, new.critic_params, new.critic_opt_state)):
+        assert leaf.dtype == jnp.float32 or leaf.dtype == jnp.int32
+    ref, ref_metrics, _ = jit_update(
+        f32, h, init_td3_state(f32, jax.random.key(5)), batch, jnp.ones(B), jax.random.key(6), 1
+    )
+    np.testing.assert_allclose(metrics["critic_loss"], ref_metrics["critic_loss"], rtol=5e-2)
+
+
+def test_unknown_matmul_dtype_is_refused():
+    with pytest.raises(ValueError, match="matmul_dtype"):
+        make_networks(OBS, ACT, matmul_dtype="float16")
+
+
 def test_twin_critics_stacked_and_distinct(nets, state0, batch):
     kernels = state0.critic_params["params"]["q_head"]["kernel"]
     assert kernels.shape == (2, 16, 1)

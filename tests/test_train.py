@@ -216,6 +216,7 @@ def test_default_config_and_probe_config_pass_checks():
         ({"prefill_env_steps": 10}, "prefill_env_steps"),
         ({"noise_schedule": "sawtooth"}, "noise_schedule"),
         ({"activation": "swish"}, "activation"),
+        ({"matmul_dtype": "float16"}, "matmul_dtype"),
         ({"actor_hidden": (32, 0)}, "actor_hidden"),
     ],
 )

@@ -4,7 +4,10 @@ The agent layer knows only array shapes: an observation is a float vector of `ob
 a float vector of `action_size` in [-1, 1] (the environment maps it to joint-angle increments).
 
 - `MLP`, `Actor` (tanh-squashed deterministic policy pi(s)) and `Critic` (scalar Q(s, a)) are
-  flax.linen modules; the activation is named by a string from `ACTIVATIONS`.
+  flax.linen modules; the activation is named by a string from `ACTIVATIONS`, the matmuls' operand
+  dtype by one of `MATMUL_DTYPES`: "bfloat16" runs every Dense layer's matmul on bfloat16
+  operands with float32 accumulation and a float32 result, while parameters, biases,
+  activations and gradients stay float32 (the parameter tree is the same either way).
 - `make_networks(...) -> Networks` bundles the modules with pure init/apply helpers. `Networks` is a
   frozen (hashable) dataclass, static under jit, not a pytree. The twin critics follow rejax: their
   parameters come from `jax.vmap(critic.init)` over two keys, so every leaf is stacked on a leading
@@ -40,6 +43,36 @@ ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
 NUM_CRITICS: int = 2
 """TD3's twin critics (clipped double Q-learning)."""
 
+MATMUL_DTYPES: tuple[str, ...] = ("float32", "bfloat16")
+"""Operand dtypes of the Dense layers' matmuls, by the name used in configs."""
+
+
+def bf16_dot_general(
+    lhs: jax.Array,
+    rhs: jax.Array,
+    dimension_numbers: jax.lax.DotDimensionNumbers,
+    precision: jax.lax.PrecisionLike = None,
+    preferred_element_type: jnp.dtype | None = None,
+) -> jax.Array:
+    """`lax.dot_general` on bfloat16-rounded operands, accumulated and returned in float32.
+
+    A drop-in for `nn.Dense(dot_general=...)`; preferred_element_type is always float32.
+    """
+    del preferred_element_type
+    return jax.lax.dot_general(
+        lhs.astype(jnp.bfloat16),
+        rhs.astype(jnp.bfloat16),
+        dimension_numbers,
+        precision=precision,
+        preferred_element_type=jnp.float32,
+    )
+
+
+def dense(features: int, matmul_dtype: str, name: str | None = None) -> nn.Dense:
+    """A float32 `nn.Dense` layer whose matmul runs in `matmul_dtype` (see `MATMUL_DTYPES`)."""
+    dot_general = bf16_dot_general if matmul_dtype == "bfloat16" else None
+    return nn.Dense(features, dot_general=dot_general, name=name)
+
 
 def get_activation(name: str) -> Callable[[jax.Array], jax.Array]:
     """Looks up an activation function by name.
@@ -65,6 +98,8 @@ class MLP(nn.Module):
     """Widths of the hidden layers, input to output."""
     activation: str = "relu"
     """Name of the activation, a key of `ACTIVATIONS`."""
+    matmul_dtype: str = "float32"
+    """Operand dtype of the matmuls, one of `MATMUL_DTYPES`."""
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -78,7 +113,7 @@ class MLP(nn.Module):
         """
         act = get_activation(self.activation)
         for size in self.hidden_sizes:
-            x = act(nn.Dense(size)(x))
+            x = act(dense(size, self.matmul_dtype)(x))
         return x
 
 
@@ -91,6 +126,8 @@ class Actor(nn.Module):
     """Widths of the hidden layers."""
     activation: str = "relu"
     """Name of the hidden activation, a key of `ACTIVATIONS`."""
+    matmul_dtype: str = "float32"
+    """Operand dtype of the matmuls, one of `MATMUL_DTYPES`."""
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -102,8 +139,8 @@ class Actor(nn.Module):
         Returns:
             Actions of shape (..., action_size), each component in [-1, 1].
         """
-        x = MLP(self.hidden_sizes, self.activation)(obs)
-        return jnp.tanh(nn.Dense(self.action_size, name="action_head")(x))
+        x = MLP(self.hidden_sizes, self.activation, self.matmul_dtype)(obs)
+        return jnp.tanh(dense(self.action_size, self.matmul_dtype, "action_head")(x))
 
 
 class Critic(nn.Module):
@@ -113,6 +150,8 @@ class Critic(nn.Module):
     """Widths of the hidden layers."""
     activation: str = "relu"
     """Name of the hidden activation, a key of `ACTIVATIONS`."""
+    matmul_dtype: str = "float32"
+    """Operand dtype of the matmuls, one of `MATMUL_DTYPES`."""
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
@@ -125,8 +164,9 @@ class Critic(nn.Module):
         Returns:
             Q values of shape (...).
         """
-        x = MLP(self.hidden_sizes, self.activation)(jnp.concatenate([obs, action], axis=-1))
-        return nn.Dense(1, name="q_head")(x)[..., 0]
+        obs_action = jnp.concatenate([obs, action], axis=-1)
+        x = MLP(self.hidden_sizes, self.activation, self.matmul_dtype)(obs_action)
+        return dense(1, self.matmul_dtype, "q_head")(x)[..., 0]
 
 
 @flax.struct.dataclass
@@ -225,6 +265,7 @@ def make_networks(
     actor_hidden: Sequence[int] = (256, 256),
     critic_hidden: Sequence[int] = (256, 256),
     activation: str = "relu",
+    matmul_dtype: str = "float32",
 ) -> Networks:
     """Builds the actor and critic modules (sizes checked here, before any tracing).
 
@@ -234,12 +275,15 @@ def make_networks(
         actor_hidden: Hidden-layer widths of the actor (cleanrl/TD3 paper default: 256, 256).
         critic_hidden: Hidden-layer widths of each critic.
         activation: Hidden activation name, a key of `ACTIVATIONS`.
+        matmul_dtype: Operand dtype of every matmul, one of `MATMUL_DTYPES` ("bfloat16":
+            float32 accumulation, float32 parameters).
 
     Returns:
         The `Networks` bundle.
 
     Raises:
-        ValueError: On a non-positive size or an unknown activation, naming the argument.
+        ValueError: On a non-positive size, an unknown activation or matmul dtype, naming the
+            argument.
     """
     for name, size in (("obs_size", obs_size), ("action_size", action_size)):
         if not isinstance(size, int) or size < 1:
@@ -249,11 +293,13 @@ def make_networks(
         if not all(isinstance(s, int) and s >= 1 for s in sizes):
             raise ValueError(f"{name} must hold positive ints, got {sizes!r}")
     get_activation(activation)
+    if matmul_dtype not in MATMUL_DTYPES:
+        raise ValueError(f"matmul_dtype must be one of {MATMUL_DTYPES}, got {matmul_dtype!r}")
     return Networks(
         obs_size=obs_size,
         action_size=action_size,
-        actor=Actor(action_size=action_size, hidden_sizes=actor_hidden, activation=activation),
-        critic=Critic(hidden_sizes=critic_hidden, activation=activation),
+        actor=Actor(action_size, actor_hidden, activation, matmul_dtype),
+        critic=Critic(critic_hidden, activation, matmul_dtype),
     )
 
 

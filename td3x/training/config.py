@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from td3x.agent import noise, replay, td3
-from td3x.agent.networks import get_activation
+from td3x.agent.networks import MATMUL_DTYPES, get_activation
 from td3x.agent.td3 import TD3Hparams, Transition
 from td3x.sim.wrappers import Env
 
@@ -61,6 +61,11 @@ class TrainConfig:
     """Hidden-layer widths of each twin critic Q_i(s, a)."""
     activation: str = "relu"
     """Hidden activation of all networks, a key of `td3x.agent.networks.ACTIVATIONS`."""
+    matmul_dtype: str = "float32"
+    """Operand dtype of every network matmul, one of `td3x.agent.networks.MATMUL_DTYPES`:
+    "bfloat16" rounds the operands to bfloat16 and accumulates in float32 (parameters,
+    optimizer state and gradients stay float32). Off by default: whether learning per env step
+    holds under it is not measured yet (GPU work owed, issue 29)."""
     normalize_obs: bool = True
     """Standardize observations with running statistics (for acting and for updates)."""
     prioritized: bool = False
@@ -281,6 +286,10 @@ def check_config(config: TrainConfig, hparams: Hparams, env: Env) -> None:
         get_activation(config.activation)
     except ValueError as err:
         raise ValueError(f"TrainConfig.activation: {err}") from err
+    if config.matmul_dtype not in MATMUL_DTYPES:
+        raise ValueError(
+            f"TrainConfig.matmul_dtype must be one of {MATMUL_DTYPES}, got {config.matmul_dtype!r}"
+        )
     try:
         noise.validate_noise_schedule(
             config.noise_schedule,

@@ -641,6 +641,7 @@ def make_train(config: TrainConfig, env: Env) -> Trainer:
         config.actor_hidden,
         config.critic_hidden,
         config.activation,
+        config.matmul_dtype,
     )
     prefill_iterations = math.ceil(config.prefill_env_steps / config.num_envs)
     per_epoch = config.num_envs * config.steps_per_epoch
