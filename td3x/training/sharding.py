@@ -3,11 +3,12 @@
 One `Mesh` with a single axis ``"data"`` spans the devices. The per-env arrays of a `TrainState`
 (the env states, per-env noise scales, running episode sums) and the replay buffer's rows are split
 along their leading axis; the networks, optimizer states, normalizer, PRNG key, counters and the
-buffer's PER sum tree (where it keeps one) are replicated (`shard_trainer`). A population of
-runs (`td3x.search.population`) splits along its member axis instead (`shard_leading`). The
-trainer's functions are unchanged: jitted with these shardings as in- and output shardings, XLA
-partitions the env step across devices, gathers each sampled batch and all-reduces the gradients, so an N-device run computes the same numbers as the
-one-device run with the same total batch (up to the order of floating-point sums).
+buffer's PER sum tree (where it keeps one) are replicated (`shard_trainer`). A population of runs
+(`td3x.search.population`) splits along its member axis instead (`shard_leading`). The trainer's
+functions are unchanged: jitted with these shardings as in- and output shardings, XLA partitions the
+env step across devices, gathers each sampled batch and all-reduces the gradients, so an N-device
+run computes the same numbers as the one-device run with the same total batch (up to the order of
+floating-point sums).
 
 Multi-host: call `initialize_distributed()` first in every process (one per host); then
 ``jax.devices()`` spans all hosts and the same mesh shards over all of them.
