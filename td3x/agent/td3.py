@@ -8,7 +8,9 @@ Read top to bottom, as in cleanrl's `td3_continuous_action_jax.py`:
 3. `critic_loss`: mean_b w_b * sum_i (Q_i(s_b, a_b) - y_b)^2, with importance weights w (PER).
 4. `actor_loss`: -mean_b Q_1(s_b, pi(s_b)) (the first of the twin critics).
 5. `update`: one critic step; every `policy_delay`-th critic step also one actor step and the Polyak
-   target updates target <- tau * online + (1 - tau) * target.
+   target updates target <- tau * online + (1 - tau) * target. A caller that scans the updates in
+   groups of `policy_delay` (`has_static_schedule`) fixes that choice statically (`actor_step`),
+   so that under `jax.vmap` no select runs the actor on every step.
 
 Hyperparameters that a population may vmap over (learning rates, gamma, tau, noise) are leaves of
 `TD3Hparams`; shape-defining settings (network sizes, `policy_delay`) are static. The optimizer is
