@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from td3x.agent import noise, replay, td3
-from td3x.agent.networks import get_activation
+from td3x.agent.networks import MATMUL_DTYPES, get_activation
 from td3x.agent.td3 import TD3Hparams, Transition
 from td3x.sim.wrappers import Env
 
@@ -49,17 +49,32 @@ class TrainConfig:
     buffer_capacity: int = 1_000_000
     """Replay buffer slots; the oldest transitions are overwritten once it is full."""
     policy_delay: int = 2
-    """Critic updates per actor (and target) update, TD3's d, an int >= 1."""
+    """Critic updates per actor (and target) update, TD3's d, an int >= 1. Keep updates_per_step
+    a multiple of it: then each env step's updates are static groups of d critic steps ending in
+    the actor step (`td3.has_static_schedule`), and a vmapped population runs the actor only on
+    those steps; otherwise the delay follows the traced update count, which a vmap over stacked
+    states (`compare.learners`' time-limited runs) turns into a select that runs the actor on
+    every update."""
     actor_hidden: tuple[int, ...] = (256, 256)
     """Hidden-layer widths of the actor pi(s)."""
     critic_hidden: tuple[int, ...] = (256, 256)
     """Hidden-layer widths of each twin critic Q_i(s, a)."""
     activation: str = "relu"
     """Hidden activation of all networks, a key of `td3x.agent.networks.ACTIVATIONS`."""
+    matmul_dtype: str = "float32"
+    """Operand dtype of every network matmul, one of `td3x.agent.networks.MATMUL_DTYPES`:
+    "bfloat16" rounds the operands to bfloat16 and accumulates in float32 (parameters,
+    optimizer state and gradients stay float32). Off by default: whether learning per env step
+    holds under it is not measured yet (GPU work owed, issue 29)."""
     normalize_obs: bool = True
     """Standardize observations with running statistics (for acting and for updates)."""
     prioritized: bool = False
     """Prioritized experience replay (PER, proportional) instead of uniform sampling."""
+    per_sum_tree: bool = False
+    """With PER, draw from a sum tree of p^alpha kept in the buffer (O(batch log capacity) per
+    draw) instead of re-deriving a two-level CDF over the whole buffer (O(capacity)); the same
+    distribution. Alpha stays `Hparams.per_alpha`, set into the tree at every epoch's start
+    (`td3x.agent.prioritized` says why), so it may change between epochs but not within one."""
     noise_schedule: str = "constant"
     """Exploration-noise decay ("dynamic noise attenuation"): one of `td3x.agent.noise.SCHEDULES`,
     "constant", "linear", "exponential" or "cosine", over env steps."""
@@ -271,6 +286,10 @@ def check_config(config: TrainConfig, hparams: Hparams, env: Env) -> None:
         get_activation(config.activation)
     except ValueError as err:
         raise ValueError(f"TrainConfig.activation: {err}") from err
+    if config.matmul_dtype not in MATMUL_DTYPES:
+        raise ValueError(
+            f"TrainConfig.matmul_dtype must be one of {MATMUL_DTYPES}, got {config.matmul_dtype!r}"
+        )
     try:
         noise.validate_noise_schedule(
             config.noise_schedule,
@@ -309,6 +328,7 @@ def check_config(config: TrainConfig, hparams: Hparams, env: Env) -> None:
             config.batch_size,
             item,
             max(1, int(config.memory_budget_gb * GIB)),
+            tree=config.prioritized and config.per_sum_tree,
         )
     except ValueError as err:
         raise ValueError(
