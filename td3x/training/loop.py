@@ -53,7 +53,7 @@ from td3x.agent.networks import (
 )
 from td3x.agent.td3 import Transition
 from td3x.sim.wrappers import AutoResetWrapper, Env, State, brax_training, with_env_params
-from td3x.training import curriculum
+from td3x.training import curriculum, evaluation
 from td3x.training.config import (
     Hparams,
     TrainConfig,
@@ -62,6 +62,7 @@ from td3x.training.config import (
     example_transition,
     observation_size,
 )
+from td3x.training.evaluation import metric, safe_div
 from td3x.training.state import RunMetrics, TrainState
 
 __all__ = [
@@ -173,18 +174,12 @@ def _policy_input(setup: _Setup, normalizer: ObsNormalizer, obs: jax.Array) -> j
     return normalize(normalizer, obs) if setup.config.normalize_obs else obs
 
 
-def _metric(env_state: State, name: str) -> jax.Array:
-    """An env metric as float32, zeros when the env does not report it (a Python-level .get)."""
-    value = env_state.metrics.get(name, jnp.zeros_like(env_state.reward))
-    return value.astype(jnp.float32)
-
-
 def _collect(setup: _Setup, state: TrainState, action: jax.Array) -> _Collected:
     """Steps the envs with `action`, stores valid transitions, updates statistics and episodes."""
     prev = state.env_state
     env_state = setup.venv.step(prev, action)
     termination = env_state.info.get("termination", env_state.done).astype(jnp.float32)
-    nan = _metric(env_state, "nan")
+    nan = metric(env_state, "nan")
     transition = Transition(
         obs=prev.obs,
         action=action,
@@ -212,10 +207,10 @@ def _collect(setup: _Setup, state: TrainState, action: jax.Array) -> _Collected:
     return _Collected(
         state=new_state,
         finished=finished,
-        success=_metric(env_state, "success"),
-        collision=_metric(env_state, "collision"),
+        success=metric(env_state, "success"),
+        collision=metric(env_state, "collision"),
         nan=nan,
-        shielded=_metric(env_state, "shield_intervened"),
+        shielded=metric(env_state, "shield_intervened"),
         finished_return=jnp.where(finished, episode_return, 0.0),
         finished_length=jnp.where(finished, episode_length, 0),
     )
@@ -334,11 +329,6 @@ def _train_step(
     return state, stats
 
 
-def _safe_div(total: jax.Array, count: jax.Array) -> jax.Array:
-    """The ratio total / count, and 0 (not NaN) where count is 0."""
-    return jnp.where(count > 0, total / jnp.maximum(count, 1.0), 0.0)
-
-
 # --- the trainer's functions ---
 
 
@@ -419,10 +409,10 @@ def _epoch(
     )
     metrics = {
         "train/episodes": total.episodes,
-        "train/episode_return": _safe_div(total.episode_return, total.episodes),
-        "train/episode_length": _safe_div(total.episode_length, total.episodes),
-        "train/success_rate": _safe_div(total.successes, total.episodes),
-        "train/collision_rate": _safe_div(total.collisions, total.episodes),
+        "train/episode_return": safe_div(total.episode_return, total.episodes),
+        "train/episode_length": safe_div(total.episode_length, total.episodes),
+        "train/success_rate": safe_div(total.successes, total.episodes),
+        "train/collision_rate": safe_div(total.collisions, total.episodes),
         "train/nan_episodes": total.nans,
         "train/shield_rate": total.shielded
         / (setup.config.steps_per_epoch * setup.config.num_envs),
@@ -442,92 +432,17 @@ def _epoch(
     return state.replace(epoch=state.epoch + 1), metrics
 
 
-@flax.struct.dataclass
-class _EvalCarry:
-    """Per-env evaluation state, carried through the evaluation scan.
-
-    Attributes:
-        env_state: Batched env state of the eval envs.
-        alive: (eval_envs,) bool, the env's first episode has not ended yet.
-        episode_return: (eval_envs,) return of the first episode so far.
-        episode_length: (eval_envs,) length of the first episode so far.
-        success: (eval_envs,) 1 if the first episode ended in success (the env's task).
-        collision: (eval_envs,) 1 if the first episode ended in a collision.
-        executable: (eval_envs,) the env's "executable" metric at the first episode's end.
-        eq17: (eval_envs,) the env's "eq17" metric there.
-        shielded: (eval_envs,) steps of the first episode the env's safety shield changed.
-    """
-
-    env_state: State
-    alive: jax.Array
-    episode_return: jax.Array
-    episode_length: jax.Array
-    success: jax.Array
-    collision: jax.Array
-    executable: jax.Array
-    eq17: jax.Array
-    shielded: jax.Array
-
-
-def _eval_step(
-    setup: _Setup, state: TrainState, carry: _EvalCarry, _: None
-) -> tuple[_EvalCarry, None]:
-    """One deterministic step of every eval env; only first episodes still running count."""
-    obs = _policy_input(setup, state.normalizer, carry.env_state.obs)
-    action = setup.networks.policy(state.agent.actor_params, obs)
-    env_state = setup.eval_venv.step(carry.env_state, action)
-    alive = carry.alive
-    done = env_state.done > 0
-    ended = alive & done
-    carry = _EvalCarry(
-        env_state=env_state,
-        alive=alive & ~done,
-        episode_return=carry.episode_return + jnp.where(alive, env_state.reward, 0.0),
-        episode_length=carry.episode_length + alive.astype(jnp.float32),
-        success=jnp.where(ended, _metric(env_state, "success"), carry.success),
-        collision=jnp.where(ended, _metric(env_state, "collision"), carry.collision),
-        executable=jnp.where(ended, _metric(env_state, "executable"), carry.executable),
-        eq17=jnp.where(ended, _metric(env_state, "eq17"), carry.eq17),
-        shielded=carry.shielded + jnp.where(alive, _metric(env_state, "shield_intervened"), 0.0),
-    )
-    return carry, None
-
-
 def _evaluate(setup: _Setup, state: TrainState, key: jax.Array) -> dict[str, jax.Array]:
     """`Trainer.evaluate`: eval_envs fresh episodes of the deterministic policy."""
-    num = setup.config.eval_envs
-    zeros = jnp.zeros((num,), jnp.float32)
-    carry = _EvalCarry(
-        env_state=setup.eval_venv.reset(jax.random.split(key, num)),
-        alive=jnp.ones((num,), bool),
-        episode_return=zeros,
-        episode_length=zeros,
-        success=zeros,
-        collision=zeros,
-        executable=zeros,
-        eq17=zeros,
-        shielded=zeros,
-    )
-    carry, _ = jax.lax.scan(
-        functools.partial(_eval_step, setup, state), carry, None, length=setup.eval_steps
-    )
 
-    def mean_time(ended: jax.Array) -> jax.Array:
-        return _safe_div(jnp.sum(ended * carry.episode_length) * setup.dt, jnp.sum(ended))
+    def policy(obs: jax.Array) -> jax.Array:
+        return setup.networks.policy(
+            state.agent.actor_params, _policy_input(setup, state.normalizer, obs)
+        )
 
-    metrics = {
-        "eval/success_rate": jnp.mean(carry.success),
-        "eval/collision_rate": jnp.mean(carry.collision),
-        "eval/episode_return": jnp.mean(carry.episode_return),
-        "eval/episode_length": jnp.mean(carry.episode_length),
-        "eval/execution_time_s": mean_time(carry.success),
-        "eval/executable_rate": jnp.mean(carry.executable),
-        "eval/executable_time_s": mean_time(carry.executable),
-        "eval/eq17_rate": jnp.mean(carry.eq17),
-        "eval/eq17_time_s": mean_time(carry.eq17),
-        "eval/shield_rate": _safe_div(jnp.sum(carry.shielded), jnp.sum(carry.episode_length)),
-    }
-    return {k: v.astype(jnp.float32) for k, v in metrics.items()}
+    return evaluation.evaluate(
+        setup.eval_venv, policy, setup.config.eval_envs, setup.eval_steps, setup.dt, key
+    )
 
 
 def _eval_round(
