@@ -263,6 +263,29 @@ def _unit_profile(t: np.ndarray, speed: float, accel: float) -> np.ndarray:
     return np.minimum(rise + cruise + fall, 1.0)
 
 
+def _phase_limits(
+    q0: ArrayLike, q1: ArrayLike, dt: float, **limits: ArrayLike
+) -> tuple[np.ndarray, np.ndarray, list[float] | None]:
+    """A synchronized move's phase limits: each limit's min over the moving joints of lim_i / |dq_i|.
+
+    Checks the move's shapes, each limit (scalar or (n,), > 0, named by its keyword) and dt.
+
+    Returns:
+      ``(q0, q1, bounds)`` as float64, bounds in the keywords' order; None when q0 == q1.
+    """
+    q0 = np.asarray(q0, np.float64)
+    q1 = np.asarray(q1, np.float64)
+    if q0.ndim != 1 or q1.shape != q0.shape:
+        raise ValueError(f"q0 and q1 must both have shape (n,), got {q0.shape} and {q1.shape}")
+    per_joint = [_per_joint_limit(value, q0.size, name) for name, value in limits.items()]
+    _check_dt(dt)
+    distance = np.abs(q1 - q0)
+    moving = distance > 0
+    if not np.any(moving):
+        return q0, q1, None
+    return q0, q1, [float(np.min(lim[moving] / distance[moving])) for lim in per_joint]
+
+
 def trapezoidal_segment(
     q0: ArrayLike, q1: ArrayLike, qd_max: ArrayLike, qdd_max: ArrayLike, dt: float
 ) -> np.ndarray:
@@ -287,21 +310,11 @@ def trapezoidal_segment(
       duration), the last sample the period at rest on q1; q[0] = q0 and q[-1] = q1 exactly.
       Shape (1, n) if q0 == q1.
     """
-    q0 = np.asarray(q0, np.float64)
-    q1 = np.asarray(q1, np.float64)
-    if q0.ndim != 1 or q1.shape != q0.shape:
-        raise ValueError(f"q0 and q1 must both have shape (n,), got {q0.shape} and {q1.shape}")
-    n = q0.size
-    v_lim = _per_joint_limit(qd_max, n, "qd_max")
-    a_lim = _per_joint_limit(qdd_max, n, "qdd_max")
-    _check_dt(dt)
-    delta = q1 - q0
-    distance = np.abs(delta)
-    if not np.any(distance > 0):
+    q0, q1, bounds = _phase_limits(q0, q1, dt, qd_max=qd_max, qdd_max=qdd_max)
+    if bounds is None:
         return q0[None].copy()
-    moving = distance > 0
-    speed = float(np.min(v_lim[moving] / distance[moving]))
-    accel = float(np.min(a_lim[moving] / distance[moving]))
+    speed, accel = bounds
+    delta = q1 - q0
     duration = trapezoidal_duration(1.0, speed, accel)
     q = _sample(
         lambda ts: q0 + _unit_profile(ts, speed, accel)[:, None] * delta, duration, dt, q0, q1
@@ -341,26 +354,13 @@ def jerk_limited_segment(  # noqa: PLR0913
     """
     import ruckig
 
-    q0 = np.asarray(q0, np.float64)
-    q1 = np.asarray(q1, np.float64)
-    if q0.ndim != 1 or q1.shape != q0.shape:
-        raise ValueError(f"q0 and q1 must both have shape (n,), got {q0.shape} and {q1.shape}")
-    n = q0.size
-    bounds = [
-        _per_joint_limit(v, n, name)
-        for v, name in ((qd_max, "qd_max"), (qdd_max, "qdd_max"), (jerk_max, "jerk_max"))
-    ]
-    _check_dt(dt)
-    delta = q1 - q0
-    distance = np.abs(delta)
-    if not np.any(distance > 0):
+    q0, q1, bounds = _phase_limits(q0, q1, dt, qd_max=qd_max, qdd_max=qdd_max, jerk_max=jerk_max)
+    if bounds is None:
         return q0[None].copy()
-    moving = distance > 0
+    delta = q1 - q0
     request = ruckig.InputParameter(1)
     request.current_position, request.target_position = [0.0], [1.0]
-    request.max_velocity, request.max_acceleration, request.max_jerk = (
-        [float(np.min(b[moving] / distance[moving]))] for b in bounds
-    )
+    request.max_velocity, request.max_acceleration, request.max_jerk = ([b] for b in bounds)
     profile = ruckig.Trajectory(1)
     if ruckig.Ruckig(1).calculate(request, profile) != ruckig.Result.Working:
         raise RuntimeError(f"Ruckig found no profile from {q0} to {q1}")
