@@ -182,8 +182,7 @@ def run_td3(ctx: Context) -> PlannerRun:
     if ctx.run_dirs:
         policies, env, info = load_runs(ctx.run_dirs, ctx.problem_set)
         log(f"{ctx.name}: loaded {len(policies)} runs")
-        seeds = list(range(len(policies)))
-        return policy_run(ctx, env.evaluation_env, policies, seeds, info)
+        return policy_run(ctx, env, policies, list(range(len(policies))), info)
     spec = run_spec(config, ctx.planner)
     key = env_key(spec)
     if key not in envs:

@@ -137,7 +137,8 @@ def load_policy(path: str | os.PathLike) -> tuple[networks.ActorPolicy, dict[str
 def env_for_policy(meta: Mapping[str, Any], **overrides) -> env_lib.ArmReachEnv:
     """The env an exported policy was trained on, from its metadata (`load_policy`), for scoring.
 
-    Its start curriculum, if any, is off: scoring uses the scene's own starts.
+    Its `ArmReachEnv.evaluation_env`: the start curriculum, if any, is off (scoring uses the
+    scene's own starts) and ``eval_shield`` puts the shield on.
 
     Args:
       meta: the policy's metadata.
@@ -148,7 +149,7 @@ def env_for_policy(meta: Mapping[str, Any], **overrides) -> env_lib.ArmReachEnv:
     if meta["reward"]:
         options["reward"] = reward.RewardConfig(**meta["reward"])
     options.update(overrides)
-    return env_lib.make_env(meta["scene"], mode=meta["mode"], **options)
+    return env_lib.make_env(meta["scene"], mode=meta["mode"], **options).evaluation_env
 
 
 PHASES: dict[str, bool] = {"policy alone": False, "policy + fine positioning": True}
@@ -167,9 +168,7 @@ def phase_env(
     ``shield`` switches the safety shield (`EnvConfig.shield`) on or off; None scores as the run
     evaluated: with the shield where it trained or evaluated with one (``eval_shield``).
     """
-    if shield is None and meta["env"].get("eval_shield"):
-        shield = True
-    extra = {} if shield is None else {"shield": bool(shield)}
+    extra = {} if shield is None else {"shield": bool(shield), "eval_shield": False}
     if not servo:
         return env_for_policy(meta, servo=None, **extra)
     task = reward.RewardConfig(**{**(meta["reward"] or {}), **criteria.EXECUTABLE.task()})

@@ -101,7 +101,7 @@ def evaluate_run(
       seed: seed of that draw.
       export: how many problems' trajectories are exported and plotted.
       video: also render problem 0.
-      shield: the safety shield on or off (`EnvConfig.shield`); None keeps the run's setting.
+      shield: the safety shield on or off (`EnvConfig.shield`); None scores as the run evaluated.
 
     Returns:
       0 (a CLI exit status).
