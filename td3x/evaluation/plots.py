@@ -451,21 +451,20 @@ def _time_success_figure(
         time_s, time_std = _mean_and_std(row.get("execution_time_s", (math.nan, math.nan)))
         if not np.isfinite(time_s):  # no success: drawn on the axis, marked hollow
             ax.scatter([rate], [0.0], s=60, facecolors="none", edgecolors=f"C{j % 10}")
-            ax.annotate(f"{planner} (no success)", (rate, 0.0), fontsize="small",
-                        xytext=(4, 4), textcoords="offset points")  # fmt: skip
-            continue
-        marker = ax.errorbar(
-            [rate],
-            [time_s],
-            xerr=[rate_std] if np.isfinite(rate_std) else None,
-            yerr=[time_std] if np.isfinite(time_std) else None,
-            fmt="o",
-            color=f"C{j % 10}",
-            capsize=3,
-        )
-        marker.lines[0].set_gid("planner")
-        ax.annotate(planner, (rate, time_s), fontsize="small", xytext=(4, 4),
-                    textcoords="offset points")  # fmt: skip
+            label, point = f"{planner} (no success)", (rate, 0.0)
+        else:
+            label, point = planner, (rate, time_s)
+            marker = ax.errorbar(
+                [rate],
+                [time_s],
+                xerr=[rate_std] if np.isfinite(rate_std) else None,
+                yerr=[time_std] if np.isfinite(time_std) else None,
+                fmt="o",
+                color=f"C{j % 10}",
+                capsize=3,
+            )
+            marker.lines[0].set_gid("planner")
+        ax.annotate(label, point, fontsize="small", xytext=(4, 4), textcoords="offset points")
     ax.set_xlim(-0.05, 1.05)
     ax.set_ylim(bottom=0.0)
     ax.set_xlabel(f"success rate ({criterion})")
