@@ -11,13 +11,12 @@ import jax
 
 from td3x.compare import registry
 from td3x.compare.config import CompareConfig
-from td3x.compare.learners import env_key, run_spec
+from td3x.compare.learners import cached_env, run_spec
 from td3x.compare.registry import PLANNERS
 from td3x.compare.results import Comparison, rescored, trained_under_other_reward
 from td3x.compare.runs import Context, Log, PlannerRun, log_to
 from td3x.evaluation import problems
 from td3x.sim import env as env_lib
-from td3x.training.settings import build_env
 
 
 def run_comparison(
@@ -59,7 +58,7 @@ def run_comparison(
     envs: dict[str, env_lib.ArmReachEnv] = {}
     td3x_spec = run_spec(config, "td3x")
     log(f"building the {config.scene} env")
-    envs[env_key(td3x_spec)] = envs["score"] = build_env(td3x_spec)
+    envs["score"] = cached_env(envs, td3x_spec)
     env = envs["score"]
     if problems_path is not None:
         ps = problems.load_problem_set(problems_path, scene=env.scene.name)

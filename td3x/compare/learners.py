@@ -168,6 +168,14 @@ def env_key(spec: RunSpec) -> str:
     return json.dumps([spec.scene, spec.mode, spec.env, spec.reward], sort_keys=True, default=str)
 
 
+def cached_env(envs: dict[str, env_lib.ArmReachEnv], spec: RunSpec) -> env_lib.ArmReachEnv:
+    """The spec's env from the comparison's envs (`Context.envs`), built there the first time."""
+    key = env_key(spec)
+    if key not in envs:
+        envs[key] = build_env(spec)
+    return envs[key]
+
+
 def run_td3(ctx: Context) -> PlannerRun:
     """td3x or TD3: trained here for every seed at once (`train_td3_seeds`), or loaded; scored.
 
@@ -184,23 +192,21 @@ def run_td3(ctx: Context) -> PlannerRun:
         log(f"{ctx.name}: loaded {len(policies)} runs")
         return policy_run(ctx, env, policies, list(range(len(policies))), info)
     spec = run_spec(config, ctx.planner)
-    key = env_key(spec)
-    if key not in envs:
-        envs[key] = build_env(spec)
+    env = cached_env(envs, spec)
     log(
         f"{ctx.name}: training {config.seeds} seeds at once (preset {spec.preset}, "
         f"{spec.train.total_env_steps:,} env steps each)"
     )
     try:
         policies, info = train_td3_seeds(
-            spec, envs[key], config.seed_list, config.train_time_limit_s, log
+            spec, env, config.seed_list, config.train_time_limit_s, log
         )
     except Exception as exc:  # noqa: BLE001 (scored as failures, with the reason)
         error = f"training failed: {type(exc).__name__}: {exc}"
         log(f"{ctx.name}: {error}")
         return failed_run(ctx, config.seed_list, error)
     log(f"{ctx.name}: trained in {info['wall_time_s']:.1f} s, {info['env_steps']:,} steps")
-    return policy_run(ctx, envs[key].evaluation_env, policies, config.seed_list, info)
+    return policy_run(ctx, env.evaluation_env, policies, config.seed_list, info)
 
 
 def run_unshielded(ctx: Context) -> PlannerRun:
@@ -221,11 +227,9 @@ def run_unshielded(ctx: Context) -> PlannerRun:
         )
     spec = run_spec(ctx.config, "td3x")
     spec = dataclasses.replace(spec, env={**spec.env, "shield": False, "eval_shield": False})
-    key = env_key(spec)
-    if key not in ctx.envs:
-        ctx.envs[key] = build_env(spec)
     info = {"policies_of": "td3x", "preset": source.info.get("preset")}
-    return policy_run(ctx, ctx.envs[key].evaluation_env, source.policies, seeds, info)
+    env = cached_env(ctx.envs, spec).evaluation_env
+    return policy_run(ctx, env, source.policies, seeds, info)
 
 
 def run_brax(ctx: Context) -> PlannerRun:
