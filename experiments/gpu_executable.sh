@@ -21,6 +21,7 @@ for scene in $SCENES; do
   cp "$run"/metrics.jsonl "$run"/run.json "$run"/policy*.msgpack "$work"/ 2>/dev/null
   python3 -m td3x.cli eval "$run" --episodes "$EPISODES" --seed 9137 --no-shield --out "$work/eval" 2>&1 \
     | grep -v warp | tee "$OUT/${scene}_eval.log" | tail -30
+  tar czf "$OUT/$scene.tgz" -C "$work" .  # again below: a run cut off at the limit still returns this
   if [ "$SHIELD_EPISODES" -gt 0 ]; then
     python3 -m td3x.cli eval "$run" --episodes "$SHIELD_EPISODES" --seed 9137 --shield \
       --out "$work/eval_shield" 2>&1 | grep -v warp | tee -a "$OUT/${scene}_eval.log" | tail -30
