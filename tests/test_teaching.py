@@ -37,6 +37,10 @@ def test_teaching_candidates_order_and_raised_joints():
     np.testing.assert_array_equal(vias["start raised"][0], [2.0, -1.5, 1.5, -1.0, -1.0, 0.3])
     np.testing.assert_array_equal(vias["goal raised"][0], [-0.5, -1.5, 1.5, 0.0, 1.0, 0.0])
     np.testing.assert_array_equal(vias["pre-approach + close approach"], approach[[1, 0]])
+    side = np.stack([goal - 0.1, goal - 0.2, goal - 0.3, goal - 0.4])
+    vias = dict(teaching.side_approaches(home, side))
+    np.testing.assert_array_equal(vias["side approach"], side[::-1])  # farthest first
+    np.testing.assert_array_equal(vias["home + side approach"], np.vstack([home, side[::-1]]))
 
 
 def test_tool_retreat_moves_the_tool_back_along_its_axis():
@@ -49,6 +53,34 @@ def test_tool_retreat_moves_the_tool_back_along_its_axis():
     for k, distance in enumerate([0.1, 0.3], start=1):
         assert np.linalg.norm(pos[k] - (pos[0] - distance * axis)) < 0.015
         assert (rot[k] * rot[0].inv()).magnitude() < 0.02
+
+
+def test_tool_retreat_along_a_direction_holds_the_orientation():
+    env = _env()
+    goal = np.asarray(env.pool.target_q[PROBLEM], np.float64)
+    direction = teaching.toward_base(env, goal)
+    pos, quat = env.arm.tool_poses(goal[None])
+    np.testing.assert_allclose(direction[:2], -pos[0, :2] / np.linalg.norm(pos[0, :2]), rtol=1e-6)
+    assert direction[2] == 0.0
+    retreated = teaching.tool_retreat(env, goal, [0.2], direction=2.0 * direction)
+    pos, quat = env.arm.tool_poses(np.vstack([goal, retreated]))
+    rot = Rotation.from_quat(np.asarray(quat, np.float64))
+    assert np.linalg.norm(pos[1] - (pos[0] + 0.2 * direction)) < 0.015
+    assert (rot[1] * rot[0].inv()).magnitude() < 0.02
+    with pytest.raises(ValueError, match="nonzero 3-vector"):
+        teaching.tool_retreat(env, goal, [0.2], direction=np.zeros(3))
+
+
+def test_side_approach_reaches_under_the_overhead_bar():
+    # Overhead problem 5 (pool of 64): its goal lies under the bar, where the tool-axis
+    # pre-approach point (straight up) is blocked; the side approach reaches in from the near side.
+    env = td3x.make_env("overhead", pool_size=64)
+    start, goal = (np.asarray(x[5], np.float64) for x in (env.pool.start_q, env.pool.target_q))
+    result = teaching.plan_teaching(env, start, goal, random_tries=0)
+    assert result.success and result.status == "side approach", result.status
+    assert len(result.via_points) == 4
+    assert np.all(rrt.CollisionChecker(env, resolution=0.005).free(result.q))
+    np.testing.assert_allclose(result.q[-1], goal, atol=1e-9)
 
 
 def test_teaching_trajectory_is_collision_free_and_ends_at_the_goal():

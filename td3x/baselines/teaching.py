@@ -26,7 +26,11 @@ used, fewest via points first:
 9. the raised start, then the raised goal.
 
 If none fits, the operator jogs around: via points drawn (seeded) within 1 rad of home on every
-joint, each followed by the pre-approach point, are tried; failure is reported if all fail too.
+joint, each followed by the pre-approach point, are tried. If those fail too, the operator teaches
+a side approach, with more via points (`side_approaches`): the goal jogged horizontally toward the
+robot's base axis by 0.45, 0.3, 0.2 and 0.1 m, orientation held, visited farthest first, so the arm
+reaches in under whatever lies above the goal (the overhead scene's bar); first directly, then from
+home. Failure is reported if all fail.
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ from td3x.sim.env import ArmReachEnv
 _RAISED_JOINTS = (1, 2)
 _RANDOM_BATCH = 64
 _APPROACH_DISTANCES_M = (0.15, 0.35, 0.5)
+_SIDE_DISTANCES_M = (0.1, 0.2, 0.3, 0.45)
 _RANDOM_SPREAD_RAD = 1.0
 _JOG_STEP_M = 0.02
 _JOG_ITERATIONS = 2
@@ -85,13 +90,18 @@ def _pose(env: ArmReachEnv, qs: np.ndarray) -> tuple[np.ndarray, Rotation]:
     return np.asarray(pos, np.float64), Rotation.from_quat(np.asarray(quat, np.float64))
 
 
-def tool_retreat(env: ArmReachEnv, q: ArrayLike, distances: Sequence[float]) -> np.ndarray:
-    """The configurations reached by jogging the tool back along its approach axis.
+def tool_retreat(
+    env: ArmReachEnv,
+    q: ArrayLike,
+    distances: Sequence[float],
+    direction: ArrayLike | None = None,
+) -> np.ndarray:
+    """The configurations reached by jogging the tool back along its approach axis (or a direction).
 
-    A teach pendant's tool-frame jog: the tool moves back along its own z axis with its
-    orientation held, followed in steps of at most 2 cm by damped least-squares inverse
-    kinematics (two Gauss-Newton iterations per step, Jacobian from `env.arm.tool_jacobians`), so
-    the arm stays on the branch of q; the configuration at each requested
+    A teach pendant's jog: the tool moves back along its own z axis (or along a given world-frame
+    ``direction``) with its orientation held, followed in steps of at most 2 cm by damped
+    least-squares inverse kinematics (two Gauss-Newton iterations per step, Jacobian from
+    `env.arm.tool_jacobians`), so the arm stays on the branch of q; the configuration at each requested
     distance is recorded on the way. The results are via-point candidates, not checked for
     collisions or joint limits here; each is within about 1 cm and 0.01 rad of its jogged pose.
 
@@ -99,6 +109,8 @@ def tool_retreat(env: ArmReachEnv, q: ArrayLike, distances: Sequence[float]) -> 
       env: the env (its forward kinematics).
       q: the configuration to retreat from, shape (n,), rad.
       distances: how far to move the tool back, m, increasing, each > 0.
+      direction: None: back along the tool's z axis; else the world-frame direction to move the
+        tool in, shape (3,), nonzero (normalized here).
 
     Returns:
       One configuration per distance, shape (len(distances), n), float64, rad.
@@ -110,12 +122,18 @@ def tool_retreat(env: ArmReachEnv, q: ArrayLike, distances: Sequence[float]) -> 
         raise ValueError(f"distances must be > 0, got {distances.tolist()}")
     q = np.array(q, np.float64)
     pos, rot = _pose(env, q[None])
-    axis = rot[0].as_matrix()[:, 2]
+    if direction is None:
+        step = -rot[0].as_matrix()[:, 2]
+    else:
+        step = np.asarray(direction, np.float64)
+        if step.shape != (3,) or not np.linalg.norm(step) > 0:
+            raise ValueError(f"direction must be a nonzero 3-vector, got {step}")
+        step = step / np.linalg.norm(step)
     out, reached = [], 0.0
     for distance in distances.tolist():
         steps = max(1, math.ceil((distance - reached) / _JOG_STEP_M))
         for d in np.linspace(reached, distance, steps + 1)[1:]:
-            target = pos[0] - axis * d
+            target = pos[0] + step * d
             for _ in range(_JOG_ITERATIONS):
                 now_pos, now_rot = _pose(env, q[None])
                 error = np.concatenate(
@@ -126,6 +144,14 @@ def tool_retreat(env: ArmReachEnv, q: ArrayLike, distances: Sequence[float]) -> 
         out.append(q.copy())
         reached = distance
     return np.stack(out)
+
+
+def toward_base(env: ArmReachEnv, q: ArrayLike) -> np.ndarray:
+    """The horizontal unit vector from the tool at ``q`` toward the robot's base (z) axis, (3,)."""
+    pos, _ = _pose(env, np.asarray(q, np.float64)[None])
+    horizontal = np.array([-pos[0, 0], -pos[0, 1], 0.0])
+    norm = np.linalg.norm(horizontal)
+    return horizontal / norm if norm > 0 else np.array([1.0, 0.0, 0.0])
 
 
 def teaching_candidates(
@@ -167,6 +193,25 @@ def teaching_candidates(
         ("home + pre-approach", np.stack([home, near])),
         ("start raised + pre-approach", np.stack([start_up, near])),
         ("start raised + goal raised", np.stack([start_up, goal_up])),
+    ]
+
+
+def side_approaches(home: ArrayLike, side: ArrayLike) -> list[tuple[str, np.ndarray]]:
+    """The side-approach programs (module docstring), in the order they are tried.
+
+    Args:
+      home: the scene's home configuration, shape (n,), rad.
+      side: the goal jogged toward the robot's base axis (`toward_base`) by 0.1, 0.2, 0.3 and
+        0.45 m, shape (4, n), rad.
+
+    Returns:
+      (name, via points) pairs: the side points farthest first, directly and from home.
+    """
+    inward = np.asarray(side, np.float64)[::-1]
+    home = np.asarray(home, np.float64)
+    return [
+        ("side approach", inward),
+        ("home + side approach", np.concatenate([home[None], inward])),
     ]
 
 
@@ -283,8 +328,12 @@ def plan_teaching(
             vias = np.stack([via, near])
             if _program_free(checker, np.concatenate([start[None], vias, goal[None]])):
                 return result("random + pre-approach", vias)
+    side = tool_retreat(env, goal, _SIDE_DISTANCES_M, direction=toward_base(env, goal))
+    for name, vias in side_approaches(home, side):
+        if _program_free(checker, np.concatenate([start[None], vias, goal[None]])):
+            return result(name, vias)
     return result(
-        f"no collision-free via point: the {len(candidates)} rule-of-thumb candidates and "
-        f"{random_tries} random via points all give a colliding move",
+        f"no collision-free via point: the {len(candidates)} rule-of-thumb candidates, "
+        f"{random_tries} random via points and the side approaches all give a colliding move",
         None,
     )
