@@ -21,8 +21,9 @@
 # TD3 variant trains for (MINUTES / scenes - 4) / variants minutes after its compile, at least 0.25.
 # MINUTES=6.5 took 441 s for the shelf at the earlier budgets. The outputs are
 # rewritten after every planner, so a call cut off keeps the planners that finished.
-# Where experiments/results/compare_<scene>/problems.npz exists, the learners are scored on that
-# set (--problems), so their folder can be reused beside the planners already measured there: a
+# Where experiments/results/compare_executable_<scene>/problems.npz or, failing that,
+# experiments/results/compare_<scene>/problems.npz exists, the learners are scored on that set
+# (--problems), so their folder can be reused beside the planners already measured there: a
 # set drawn afresh on the GPU differs from the CPU's in the last bit of a few coordinates, and
 # reuse takes only runs of the very same set.
 set -uo pipefail
@@ -37,8 +38,10 @@ train_min=$(python3 -c "print(round(max(0.25, ($MINUTES / $count - 4.0) / max(1,
 echo "budget: $MINUTES min for $SCENES; $train_min min of training per TD3 variant per scene"
 for scene in $SCENES; do
   work=/tmp/compare_$scene; mkdir -p "$work"
-  saved=experiments/results/compare_$scene/problems.npz
-  problems=(); [ -f "$saved" ] && problems=(--problems "$saved") && echo "scoring on $saved"
+  problems=()
+  for saved in experiments/results/compare_{executable_,}$scene/problems.npz; do
+    [ -f "$saved" ] && problems=(--problems "$saved") && echo "scoring on $saved" && break
+  done
   python3 experiments/compare.py --config "$CONFIG" --scene "$scene" \
     --planners $PLANNERS --train-minutes "$train_min" --no-plots --out "$work" \
     "${problems[@]}" "$@" \
