@@ -33,11 +33,17 @@ from td3x.sim import env_config
 from td3x.sim.kinematics import KINEMATICS
 
 
-def measure(
-    scene: str, mode: str, num_envs: int, steps: int, repeats: int, kinematics: str = "tree"
+def measure(  # noqa: PLR0913
+    scene: str,
+    mode: str,
+    num_envs: int,
+    steps: int,
+    repeats: int,
+    kinematics: str = "tree",
+    physics: str = "auto",
 ) -> dict:
     """Times one configuration; returns its row of the results table."""
-    env = env_lib.make_env(scene, mode=mode, pool_size=1024, kinematics=kinematics)
+    env = env_lib.make_env(scene, mode=mode, pool_size=1024, kinematics=kinematics, physics=physics)
     run = rollout.make_rollout(env, rollout.random_policy(env.action_size), num_envs, steps)
     key = jax.random.PRNGKey(0)
     t0 = time.perf_counter()
@@ -54,6 +60,7 @@ def measure(
         "scene": scene,
         "mode": mode,
         "kinematics": kinematics,
+        "physics": env.physics,
         "num_envs": num_envs,
         "steps": steps,
         "compile_s": round(compile_s, 2),
@@ -78,6 +85,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         default=["tree"],
         choices=KINEMATICS,
         help="forward kinematics paths to time side by side (EnvConfig.kinematics)",
+    )
+    parser.add_argument(
+        "--physics",
+        nargs="+",
+        default=["auto"],
+        choices=env_config.PHYSICS,
+        help="dynamic mode's MJX implementations to time side by side (EnvConfig.physics)",
     )
     parser.add_argument(
         "--native",
@@ -129,16 +143,21 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     rows = []
     for mode in args.modes:
+        physics_impls = args.physics if mode == "dynamic" else ["auto"]
         for n in args.num_envs:
             for kinematics in args.kinematics:
-                row = measure(args.scene, mode, n, args.steps, args.repeats, kinematics)
-                rows.append(row)
-                write(args.json, header, rows)
-                print(
-                    f"{'td3x-' + kinematics:16s} {mode:10s} {n:7d} {row['compile_s']:10.2f} "
-                    f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",
-                    flush=True,
-                )
+                for physics in physics_impls:
+                    row = measure(
+                        args.scene, mode, n, args.steps, args.repeats, kinematics, physics
+                    )
+                    rows.append(row)
+                    write(args.json, header, rows)
+                    impl = "td3x-" + kinematics + (f"-{row['physics']}" if row["physics"] else "")
+                    print(
+                        f"{impl:16s} {mode:10s} {n:7d} {row['compile_s']:10.2f} "
+                        f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",
+                        flush=True,
+                    )
     if args.native:
         pool = 64 if args.smoke else 1024
         task = native_baselines.task_from_env(

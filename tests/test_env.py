@@ -1,6 +1,7 @@
 """Env contract tests: every scene, both modes, limits, termination, NaN containment, bad input."""
 
 import functools
+import importlib.util
 
 import jax
 import jax.numpy as jnp
@@ -10,8 +11,9 @@ from brax.envs.wrappers import training as brax_training
 from mujoco import mjx
 
 import td3x
+from td3x.evaluation import rollout as rollouts
 from td3x.sim import env as env_lib
-from td3x.sim import reward, wrappers
+from td3x.sim import env_config, reward, wrappers
 from td3x.sim.servo import ServoConfig
 
 N_ENVS = 8
@@ -313,6 +315,50 @@ def test_dynamic_mode_shapes_and_tracking():
     arm = state.pipeline_state
     # Position actuators follow the commanded angles closely.
     assert np.max(np.abs(np.asarray(arm.q - arm.q_cmd))) < 0.1
+
+
+def test_warp_and_jax_physics_agree_through_auto_resets():
+    # MJX-Warp and MJX-JAX step the same model with different solvers. Measured here (open scene,
+    # 3 envs x 10 random steps, an auto-reset after every 4): final joint angles within 2.4e-3 rad
+    # and tool distances within 1.5e-3 m of each other.
+    runs = {}
+    for physics in ("jax", "warp"):
+        env = td3x.make_env(
+            "open",
+            mode="dynamic",
+            pool_size=16,
+            physics=physics,
+            reward=reward.RewardConfig(max_steps_one_episode=4),
+        )
+        assert env.physics == physics
+        run = rollouts.make_rollout(env, rollouts.random_policy(env.action_size), 3, 10)
+        final, metrics = run(jax.random.PRNGKey(0))
+        runs[physics] = [
+            np.asarray(x) for x in (final.pipeline_state.q, metrics["d_t"], metrics["done"])
+        ]
+    (q_jax, d_jax, done_jax), (q_warp, d_warp, done_warp) = runs["jax"], runs["warp"]
+    assert done_warp.sum(axis=0).tolist() == [2, 2, 2]  # both resets passed through the wrapper
+    np.testing.assert_array_equal(done_jax, done_warp)
+    assert np.all(np.isfinite(q_warp))
+    assert np.abs(q_jax - q_warp).max() < 1e-2
+    assert np.abs(d_jax - d_warp).max() < 5e-3
+
+
+def test_physics_auto_picks_warp_where_it_imports(monkeypatch):
+    assert env_config.resolve_physics("jax") == "jax"
+    assert env_config.resolve_physics("auto") == "warp", "warp-lang comes with td3x[dev]"
+    assert small_env("open").physics is None  # kinematic mode runs no physics step
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "warp" else find_spec(name, *a),
+    )
+    assert env_config.resolve_physics("auto") == "jax"
+    with pytest.raises(ValueError, match=r'pip install "td3x\[warp\]"'):
+        td3x.make_env("open", mode="dynamic", physics="warp")
+    with pytest.raises(ValueError, match="physics must be one of"):
+        td3x.make_env("open", physics="bullet")
 
 
 def test_unknown_scene_lists_known_ones():

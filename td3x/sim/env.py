@@ -82,6 +82,10 @@ class ArmReachEnv(Env):
         model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         self._substeps = max(1, round(config.control_dt / model.opt.timestep))
         self._mjx_model = mjx.put_model(model)
+        self.physics = (
+            env_config.resolve_physics(config.physics) if config.mode == "dynamic" else None
+        )
+        self._physics_model = _warp_model(model) if self.physics == "warp" else self._mjx_model
         self.limits = limits.limits_from_model(
             model, scene.joint_ids, config.max_joint_velocity, config.max_joint_acceleration
         )
@@ -466,7 +470,7 @@ class ArmReachEnv(Env):
             termination=terminated.astype(jnp.float32), truncation=truncated.astype(jnp.float32)
         )
         return State(
-            pipeline_state=jax.tree.map(lambda new, old: jnp.where(finite, new, old), arm, prev),
+            pipeline_state=_where(finite, arm, prev),
             obs=jnp.where(finite, obs, state.obs),
             reward=jnp.where(finite, total, 0.0).astype(jnp.float32),
             done=(terminated | truncated).astype(jnp.float32),
@@ -481,7 +485,11 @@ class ArmReachEnv(Env):
         zeros = jnp.zeros(n, jnp.float32)
         data = None
         if self.config.mode == "dynamic":
-            data = mjx.make_data(self._mjx_model)
+            data = (
+                mjx.make_data(self.scene.model, impl="warp")
+                if self.physics == "warp"
+                else mjx.make_data(self._mjx_model)
+            )
             qpos = data.qpos.at[self.scene.qpos_adr].set(problem.start_q)
             data = data.replace(qpos=qpos, ctrl=problem.start_q)
         arm = ArmState(
@@ -548,10 +556,49 @@ class ArmReachEnv(Env):
         data = data.replace(ctrl=q_cmd)
 
         def substep(d, _):
-            return mjx.step(self._mjx_model, d), None
+            return mjx.step(self._physics_model, d), None
 
         data, _ = jax.lax.scan(substep, data, None, length=self._substeps)
-        return mjx.kinematics(self._mjx_model, data)
+        return mjx.kinematics(self._physics_model, data)
+
+
+def _where(cond: jax.Array, new: ArmState, old: ArmState) -> ArmState:
+    """``new`` where ``cond``, else ``old``, leaf by leaf, except MJX-Warp's shared data fields.
+
+    MJX-Warp keeps its contact buffers and sizes (``DATA_NON_VMAP``) outside the vmapped batch,
+    one buffer for all envs, rebuilt by every physics step; a per-env select would batch them, so
+    they stay as ``new`` has them.
+    """
+    select = functools.partial(jax.tree.map, lambda a, b: jnp.where(cond, a, b))
+    impl = getattr(new.data, "_impl", None)
+    if type(impl).__name__ != "DataWarp":
+        return select(new, old)
+    from mujoco.mjx.warp.types import DATA_NON_VMAP as shared  # noqa: N811  (MJX-Warp only)
+
+    per_env = {
+        f.name: getattr(impl, f.name) for f in dataclasses.fields(impl) if f.name not in shared
+    }
+    old_per_env = {name: getattr(old.data._impl, name) for name in per_env}
+    data = new.data.replace(
+        _impl=impl.replace(**select(per_env, old_per_env)),
+        **select(_public_fields(new.data), _public_fields(old.data)),
+    )
+    rest = select(new.replace(data=None), old.replace(data=None))
+    return rest.replace(data=data)
+
+
+def _public_fields(data: mjx.Data) -> dict[str, jax.Array]:
+    return {f.name: getattr(data, f.name) for f in dataclasses.fields(data) if f.name != "_impl"}
+
+
+def _warp_model(model: mujoco.MjModel) -> mjx.Model:
+    """The MJX-Warp model, with Warp's start-up and per-kernel compile notices kept quiet."""
+    with contextlib.redirect_stdout(io.StringIO()):  # Warp announces itself on its first init
+        import warp
+
+        warp.config.quiet = True
+        warp.init()
+        return mjx.put_model(model, impl="warp")
 
 
 def _meets(criterion: criteria.Criterion, d_t, angle, qd) -> jax.Array:

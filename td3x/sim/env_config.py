@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 
 from td3x.sim import reward
 from td3x.sim.servo import ServoConfig
 
 MODES = ("kinematic", "dynamic")
+PHYSICS = ("auto", "jax", "warp")
+"""Dynamic mode's MJX implementations (`EnvConfig.physics`); "auto" picks one where it runs."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +89,14 @@ class EnvConfig:
         0.75 ms per env, most of a kinematic step). The two agree to float32 rounding (a few
         1e-7 m). A model with joints other than hinges and slides, or mocap bodies, uses
         ``"mjx"`` in kinematic mode.
+      physics: dynamic mode's MJX implementation of the physics step. ``"jax"``: MJX-JAX, which
+        runs wherever XLA does. ``"warp"``: MJX-Warp, NVIDIA Warp kernels called from the jitted
+        step; it needs the ``warp-lang`` package (``pip install "td3x[warp]"``) and runs on a CPU
+        or an NVIDIA GPU. The two solve the same model with different solvers, so their
+        trajectories agree to about 1e-3 rad, not bit for bit. ``"auto"`` (the default): warp where
+        warp-lang imports, else jax (`resolve_physics`); on this project's CPU warp gives 4x
+        MJX-JAX's env steps/s (benchmarks/RESULTS.md). Kinematic mode runs no physics step and
+        ignores it.
     """
 
     mode: str = "kinematic"
@@ -111,6 +122,35 @@ class EnvConfig:
     pool_seed: int = 0
     start_curriculum: float = 0.0
     kinematics: str = "tree"
+    physics: str = "auto"
+
+
+def resolve_physics(physics: str) -> str:
+    """The MJX implementation ``physics`` stands for: "auto" -> "warp" where warp-lang imports.
+
+    Raises:
+      ValueError: ``physics`` is not one of `PHYSICS`, or is "warp" without warp-lang installed.
+    """
+    if physics not in PHYSICS:
+        raise ValueError(f"physics must be one of {PHYSICS}, got '{physics}'")
+    if physics == "jax":
+        return physics
+    if _warp_available():
+        return "warp"
+    if physics == "warp":
+        raise ValueError(
+            "physics='warp' needs the warp-lang package and a mujoco-mjx with MJX-Warp "
+            "(pip install \"td3x[warp]\"), or physics='jax'"
+        )
+    return "jax"
+
+
+def _warp_available() -> bool:
+    """Whether warp-lang and MJX's Warp implementation (bundled since mujoco-mjx 4.1) import."""
+    if importlib.util.find_spec("warp") is None:
+        return False
+    names = ("mujoco.mjx.third_party.mujoco_warp", "mujoco_warp")
+    return any(importlib.util.find_spec(name) is not None for name in names)
 
 
 def check(config: EnvConfig) -> None:
@@ -121,6 +161,10 @@ def check(config: EnvConfig) -> None:
     """
     if config.mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got '{config.mode}'")
+    if config.mode == "dynamic":
+        resolve_physics(config.physics)
+    elif config.physics not in PHYSICS:
+        raise ValueError(f"physics must be one of {PHYSICS}, got '{config.physics}'")
     if config.control_dt <= 0:
         raise ValueError(f"control_dt must be positive, got {config.control_dt}")
     if (config.shield or config.eval_shield) and config.mode != "kinematic":

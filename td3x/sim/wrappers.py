@@ -61,7 +61,9 @@ class AutoResetWrapper(Wrapper):
     Unlike brax's wrapper of the same name (which replays each env's first start forever) it draws
     a new problem from the pool, and it keeps the last observation of the ended episode in
     ``info["final_obs"]`` so a learner can bootstrap a truncated episode from its true last state.
-    Expects batched states (wrap a `brax.envs.training.VmapWrapper`).
+    Expects batched states (wrap a `brax.envs.training.VmapWrapper`). A state leaf without the
+    batch axis is shared by all envs, as MJX-Warp's contact buffers are (their rows carry a world
+    id; the physics step rebuilds them): it stays as stepped.
     """
 
     def reset(self, rng: jax.Array) -> State:
@@ -80,6 +82,8 @@ class AutoResetWrapper(Wrapper):
         done = state.done.astype(bool)
 
         def where_done(new, old):
+            if new.shape[: done.ndim] != done.shape:
+                return old  # shared by all envs (MJX-Warp's contact buffers), rebuilt every step
             mask = done.reshape(done.shape + (1,) * (new.ndim - done.ndim))
             return jnp.where(mask, new, old)
 

@@ -38,6 +38,7 @@ _ENV_FLAGS = (
     "pool_seed",
     "start_curriculum",
     "kinematics",
+    "physics",
     "shield",
     "eval_shield",
     "shield_fractions",
