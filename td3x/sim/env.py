@@ -86,6 +86,7 @@ class ArmReachEnv(Env):
             env_config.resolve_physics(config.physics) if config.mode == "dynamic" else None
         )
         self._physics_model = _warp_model(model) if self.physics == "warp" else self._mjx_model
+        self._shared_fields = _warp_shared_fields() if self.physics == "warp" else frozenset()
         self.limits = limits.limits_from_model(
             model, scene.joint_ids, config.max_joint_velocity, config.max_joint_acceleration
         )
@@ -470,7 +471,7 @@ class ArmReachEnv(Env):
             termination=terminated.astype(jnp.float32), truncation=truncated.astype(jnp.float32)
         )
         return State(
-            pipeline_state=_where(finite, arm, prev),
+            pipeline_state=_where(finite, arm, prev, self._shared_fields),
             obs=jnp.where(finite, obs, state.obs),
             reward=jnp.where(finite, total, 0.0).astype(jnp.float32),
             done=(terminated | truncated).astype(jnp.float32),
@@ -562,33 +563,17 @@ class ArmReachEnv(Env):
         return mjx.kinematics(self._physics_model, data)
 
 
-def _where(cond: jax.Array, new: ArmState, old: ArmState) -> ArmState:
-    """``new`` where ``cond``, else ``old``, leaf by leaf, except MJX-Warp's shared data fields.
+def _where(cond: jax.Array, new: ArmState, old: ArmState, shared: frozenset[str]) -> ArmState:
+    """``new`` where ``cond``, else ``old``, leaf by leaf; leaves named in ``shared`` stay ``new``.
 
     MJX-Warp keeps its contact buffers and sizes (``DATA_NON_VMAP``) outside the vmapped batch,
-    one buffer for all envs, rebuilt by every physics step; a per-env select would batch them, so
-    they stay as ``new`` has them.
+    one buffer for all envs, rebuilt by every physics step; a per-env select would batch them.
     """
-    select = functools.partial(jax.tree.map, lambda a, b: jnp.where(cond, a, b))
-    impl = getattr(new.data, "_impl", None)
-    if type(impl).__name__ != "DataWarp":
-        return select(new, old)
-    from mujoco.mjx.warp.types import DATA_NON_VMAP as shared  # noqa: N811  (MJX-Warp only)
 
-    per_env = {
-        f.name: getattr(impl, f.name) for f in dataclasses.fields(impl) if f.name not in shared
-    }
-    old_per_env = {name: getattr(old.data._impl, name) for name in per_env}
-    data = new.data.replace(
-        _impl=impl.replace(**select(per_env, old_per_env)),
-        **select(_public_fields(new.data), _public_fields(old.data)),
-    )
-    rest = select(new.replace(data=None), old.replace(data=None))
-    return rest.replace(data=data)
+    def pick(path, a, b):
+        return a if getattr(path[-1], "name", None) in shared else jnp.where(cond, a, b)
 
-
-def _public_fields(data: mjx.Data) -> dict[str, jax.Array]:
-    return {f.name: getattr(data, f.name) for f in dataclasses.fields(data) if f.name != "_impl"}
+    return jax.tree_util.tree_map_with_path(pick, new, old)
 
 
 def _warp_model(model: mujoco.MjModel) -> mjx.Model:
@@ -599,6 +584,13 @@ def _warp_model(model: mujoco.MjModel) -> mjx.Model:
         warp.config.quiet = True
         warp.init()
         return mjx.put_model(model, impl="warp")
+
+
+def _warp_shared_fields() -> frozenset[str]:
+    """MJX-Warp's data fields kept outside the vmapped batch (contact buffers, sizes)."""
+    from mujoco.mjx.warp.types import DATA_NON_VMAP
+
+    return frozenset(DATA_NON_VMAP)
 
 
 def _meets(criterion: criteria.Criterion, d_t, angle, qd) -> jax.Array:

@@ -93,10 +93,10 @@ class EnvConfig:
         runs wherever XLA does. ``"warp"``: MJX-Warp, NVIDIA Warp kernels called from the jitted
         step; it needs the ``warp-lang`` package (``pip install "td3x[warp]"``) and runs on a CPU
         or an NVIDIA GPU. The two solve the same model with different solvers, so their
-        trajectories agree to about 1e-3 rad, not bit for bit. ``"auto"`` (the default): warp where
-        warp-lang imports, else jax (`resolve_physics`); on this project's CPU warp gives 4x
-        MJX-JAX's env steps/s (benchmarks/RESULTS.md). Kinematic mode runs no physics step and
-        ignores it.
+        trajectories agree to a few 1e-3 rad over 10 steps, not bit for bit. ``"auto"`` (the
+        default): warp where warp-lang imports, else jax (`resolve_physics`); on this project's
+        CPU warp gives 1.0x MJX-JAX's env steps/s at 8 envs, 5.2x at 64 and 23x at 256
+        (benchmarks/RESULTS.md). Kinematic mode runs no physics step and ignores it.
     """
 
     mode: str = "kinematic"
