@@ -645,24 +645,27 @@ def test_learns_point_mass(preset):
 # --- learning on td3x's arm ---
 
 ARM_ENV_STEPS = 150_000
-"""Env-step budget of the arm learning test (prefill included): ~2 min alone on 2 CPU cores."""
+"""Env-step budget of the arm learning tests (prefill included): ~2 min each alone on 2 CPU cores."""
 ARM_SUCCESS = 0.8
-"""Eval success the arm test requires (the issue's 80%). Measured at this budget, 128 eval
+"""Eval success the vanilla arm test requires (the issue's 80%). Measured at this budget, 128 eval
 episodes, seeds 0-3, by `python experiments/tools/arm_seed_budget.py 150000` (seeds vmapped): 0.930,
 0.859, 0.906, 0.914 with 4 updates per step, 511 s; 0.844, 0.883, 0.875, 0.953 with 8, 788 s (the
 same machine, side by side, 2026-12-17). 8 updates learned no better, so the test takes 4. Under
 the suite's fast-compile settings (conftest's TEST_XLA_OPTIONS) the same run gave 0.805, 0.859,
 0.813, 0.914, a float-rounding draw of its own, so the test compiles with XLA's defaults."""
+ARM_EXECUTABLE = 0.06
+"""Executable arrivals the executable-preset arm test requires (1 cm, 0.01 rad, at rest; the
+preset's fine positioning and shield on). Measured by `python experiments/tools/arm_seed_budget.py
+150000 preset=executable` (seeds 0-3 vmapped, 128 eval episodes, 2026-12-21): 0.266, 0.109, 0.203,
+0.469 in 362 s with 4 updates per step; 0.148, 0.000, 0.008, 0.062 with 2, so the test takes 4.
+Untrained (`... 2700 preset=executable`: the prefill and one epoch) the same policy-and-servo gives
+0.000, 0.016, 0.023, 0.000, so the threshold sits between what training reaches and what the servo
+alone does from a random approach."""
 
 
-def test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps(xla_defaults):
-    """Vanilla TD3 reaches 80% eval success on the open scene within 150k env steps.
-
-    Tolerances: position r_T = 0.05 m, orientation ignored (theta_T = pi); episodes of 100
-    steps (5 s); the robot's own velocity and acceleration limits; no action filter (vanilla).
-    32 envs, 4 updates per vectorized step, 128-128 networks. One evaluation at the end, 128
-    fresh episodes. A random policy succeeds in about 5-10% of episodes.
-    """
+def _train_arm(preset: str, task: dict, xla_defaults) -> tuple[dict, float]:
+    """Trains `preset` on the open scene at the arm tests' budget (seed 0); the final eval's
+    metrics and the wall-clock seconds. ``task`` overrides the preset's tolerances."""
     num_envs, steps_per_epoch, prefill = 32, 20, 2048
     num_epochs = math.ceil((ARM_ENV_STEPS - prefill) / (num_envs * steps_per_epoch))
     config = TrainConfig(
@@ -679,22 +682,45 @@ def test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps(xla_defau
         eval_envs=128,
     )
     hparams = default_hparams(actor_lr=3e-4, critic_lr=1e-3)
-    config, hparams, env_overrides, _ = apply_preset("vanilla", config, hparams)
+    config, hparams, env_overrides, reward_overrides = apply_preset(preset, config, hparams)
     env = td3x.make_env(
         "open",
         mode="kinematic",
         pool_size=256,
-        reward=reward.RewardConfig(r_T=0.05, theta_T=math.pi, max_steps_one_episode=100),
+        reward=reward.RewardConfig(max_steps_one_episode=100, **{**reward_overrides, **task}),
         **env_overrides,
     )
     check_config(config, hparams, env)
     trainer = make_train(config, env)
     assert trainer.num_evals == 1 and trainer.env_steps_after(num_epochs) <= ARM_ENV_STEPS + 640
     start = time.perf_counter()
-    # XLA's default optimization, as ARM_SUCCESS was measured (the run is compute-bound, so the
-    # suite's fast-compile settings would not shorten it).
+    # XLA's default optimization, as the thresholds were measured (the run is compute-bound, so
+    # the suite's fast-compile settings would not shorten it).
     train = jax.jit(trainer.train, compiler_options=xla_defaults)
     _, metrics = jax.block_until_ready(train(jax.random.PRNGKey(0), hparams))
     seconds = time.perf_counter() - start
-    result = {k: float(v[-1]) for k, v in metrics.eval.items()}
+    return {k: float(v[-1]) for k, v in metrics.eval.items()}, seconds
+
+
+def test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps(xla_defaults):
+    """Vanilla TD3 reaches 80% eval success on the open scene within 150k env steps.
+
+    Tolerances: position r_T = 0.05 m, orientation ignored (theta_T = pi); episodes of 100
+    steps (5 s); the robot's own velocity and acceleration limits; no action filter (vanilla).
+    32 envs, 4 updates per vectorized step, 128-128 networks. One evaluation at the end, 128
+    fresh episodes. A random policy succeeds in about 5-10% of episodes.
+    """
+    result, seconds = _train_arm("vanilla", {"r_T": 0.05, "theta_T": math.pi}, xla_defaults)
     assert result["eval/success_rate"] >= ARM_SUCCESS, (result, f"{seconds:.0f} s")
+
+
+def test_arm_open_scene_learns_executable_arrivals_within_150k_steps(xla_defaults):
+    """The executable preset learns to end on the exact pose at rest on the open scene.
+
+    Criterion: executable (1 cm, 0.01 rad, every joint at most 0.05 rad/s, no collision, no limit
+    violation), with the preset's Butterworth filter, fine positioning and shield on; the same
+    budget and networks as the vanilla test. One evaluation at the end, 128 fresh episodes.
+    """
+    result, seconds = _train_arm("executable", {}, xla_defaults)
+    assert result["eval/executable_rate"] >= ARM_EXECUTABLE, (result, f"{seconds:.0f} s")
+    assert result["eval/collision_rate"] == 0.0, result  # the shield is on in evaluation

@@ -1,10 +1,13 @@
 """The CI arm learning test's settings at another step budget, for seeds 0-3 vmapped (CPU).
 
-    python experiments/tools/arm_seed_budget.py STEPS [envs=N] [utd=N] [HPARAM=VALUE ...]
+    python experiments/tools/arm_seed_budget.py STEPS [envs=N] [utd=N] [preset=NAME] [HPARAM=VALUE ...]
     e.g. python experiments/tools/arm_seed_budget.py 150000   (~9 min on 2 cores)
 
-Prints the eval success rate of each seed (128 episodes) at the end of the run; this is how
-`tests/test_train.py`'s ARM_ENV_STEPS and ARM_SUCCESS were chosen.
+Prints the eval success rate of each seed (128 episodes) at the end of the run, under the env's
+own task (the vanilla run's: 5 cm, orientation free), and its executable rate (1 cm, 0.01 rad, at
+rest; with the preset's fine positioning where it has it); this is how `tests/test_train.py`'s
+ARM_ENV_STEPS, ARM_SUCCESS and ARM_EXECUTABLE were chosen. With preset=executable the env's task
+is that preset's (the executable arrival, through its tolerance curriculum).
 """
 
 import math
@@ -23,6 +26,7 @@ from td3x.training.presets import apply_preset
 steps = int(sys.argv[1])
 extra = dict(a.split("=") for a in sys.argv[2:])
 num_envs, spe, prefill = int(extra.pop("envs", 32)), 20, 2048
+preset = extra.pop("preset", "vanilla")
 num_epochs = math.ceil((steps - prefill) / (num_envs * spe))
 config = TrainConfig(
     num_envs=num_envs,
@@ -38,12 +42,13 @@ config = TrainConfig(
     eval_envs=128,
 )
 hp = default_hparams(actor_lr=3e-4, critic_lr=1e-3, **{k: float(v) for k, v in extra.items()})
-config, hp, env_over, _ = apply_preset("vanilla", config, hp)
+config, hp, env_over, reward_over = apply_preset(preset, config, hp)
+task = {} if reward_over else {"r_T": 0.05, "theta_T": math.pi}
 env = td3x.make_env(
     "open",
     mode="kinematic",
     pool_size=256,
-    reward=reward.RewardConfig(r_T=0.05, theta_T=math.pi, max_steps_one_episode=100),
+    reward=reward.RewardConfig(max_steps_one_episode=100, **{**task, **reward_over}),
     **env_over,
 )
 trainer = make_train(config, env)
@@ -53,8 +58,11 @@ _, m = jax.block_until_ready(jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))
 print(
     steps,
     extra,
+    preset,
     "success per seed",
     np.asarray(m.eval["eval/success_rate"])[:, -1],
+    "executable per seed",
+    np.asarray(m.eval["eval/executable_rate"])[:, -1],
     f"{time.perf_counter() - t:.0f}s",
     flush=True,
 )
