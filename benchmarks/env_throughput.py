@@ -11,12 +11,14 @@ with ``--native-workers`` processes at once. Rows carry ``impl`` ("td3x", "nativ
     python benchmarks/env_throughput.py --scene shelf --num-envs 1 8 64 256 1024
     python benchmarks/env_throughput.py --modes kinematic --native mujoco pybullet --native-workers 1 2
     python benchmarks/env_throughput.py --num-envs 1024 8192 65536 --steps 100 --json out.json  # GPU
+    python benchmarks/env_throughput.py --modes dynamic --num-envs 8192 --auto-reset on off  # its cost
     python benchmarks/env_throughput.py --smoke --json /tmp/env.json  # CPU, seconds
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -41,10 +43,12 @@ def measure(  # noqa: PLR0913
     repeats: int,
     kinematics: str = "tree",
     physics: str = "auto",
+    auto_reset: bool = True,
 ) -> dict:
     """Times one configuration; returns its row of the results table."""
     env = env_lib.make_env(scene, mode=mode, pool_size=1024, kinematics=kinematics, physics=physics)
-    run = rollout.make_rollout(env, rollout.random_policy(env.action_size), num_envs, steps)
+    policy = rollout.random_policy(env.action_size)
+    run = rollout.make_rollout(env, policy, num_envs, steps, auto_reset)
     key = jax.random.PRNGKey(0)
     t0 = time.perf_counter()
     jax.block_until_ready(run(key))
@@ -61,6 +65,7 @@ def measure(  # noqa: PLR0913
         "mode": mode,
         "kinematics": kinematics,
         "physics": env.physics,
+        "auto_reset": auto_reset,
         "num_envs": num_envs,
         "steps": steps,
         "compile_s": round(compile_s, 2),
@@ -92,6 +97,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         default=["auto"],
         choices=env_config.PHYSICS,
         help="dynamic mode's MJX implementations to time side by side (EnvConfig.physics)",
+    )
+    parser.add_argument(
+        "--auto-reset",
+        nargs="+",
+        default=["on"],
+        choices=["on", "off"],
+        help="time with the auto-reset (on) and, side by side, without it (off: what it costs)",
     )
     parser.add_argument(
         "--native",
@@ -139,22 +151,30 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     print(header)
     print(
-        f"{'impl':16s} {'mode':10s} {'envs':>7s} {'compile s':>10s} {'median s':>10s} {'env steps/s':>14s}"
+        f"{'impl':22s} {'mode':10s} {'envs':>7s} {'compile s':>10s} {'median s':>10s} {'env steps/s':>14s}"
     )
     rows = []
     for mode in args.modes:
         physics_impls = args.physics if mode == "dynamic" else ["auto"]
         for n in args.num_envs:
             for kinematics in args.kinematics:
-                for physics in physics_impls:
+                for physics, reset in itertools.product(physics_impls, args.auto_reset):
                     row = measure(
-                        args.scene, mode, n, args.steps, args.repeats, kinematics, physics
+                        args.scene,
+                        mode,
+                        n,
+                        args.steps,
+                        args.repeats,
+                        kinematics,
+                        physics,
+                        reset == "on",
                     )
                     rows.append(row)
                     write(args.json, header, rows)
                     impl = "td3x-" + kinematics + (f"-{row['physics']}" if row["physics"] else "")
+                    impl += "" if row["auto_reset"] else "-noreset"
                     print(
-                        f"{impl:16s} {mode:10s} {n:7d} {row['compile_s']:10.2f} "
+                        f"{impl:22s} {mode:10s} {n:7d} {row['compile_s']:10.2f} "
                         f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",
                         flush=True,
                     )
@@ -178,7 +198,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 rows.append(row)
                 write(args.json, header, rows)
                 print(
-                    f"{row['impl']:16s} {'kinematic':10s} {workers:7d} {'-':>10s} "
+                    f"{row['impl']:22s} {'kinematic':10s} {workers:7d} {'-':>10s} "
                     f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",
                     flush=True,
                 )

@@ -344,6 +344,18 @@ def test_warp_and_jax_physics_agree_through_auto_resets():
     assert np.abs(d_jax - d_warp).max() < 5e-3
 
 
+def test_a_rollout_without_auto_reset_steps_every_env_past_its_end():
+    # What benchmarks/env_throughput.py --auto-reset off times: the same steps, no restarts.
+    env = small_env("open", reward=reward.RewardConfig(max_steps_one_episode=4))
+    policy = rollouts.random_policy(env.action_size)
+    steps = {}
+    for auto_reset in (True, False):
+        final, metrics = rollouts.make_rollout(env, policy, 3, 10, auto_reset)(jax.random.PRNGKey(0))
+        steps[auto_reset] = np.asarray(final.pipeline_state.step).tolist()
+        assert np.asarray(metrics["done"])[3].all()  # every episode ends at step 4
+    assert steps == {True: [2, 2, 2], False: [10, 10, 10]}
+
+
 def test_physics_auto_picks_warp_where_it_imports(monkeypatch):
     assert env_config.resolve_physics("jax") == "jax"
     assert env_config.resolve_physics("auto") == "warp", "warp-lang comes with td3x[dev]"

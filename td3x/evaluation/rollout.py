@@ -28,7 +28,7 @@ def batched_env(env: Env) -> Env:
     return AutoResetWrapper(brax_training.VmapWrapper(env))
 
 
-def make_rollout(env: Env, policy: Policy, num_envs: int, num_steps: int):
+def make_rollout(env: Env, policy: Policy, num_envs: int, num_steps: int, auto_reset: bool = True):
     """Builds ``rollout(key) -> (final_state, metrics_per_step)``, jitted.
 
     Args:
@@ -36,12 +36,14 @@ def make_rollout(env: Env, policy: Policy, num_envs: int, num_steps: int):
       policy: maps a batch of observations and a key to actions.
       num_envs: simulations stepped together.
       num_steps: control steps per simulation.
+      auto_reset: restart finished episodes (`batched_env`); False steps every env on past its
+        end, which is what a benchmark of the auto-reset's own cost sets beside it.
 
     Returns:
       The jitted rollout; ``metrics_per_step`` holds reward, done and every env metric with shape
       (num_steps, num_envs).
     """
-    venv = batched_env(env)
+    venv = batched_env(env) if auto_reset else brax_training.VmapWrapper(env)
 
     def rollout(key: jax.Array) -> tuple[State, dict[str, jax.Array]]:
         k_reset, k_run = jax.random.split(key)
