@@ -61,6 +61,14 @@ def test_training_says_what_it_compiles_before_each_long_wait(trained):
         and "compiling the training epoch (4 steps of 4" in lines[4]
     )
     assert lines[5].startswith("first epoch done in ") and lines[6].startswith("step 80/256 ")
+    # The first evaluation compiles too: said once, before its result.
+    said = [i for i, line in enumerate(lines) if line.startswith("compiling and running the eval")]
+    first_eval = next(i for i, line in enumerate(lines) if line.startswith("  eval: success "))
+    assert len(said) == 1 and said[0] < first_eval, lines
+    assert (
+        lines[said[0]]
+        == "compiling and running the evaluation (4 episodes of at most 200 steps)..."
+    )
 
 
 # -- 3. short progress lines -----------------------------------------------------------------------

@@ -165,10 +165,18 @@ class Run:
                 if stop_after is None
                 else min(trainer.num_epochs, first + stop_after)
             )
+            compiled_eval = False
             for epoch in range(first, last):
                 state, metrics = self._epoch(state, self.hparams)
                 done = epoch + 1
                 if done % cfg.eval_every == 0 or done == trainer.num_epochs:
+                    if not compiled_eval:  # its first call compiles: a wait of its own
+                        _say(
+                            console,
+                            f"compiling and running the evaluation ({cfg.eval_envs} episodes of "
+                            f"at most {cfg.eval_steps} steps)...",
+                        )
+                        compiled_eval = True
                     metrics.update(self._evaluate(state, jax.random.fold_in(eval_key, done)))
                     self._keep_best(state, jax.device_get(metrics))
                 else:
