@@ -3,7 +3,9 @@
 # preset (experiments/configs/<scene>_executable_gpu.yaml) on SCENES for MINUTES each and score the
 # exported policy on EPISODES held-out problems (seed 9137) without the shield, alone and with the fine
 # positioning, both under the executable criterion and the paper's eq. 17; with SHIELD_EPISODES > 0
-# it is scored again on that many problems with the safety shield on.
+# it is scored again on that many problems with the safety shield on. With FUZZ_ENVS > 0 the scene's
+# shield fuzz and cost follow (benchmarks/shield_throughput.py: FUZZ_ENVS envs x FUZZ_STEPS random
+# steps, default 64, with the shield off and on) into $OUT/<scene>_shield_fuzz.json.
 #   SCENES="shelf" MINUTES=5 EPISODES=512 SHIELD_EPISODES=4096 OUT=$OUT bash experiments/gpu_executable.sh
 # The device returns at most 8 files, so each scene comes back as $OUT/<scene>.tgz (the run's
 # metrics, policy and run.json, the evaluations' metrics and plots) beside its two logs
@@ -27,4 +29,9 @@ for scene in $SCENES; do
       --out "$work/eval_shield" 2>&1 | grep -v warp | tee -a "$OUT/${scene}_eval.log" | tail -30
   fi
   tar czf "$OUT/$scene.tgz" -C "$work" .
+  if [ "${FUZZ_ENVS:-0}" -gt 0 ]; then
+    python3 benchmarks/shield_throughput.py --scene "$scene" --num-envs "$FUZZ_ENVS" \
+      --steps "${FUZZ_STEPS:-64}" --repeats 1 --json "$OUT/${scene}_shield_fuzz.json" 2>&1 \
+      | grep -v warp | tail -8
+  fi
 done
