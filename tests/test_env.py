@@ -350,7 +350,9 @@ def test_a_rollout_without_auto_reset_steps_every_env_past_its_end():
     policy = rollouts.random_policy(env.action_size)
     steps = {}
     for auto_reset in (True, False):
-        final, metrics = rollouts.make_rollout(env, policy, 3, 10, auto_reset)(jax.random.PRNGKey(0))
+        final, metrics = rollouts.make_rollout(env, policy, 3, 10, auto_reset)(
+            jax.random.PRNGKey(0)
+        )
         steps[auto_reset] = np.asarray(final.pipeline_state.step).tolist()
         assert np.asarray(metrics["done"])[3].all()  # every episode ends at step 4
     assert steps == {True: [2, 2, 2], False: [10, 10, 10]}
