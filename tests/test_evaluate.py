@@ -10,9 +10,9 @@ from scipy.spatial.transform import Rotation
 
 import td3x
 from td3x.agent import networks
-from td3x.evaluation import problems
+from td3x.evaluation import policy_file, problems
 from td3x.evaluation import scoring as evaluate
-from td3x.sim import reward
+from td3x.sim import criteria, reward
 
 NUM = 8
 STEPS = 20
@@ -294,3 +294,51 @@ def test_summarize_takes_time_and_jerk_over_successes_only():
     assert out["joint_path_length_rad_mean"] == pytest.approx(3.0)
     none = evaluate.summarize([scores[2]])
     assert np.isnan(none["execution_time_s_mean"]) and none["num_success"] == 0
+
+
+def test_the_fine_positioning_phase_shows_the_policy_the_flags_of_its_training_task():
+    """Scored at 1 cm / 0.01 rad, a policy trained at 5 cm, orientation free, sees what it learned.
+
+    Until the servo takes over, its observations are those of its training env (eq. 1's flags bit
+    for bit, the rest to float32 rounding: the servo's branch is computed and discarded); the
+    env's own task (termination, success) is the executable one. Judged by the executable task,
+    the pose flag it always saw set would read 0.
+    """
+    meta = {
+        "scene": "open",
+        "mode": "kinematic",
+        "reward": {"r_T": 0.05, "theta_T": 3.2},
+        "env": {"pool_size": 16, "filter_order": 0},
+    }
+    trained = policy_file.phase_env(meta, servo=False)
+    scored = policy_file.phase_env(meta, servo=True)
+    assert scored.config.flag_tolerances == (0.05, 3.2)
+    assert (scored.config.reward.r_T, scored.config.reward.theta_T) == (0.01, 0.01)
+    task = reward.RewardConfig(**criteria.EXECUTABLE.task())
+    unflagged = td3x.make_env("open", pool_size=16, filter_order=0, servo=True, reward=task)
+    actions = jax.random.uniform(jax.random.PRNGKey(3), (STEPS, NUM, 6), minval=-1, maxval=1)
+    keys = jax.random.split(jax.random.PRNGKey(4), NUM)
+
+    def observations(env):
+        def body(state, action):
+            state = jax.vmap(env.step)(state, action)
+            return state, (state.obs, state.metrics["servo"], state.metrics["pose_reached"])
+
+        return jax.jit(lambda s: jax.lax.scan(body, s, actions))(jax.vmap(env.reset)(keys))[1]
+
+    obs, _, pose_trained = observations(trained)
+    obs_scored, servo_on, pose_scored = observations(scored)
+    obs_unflagged, _, _ = observations(unflagged)
+    before = np.asarray(servo_on) == 0  # (STEPS, NUM): the policy still in charge
+    assert before.sum() > NUM * STEPS // 2
+    seen, learned = np.asarray(obs_scored)[before], np.asarray(obs)[before]
+    np.testing.assert_allclose(seen, learned, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(seen[:, -3:], learned[:, -3:])  # collision, position, pose
+    assert np.all(np.asarray(pose_trained) == 1) and np.all(np.asarray(pose_scored)[before] == 0)
+    assert not np.array_equal(np.asarray(obs_unflagged)[before], np.asarray(obs)[before])
+
+
+def test_flag_tolerances_must_be_two_positive_numbers():
+    for bad in ((0.05,), (0.05, 0.0), (0.05, -1.0), (True, 1.0)):
+        with pytest.raises(ValueError, match="flag_tolerances"):
+            td3x.make_env("open", pool_size=16, flag_tolerances=bad)

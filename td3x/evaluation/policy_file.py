@@ -165,14 +165,23 @@ def phase_env(
     With the phase (``servo``), the servo takes the run's own settings when it trained with one
     (else `td3x.sim.servo.ServoConfig`'s defaults), and episodes end on the executable arrival
     (`criteria.EXECUTABLE.task`): the servo's work is to finish what a looser task stops short of.
+    The policy still sees eq. 1's reached flags judged by its training task
+    (`EnvConfig.flag_tolerances`), so until the servo takes over it acts as it learned to.
     ``shield`` switches the safety shield (`EnvConfig.shield`) on or off; None scores as the run
     evaluated: with the shield where it trained or evaluated with one (``eval_shield``).
     """
     extra = {} if shield is None else {"shield": bool(shield), "eval_shield": False}
     if not servo:
         return env_for_policy(meta, servo=None, **extra)
+    trained = reward.RewardConfig(**(meta["reward"] or {}))
     task = reward.RewardConfig(**{**(meta["reward"] or {}), **criteria.EXECUTABLE.task()})
-    return env_for_policy(meta, servo=meta["env"].get("servo") or True, reward=task, **extra)
+    return env_for_policy(
+        meta,
+        servo=meta["env"].get("servo") or True,
+        reward=task,
+        flag_tolerances=(trained.r_T, trained.theta_T),
+        **extra,
+    )
 
 
 def score_policy(

@@ -438,7 +438,11 @@ class ArmReachEnv(Env):
         )
         collision = reward.in_collision(cfg, d_eff)
         pos_ok, pose_ok = reward.reached_flags(cfg, arm.d_t, arm.angle)
-        obs = self._observe(arm, observation.Flags(collision, pos_ok, pose_ok))
+        seen = (pos_ok, pose_ok)
+        if self.config.flag_tolerances is not None:
+            r_seen, theta_seen = self.config.flag_tolerances
+            seen = (arm.d_t <= r_seen, arm.angle <= theta_seen)
+        obs = self._observe(arm, observation.Flags(collision, *seen))
         # d_o is +inf in a cell without obstacles: only a NaN distance is a broken simulation.
         finite = _all_finite((obs, total, q, qd)) & ~jnp.isnan(d_eff)
         success = pos_ok & pose_ok & reward.arrived_flag(cfg, qd) & ~collision

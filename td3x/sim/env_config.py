@@ -57,6 +57,12 @@ class EnvConfig:
         exact pose and brings the arm to rest, under eq. 3 and the collision test. None (the
         default) or False: the policy alone; True: `ServoConfig`'s defaults; a `ServoConfig` or a
         mapping of its fields. Kinematic mode runs the forward kinematics twice per step with it.
+      flag_tolerances: the (r_T m, theta_T rad) that eq. 1's position- and pose-reached flags are
+        judged by, where a policy is scored under another task than the one it learned: the
+        fine-positioning phase ends episodes on the executable arrival (1 cm, 0.01 rad), and a
+        policy trained at 5 cm with orientation free would otherwise see a pose flag it never
+        saw set to 0, and wander. None (the default): the task's own (the reward's r_T, theta_T,
+        or the curriculum's current ones). Termination, success and the reward never read it.
       shield: the safety shield (`td3x.sim.shield`) between the policy and the arm: a step is
         taken only when it and braking to rest at eq. 3's limits from where it leads are verified
         collision-free (obstacles at r_D and self-collision pairs, a swept margin between the
@@ -115,6 +121,7 @@ class EnvConfig:
     filter_anti_windup: bool = True
     curriculum_start: tuple[float, float, float] = (0.05, 0.5, 1.0)
     servo: ServoConfig | None = None
+    flag_tolerances: tuple[float, float] | None = None
     shield: bool = False
     eval_shield: bool = False
     shield_fractions: tuple[float, ...] = (1.0,)
@@ -182,6 +189,15 @@ def check(config: EnvConfig) -> None:
         raise ValueError(
             "shield_fractions must start at 1.0 and decrease strictly within (0, 1], got "
             f"{config.shield_fractions!r}"
+        )
+    seen = config.flag_tolerances
+    if seen is not None and not (
+        len(seen) == 2
+        and all(isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in seen)
+    ):
+        raise ValueError(
+            "flag_tolerances must be None or two positive numbers (r_T m, theta_T rad), got "
+            f"{seen!r}"
         )
     if config.pool_size < 1:
         raise ValueError(f"pool_size must be at least 1, got {config.pool_size}")
