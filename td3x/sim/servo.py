@@ -14,6 +14,9 @@ limit can break, and it vanishes with the error, so the arm comes to rest on the
 counts in the episode's. The env checks each servo step's new configuration: one that would come
 within ``margin`` of the danger zone (or of a self-collision) is replaced by braking at the
 acceleration limit, so the servo stops short of an obstacle in its way rather than hitting it.
+That guard looks one step ahead: an arm captured at speed may need more than the margin to stop
+(a policy arriving at 2.7 rad/s needs about 0.36 rad), and only the safety shield
+(`td3x.sim.env.EnvConfig.shield`), which checks the whole braking motion, rules the collision out.
 """
 
 from __future__ import annotations
