@@ -3,11 +3,12 @@
     python experiments/tools/arm_seed_budget.py STEPS [envs=N] [utd=N] [preset=NAME] [HPARAM=VALUE ...]
     e.g. python experiments/tools/arm_seed_budget.py 150000   (~9 min on 2 cores)
 
-Prints the eval success rate of each seed (128 episodes) at the end of the run, under the env's
+Prints the final eval success rate of each seed (128 episodes) at the end of the run, under the env's
 own task (the vanilla run's: 5 cm, orientation free), and its executable rate (1 cm, 0.01 rad, at
 rest; with the preset's fine positioning where it has it); this is how `tests/test_train.py`'s
 ARM_ENV_STEPS, ARM_SUCCESS and ARM_EXECUTABLE were chosen. With preset=executable the env's task
-is that preset's (the executable arrival, through its tolerance curriculum).
+is that preset's (the executable arrival, through its tolerance curriculum), scored with its eval
+shield on; the collision rate of each seed follows.
 """
 
 import math
@@ -63,6 +64,8 @@ print(
     np.asarray(m.eval["eval/success_rate"])[:, -1],
     "executable per seed",
     np.asarray(m.eval["eval/executable_rate"])[:, -1],
+    "collisions per seed",
+    np.asarray(m.eval["eval/collision_rate"])[:, -1],
     f"{time.perf_counter() - t:.0f}s",
     flush=True,
 )
