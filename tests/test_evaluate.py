@@ -339,6 +339,6 @@ def test_the_fine_positioning_phase_shows_the_policy_the_flags_of_its_training_t
 
 
 def test_flag_tolerances_must_be_two_positive_numbers():
-    for bad in ((0.05,), (0.05, 0.0), (0.05, -1.0), (True, 1.0)):
+    for bad in ((0.05,), (0.05, 0.0), (0.05, -1.0), (True, 1.0), 0.05):
         with pytest.raises(ValueError, match="flag_tolerances"):
             td3x.make_env("open", pool_size=16, flag_tolerances=bad)

@@ -192,7 +192,8 @@ def check(config: EnvConfig) -> None:
         )
     seen = config.flag_tolerances
     if seen is not None and not (
-        len(seen) == 2
+        isinstance(seen, tuple | list)
+        and len(seen) == 2
         and all(isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in seen)
     ):
         raise ValueError(
