@@ -415,6 +415,15 @@ def test_unknown_option_and_bad_mode():
         td3x.make_env("open", mode="teleport", pool_size=SMALL_POOL)
 
 
+def test_reward_takes_a_config_or_a_mapping_of_its_fields():
+    as_mapping = td3x.make_env("open", pool_size=SMALL_POOL, reward={"r_T": 0.02, "w_v": 1.0})
+    assert as_mapping.config.reward == reward.RewardConfig(r_T=0.02, w_v=1.0)
+    with pytest.raises(ValueError, match="reward must be a RewardConfig"):
+        td3x.make_env("open", pool_size=SMALL_POOL, reward=0.02)
+    with pytest.raises(TypeError, match="r_t"):
+        td3x.make_env("open", pool_size=SMALL_POOL, reward={"r_t": 0.02})
+
+
 def test_wrong_action_shape_is_a_clear_error():
     env = small_env("open")
     reset, step = batched(env)

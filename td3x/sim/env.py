@@ -616,8 +616,8 @@ def make_env(
     Args:
       scene: a name from `td3x.list_scenes()` or the path of an MJCF file.
       mode: ``"kinematic"`` or ``"dynamic"``.
-      **overrides: any `EnvConfig` field; a `reward.RewardConfig` goes in ``reward=``, and
-        ``servo`` takes True, False, a `ServoConfig` or a mapping of its fields.
+      **overrides: any `EnvConfig` field; ``reward`` takes a `reward.RewardConfig` or a mapping
+        of its fields, and ``servo`` True, False, a `ServoConfig` or a mapping of its fields.
 
     Returns:
       The env (single simulation; vmap it or wrap it with `brax.envs.training.wrap`).
@@ -636,5 +636,11 @@ def make_env(
         overrides["servo"] = None
     elif isinstance(servo_setting, Mapping):
         overrides["servo"] = ServoConfig(**servo_setting)
+    if isinstance(overrides.get("reward"), Mapping):
+        overrides["reward"] = reward.RewardConfig(**overrides["reward"])
+    elif "reward" in overrides and not isinstance(overrides["reward"], reward.RewardConfig):
+        raise ValueError(
+            f"reward must be a RewardConfig or a mapping of its fields, got {overrides['reward']!r}"
+        )
     config = EnvConfig(mode=mode, **overrides)
     return ArmReachEnv(scenes.load_scene(scene), config)
