@@ -314,7 +314,7 @@ def test_the_fine_positioning_phase_shows_the_policy_the_flags_of_its_training_t
     scored = policy_file.phase_env(meta, servo=True)
     assert scored.config.flag_tolerances == (0.05, 3.2)
     assert (scored.config.reward.r_T, scored.config.reward.theta_T) == (0.01, 0.01)
-    task = reward.RewardConfig(**criteria.EXECUTABLE.task())
+    task = criteria.EXECUTABLE.task()
     unflagged = td3x.make_env("open", pool_size=16, filter_order=0, servo=True, reward=task)
     actions = jax.random.uniform(jax.random.PRNGKey(3), (STEPS, NUM, 6), minval=-1, maxval=1)
     keys = jax.random.split(jax.random.PRNGKey(4), NUM)

@@ -3,7 +3,7 @@
     python experiments/tools/arm_seed_budget.py STEPS [envs=N] [utd=N] [preset=NAME] [HPARAM=VALUE ...]
     e.g. python experiments/tools/arm_seed_budget.py 150000   (~9 min on 2 cores)
 
-Prints the final eval success rate of each seed (128 episodes) at the end of the run, under the env's
+Prints the eval success rate of each seed (128 episodes) at the end of the run, under the env's
 own task (the vanilla run's: 5 cm, orientation free), and its executable rate (1 cm, 0.01 rad, at
 rest; with the preset's fine positioning where it has it); this is how `tests/test_train.py`'s
 ARM_ENV_STEPS, ARM_SUCCESS and ARM_EXECUTABLE were chosen. With preset=executable the env's task

@@ -174,11 +174,10 @@ def phase_env(
     if not servo:
         return env_for_policy(meta, servo=None, **extra)
     trained = reward.RewardConfig(**(meta["reward"] or {}))
-    task = reward.RewardConfig(**{**(meta["reward"] or {}), **criteria.EXECUTABLE.task()})
     return env_for_policy(
         meta,
         servo=meta["env"].get("servo") or True,
-        reward=task,
+        reward=trained.replace(**criteria.EXECUTABLE.task()),
         flag_tolerances=(trained.r_T, trained.theta_T),
         **extra,
     )

@@ -441,7 +441,8 @@ class ArmReachEnv(Env):
         seen = (pos_ok, pose_ok)
         if self.config.flag_tolerances is not None:
             r_seen, theta_seen = self.config.flag_tolerances
-            seen = (arm.d_t <= r_seen, arm.angle <= theta_seen)
+            judged = cfg.replace(r_T=r_seen, theta_T=theta_seen)
+            seen = reward.reached_flags(judged, arm.d_t, arm.angle)
         obs = self._observe(arm, observation.Flags(collision, *seen))
         # d_o is +inf in a cell without obstacles: only a NaN distance is a broken simulation.
         finite = _all_finite((obs, total, q, qd)) & ~jnp.isnan(d_eff)
