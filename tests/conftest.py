@@ -6,9 +6,10 @@ its workers: whole files, the longest first.
 compiled functions there, as ``--dist loadfile`` would. Unlike loadfile, the groups are handed out
 in the order below, longest first (xdist's ``--no-loadscope-reorder``, set in `pytest_configure`):
 xdist's own order, most tests first, started the two-test sharding file last, and the suite then
-waited on one worker. The arm learning test is a group of its own (it shares nothing with the rest
-of test_train.py), so the rest of its file runs beside it on the other worker; test_report.py and
-test_runner.py make one group, whose second file loads the first one's compiles from `xla_cache`.
+waited on one worker. The two arm learning tests are a group each (they share nothing with the rest
+of test_train.py), so they start together, one per worker, and the rest of their file runs behind
+them; test_report.py, test_runner.py and test_cli_ux.py make one group, whose later files load the
+first one's compiles from `xla_cache`.
 
 `HEAVY_FIRST` comes from ``pytest --durations=0`` on a 2-core CPU machine (2 workers, with
 `TEST_XLA_OPTIONS`: 193 s for the arm test down to 15 s for test_geometry.py); groups not
@@ -45,10 +46,18 @@ os.environ["XLA_FLAGS"] = _with_test_flags(os.environ.get("XLA_FLAGS", ""))
 import jax  # noqa: E402  (after XLA_FLAGS, which XLA reads when jax starts its CPU backend)
 import pytest  # noqa: E402
 
-ARM_TEST = "tests/test_train.py::test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps"
-"""The arm learning test (~3 min in the suite): a group of its own, started first."""
+ARM_TESTS = {
+    "tests/test_train.py::test_arm_open_scene_learns_executable_arrivals_within_150k_steps": (
+        "arm-executable"
+    ),
+    "tests/test_train.py::test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps": (
+        "arm-vanilla"
+    ),
+}
+"""The two arm learning tests (~3.7 and ~1.9 min in the suite): a group each, started first, so
+they run side by side on the two workers while the rest of the suite fills in behind them."""
 OWN_GROUPS = {
-    ARM_TEST: "arm-learning",
+    **ARM_TESTS,
     # One tiny CLI run each, with the same settings: on one worker they share `xla_cache`, so
     # the second file loads the first one's compiled programs.
     "tests/test_report.py": "cli-runs",
@@ -57,7 +66,8 @@ OWN_GROUPS = {
 }
 """Node id (or file) -> xdist group, for tests that do not make a group of their own file."""
 HEAVY_FIRST = (
-    "arm-learning",
+    "arm-executable",
+    "arm-vanilla",
     "tests/test_env.py",
     "tests/test_benchmarks.py",
     "cli-runs",
