@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
+import importlib.util
 import re
 import time
+from pathlib import Path
 
 import flax.struct
 import jax
@@ -17,7 +18,6 @@ import pytest
 from brax.envs.base import Env, State
 
 import td3x
-from td3x.sim import reward
 from td3x.sim.wrappers import ENV_PARAMS_KEY
 from td3x.training.config import Hparams, TrainConfig, check_config, default_hparams
 from td3x.training.loop import Trainer, make_train
@@ -644,6 +644,17 @@ def test_learns_point_mass(preset):
 
 # --- learning on td3x's arm ---
 
+
+def _load_tool(name: str):
+    """A script of experiments/tools/ as a module (its `main` does not run)."""
+    path = Path(__file__).resolve().parents[1] / "experiments" / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+ARM_SEED_BUDGET = _load_tool("arm_seed_budget")
 ARM_ENV_STEPS = 150_000
 """Env-step budget of the arm learning tests (prefill included): ~2 min each alone on 2 CPU cores."""
 ARM_SUCCESS = 0.8
@@ -663,36 +674,13 @@ Untrained (`... 2700 preset=executable`: the prefill and one epoch) the same pol
 alone does from a random approach."""
 
 
-def _train_arm(preset: str, task: dict, xla_defaults) -> tuple[dict, float]:
-    """Trains `preset` on the open scene at the arm tests' budget (seed 0); the final eval's
-    metrics and the wall-clock seconds. ``task`` overrides the preset's tolerances."""
-    num_envs, steps_per_epoch, prefill = 32, 20, 2048
-    num_epochs = math.ceil((ARM_ENV_STEPS - prefill) / (num_envs * steps_per_epoch))
-    config = TrainConfig(
-        num_envs=num_envs,
-        total_env_steps=ARM_ENV_STEPS,
-        steps_per_epoch=steps_per_epoch,
-        prefill_env_steps=prefill,
-        updates_per_step=4,
-        batch_size=256,
-        buffer_capacity=ARM_ENV_STEPS + num_envs * steps_per_epoch,
-        actor_hidden=(128, 128),
-        critic_hidden=(128, 128),
-        eval_every=num_epochs,
-        eval_envs=128,
-    )
-    hparams = default_hparams(actor_lr=3e-4, critic_lr=1e-3)
-    config, hparams, env_overrides, reward_overrides = apply_preset(preset, config, hparams)
-    env = td3x.make_env(
-        "open",
-        mode="kinematic",
-        pool_size=256,
-        reward=reward.RewardConfig(max_steps_one_episode=100, **{**reward_overrides, **task}),
-        **env_overrides,
-    )
-    check_config(config, hparams, env)
-    trainer = make_train(config, env)
-    assert trainer.num_evals == 1 and trainer.env_steps_after(num_epochs) <= ARM_ENV_STEPS + 640
+def _train_arm(preset: str, xla_defaults) -> tuple[dict, float]:
+    """Trains `preset` on the open scene at the arm tests' budget (seed 0) with
+    `experiments/tools/arm_seed_budget.py`'s trainer, the one the thresholds were measured with;
+    the final eval's metrics and the wall-clock seconds."""
+    trainer, hparams = ARM_SEED_BUDGET.arm_trainer(preset, ARM_ENV_STEPS)
+    assert trainer.num_evals == 1
+    assert trainer.env_steps_after(trainer.num_epochs) <= ARM_ENV_STEPS + 640
     start = time.perf_counter()
     # XLA's default optimization, as the thresholds were measured (the run is compute-bound, so
     # the suite's fast-compile settings would not shorten it).
@@ -710,7 +698,7 @@ def test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps(xla_defau
     32 envs, 4 updates per vectorized step, 128-128 networks. One evaluation at the end, 128
     fresh episodes. A random policy succeeds in about 5-10% of episodes.
     """
-    result, seconds = _train_arm("vanilla", {"r_T": 0.05, "theta_T": math.pi}, xla_defaults)
+    result, seconds = _train_arm("vanilla", xla_defaults)
     assert result["eval/success_rate"] >= ARM_SUCCESS, (result, f"{seconds:.0f} s")
 
 
@@ -721,6 +709,6 @@ def test_arm_open_scene_learns_executable_arrivals_within_150k_steps(xla_default
     violation), with the preset's Butterworth filter, fine positioning and shield on; the same
     budget and networks as the vanilla test. One evaluation at the end, 128 fresh episodes.
     """
-    result, seconds = _train_arm("executable", {}, xla_defaults)
+    result, seconds = _train_arm("executable", xla_defaults)
     assert result["eval/executable_rate"] >= ARM_EXECUTABLE, (result, f"{seconds:.0f} s")
     assert result["eval/collision_rate"] == 0.0, result  # the shield is on in evaluation
