@@ -671,7 +671,8 @@ preset's fine positioning and shield on). Measured by `python experiments/tools/
 0.469 in 362 s with 4 updates per step; 0.148, 0.000, 0.008, 0.062 with 2, so the test takes 4.
 Untrained (`... 2700 preset=executable`: the prefill and one epoch) the same policy-and-servo gives
 0.000, 0.016, 0.023, 0.000, so the threshold sits between what training reaches and what the servo
-alone does from a random approach."""
+alone does from a random approach. At 100k env steps (`... 100000 preset=executable`, 284 s) the
+seeds gave 0.031, 0.023, 0.117, 0.250, seed 1 no better than untrained, so the budget stays 150k."""
 
 
 def _train_arm(preset: str, xla_defaults) -> tuple[dict, float]:
