@@ -4,18 +4,20 @@ evaluation always scores the env's own task."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import test_runner
 from brax.envs.base import State
 from test_train import PROBE_CONFIG, PROBE_HPARAMS, PointMass
 
 import td3x
 from td3x.sim.wrappers import ENV_PARAMS_KEY
-from td3x.training import curriculum
+from td3x.training import curriculum, runner
 from td3x.training.config import TrainConfig, check_config
 from td3x.training.loop import make_train
 
@@ -140,6 +142,31 @@ def test_the_arm_env_tightens_geometrically_and_keeps_free_quantities_free():
     # A start tighter than the final task is never used: the task only ever loosens from it.
     strict = params.replace(reward=params.reward.replace(r_T=0.1))
     np.testing.assert_allclose(env.tightened(strict, jnp.float32(0.0)).reward.r_T, 0.1)
+
+
+def test_the_level_note_says_the_training_task_in_words():
+    env = td3x.make_env(
+        "open", mode="kinematic", pool_size=64, reward={"r_T": 0.01, "theta_T": 0.01, "v_T": 0.05}
+    )
+    hparams = PROBE_HPARAMS
+    note = functools.partial(curriculum.level_note, env, hparams)
+    assert note(0.0) == (
+        "tolerance curriculum at level 0.00: training to 5 cm, 0.5 rad, at rest <= 1 rad/s"
+    )
+    # Halfway, each tolerance is the geometric mean of its ends: sqrt(5 cm * 1 cm) = 2.236 cm,
+    # sqrt(0.5 * 0.01) = 0.0707 rad, sqrt(1 * 0.05) = 0.2236 rad/s.
+    assert note(0.5).endswith("level 0.50: training to 2.24 cm, 0.0707 rad, at rest <= 0.224 rad/s")
+    assert note(1.0).endswith("level 1.00: training to 1 cm, 0.01 rad, at rest <= 0.05 rad/s")
+
+
+def test_a_run_with_a_curriculum_prints_its_training_task(tmp_path, capsys):
+    spec = test_runner.tiny_spec(tmp_path, "--tolerance-curriculum")
+    runner.Run.start(spec, tmp_path / "run").run(console=True, stop_after=2)
+    lines = capsys.readouterr().out.splitlines()
+    # The paper preset's task is eq. 17 (1 cm, 0.01 rad, speed free): the speed stays free.
+    start = "  tolerance curriculum at level 0.00: training to 5 cm, 0.5 rad, speed free"
+    assert lines.count(start) == 1, lines  # said once: after the first epoch, not again unchanged
+    assert lines.index(start) == 1 + next(i for i, x in enumerate(lines) if x.startswith("step "))
 
 
 @pytest.mark.parametrize("loose", [(0.05, 0.5), (0.05, -0.5, 1.0), (0.05, 0.5, math.inf)])

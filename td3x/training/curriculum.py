@@ -14,6 +14,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from td3x.sim import criteria
 from td3x.sim.wrappers import Env
 from td3x.training.config import Hparams, TrainConfig
 
@@ -45,3 +46,19 @@ def task_at(env: Env) -> Callable[[Hparams, jax.Array], Any]:
         return env.tightened(env.params if hparams.env is None else hparams.env, level)
 
     return at
+
+
+def level_note(env: Env, hparams: Hparams, level: float) -> str:
+    """The training task at a level, in words, for the console (three significant digits).
+
+    E.g. ``tolerance curriculum at level 0.35: training to 2.84 cm, 0.184 rad, at rest <= 0.351
+    rad/s``; evaluation still judges the env's own task.
+    """
+    reward = task_at(env)(hparams, jnp.float32(level)).reward
+    r_T, theta_T, v_T = (
+        float(f"{float(getattr(reward, n)):.3g}") for n in ("r_T", "theta_T", "v_T")
+    )
+    return (
+        f"tolerance curriculum at level {level:.2f}: training to "
+        f"{criteria.describe(r_T, theta_T, v_T)}"
+    )

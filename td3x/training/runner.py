@@ -29,7 +29,7 @@ import jax
 
 from td3x.evaluation import policy_file
 from td3x.evaluation.policy_file import POLICY_FILE
-from td3x.training import checkpoint, progress, sharding
+from td3x.training import checkpoint, curriculum, progress, sharding
 from td3x.training.config import check_config, default_hparams
 from td3x.training.loop import TrainState, make_train
 from td3x.training.settings import RunSpec, build_env
@@ -165,7 +165,7 @@ class Run:
                 if stop_after is None
                 else min(trainer.num_epochs, first + stop_after)
             )
-            compiled_eval = False
+            compiled_eval, level_shown = False, None
             for epoch in range(first, last):
                 state, metrics = self._epoch(state, self.hparams)
                 done = epoch + 1
@@ -181,7 +181,12 @@ class Run:
                     self._keep_best(state, jax.device_get(metrics))
                 else:
                     metrics.update(no_eval)
-                reporter.report(trainer.env_steps_after(done), jax.device_get(metrics))
+                metrics = jax.device_get(metrics)
+                reporter.report(trainer.env_steps_after(done), metrics)
+                level = metrics.get("train/curriculum_level")
+                if level is not None and float(level) != level_shown:
+                    level_shown = float(level)  # at the start, then wherever it rises
+                    _say(console, "  " + curriculum.level_note(self.env, self.hparams, level_shown))
                 out_of_time = deadline is not None and time.monotonic() > deadline
                 if done % self.spec.checkpoint_every == 0 or done == last or out_of_time:
                     checkpoint.save(
