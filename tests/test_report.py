@@ -9,7 +9,7 @@ import pytest
 import test_runner
 
 from td3x import cli
-from td3x.evaluation import problems, trajectory
+from td3x.evaluation import problems, report, trajectory
 
 TINY = [*test_runner.TINY, "--checkpoint-every", "12"]
 """test_runner's tiny run (the same compiled programs: both files run on one worker and share its
@@ -89,3 +89,18 @@ def test_devices_flag_is_checked(tmp_path, capsys):
     assert cli.main(["train", *TINY, "--out", str(tmp_path / "x"), "--devices", "zero"]) == 2
     assert "--devices takes a positive number or 'all'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_printed_scores_keep_one_column_whatever_their_size(capsys):
+    summary = {"conditions": "filter off, no shield", "success_rate": 0.5, "shield_rate": 0.0003125}
+    summary.update(execution_time_s_mean=1.964, tool_path=12345678.0)
+    shown = (("execution_time_s_mean", "time s"), ("shield_rate", "shield"))
+    report.print_phases({"policy alone": (summary, {"success": "executable"})}, shown)
+    report.print_phases({"p": (summary, {})}, (("tool_path", "m"), ("missing", "none")))
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1:4] == [
+        "     0.5000  success, executable",
+        "      1.964  time s",
+        "    3.1e-04  shield",
+    ]
+    assert lines[5:] == ["    1.2e+07  m", "          -  none"]

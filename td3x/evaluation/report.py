@@ -70,8 +70,19 @@ def print_phases(
         for flag, label in labels.items():
             print(f"    {summary[f'{flag}_rate']:7.4f}  success, {label}")
         for key, label in shown:
-            value = summary.get(key, math.nan)
-            print(f"    {'-' if math.isnan(value) else f'{value:.4g}':>7s}  {label}")
+            print(f"    {_cell(summary.get(key, math.nan))}  {label}")
+
+
+def _cell(value: float) -> str:
+    """A number in the rates' 7 columns (``-`` for none).
+
+    4 significant digits, or 2 in exponent form where those need more room (``0.0003125`` ->
+    ``3.1e-04``).
+    """
+    if math.isnan(value):
+        return f"{'-':>7s}"
+    text = f"{value:.4g}"
+    return f"{text if len(text) <= 7 else f'{value:.1e}':>7s}"
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
