@@ -1,7 +1,7 @@
 # The comparison under the executable criterion on the obstacle-free scene, on a CPU: td3x loaded
 # from runs of open_executable_long_cpu.yaml (one seed each; the settings below are those runs', so
 # td3x_unshielded rolls them out in the same env with the shield off) against the geometric planners
-# on the same problems. About 15 min on 2 cores with two runs:
+# on the same problems. About 3 min on 2 cores once the two runs exist (13-15 min each to train):
 #   td3x train --config experiments/configs/open_executable_long_cpu.yaml --seed S --out /tmp/long_S
 #   python experiments/compare.py --config experiments/configs/compare_executable_open_cpu.yaml \
 #     --td3x-runs /tmp/long_0/policy_best.msgpack /tmp/long_1/policy_best.msgpack --out /tmp/cmp_open
