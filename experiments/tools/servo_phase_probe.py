@@ -4,8 +4,8 @@
     e.g. python experiments/tools/servo_phase_probe.py \
         experiments/results/open_executable_long_cpu/policy_best.msgpack gain=8
 
-Rolls the policy out with its fine positioning (`td3x.evaluation.policy_file.phase_env`'s env, the
-run's shield as it evaluated) on 128 problems drawn with key 9137 from the run's own pool, 200
+Rolls the policy out with its fine positioning (`td3x.evaluation.policy_file.phase_env`, the run's
+shield as it evaluated) on 128 problems drawn with key 9137 from the run's own pool, 200
 steps each, and prints the executable and collision rates and, over the executable arrivals, when
 the servo took over, when the episode ended and the tool's pose error at the hand-over. FIELD=VALUE
 replaces a `td3x.sim.servo.ServoConfig` field (capture_radius, gain, ...) for this scoring only.
@@ -19,21 +19,12 @@ import jax
 import numpy as np
 
 from td3x.evaluation import policy_file, rollout
-from td3x.sim import criteria, reward
 
 
 def main(path: str, servo_fields: dict[str, float], episodes: int = 128, steps: int = 200) -> None:
     """Prints the table line for one policy and servo setting."""
     policy, meta = policy_file.load_policy(path)
-    trained = reward.RewardConfig(**(meta["reward"] or {}))
-    servo = meta["env"].get("servo")
-    servo = {**(servo if isinstance(servo, dict) else {}), **servo_fields}
-    env = policy_file.env_for_policy(
-        meta,
-        servo=servo or True,
-        reward=trained.replace(**criteria.EXECUTABLE.task()),
-        flag_tolerances=(trained.r_T, trained.theta_T),
-    )
+    env = policy_file.phase_env(meta, servo=servo_fields)
     run = rollout.make_rollout(env, lambda obs, _: policy(obs), episodes, steps, auto_reset=False)
     _, m = run(jax.random.PRNGKey(9137))
     m = {k: np.asarray(v) for k, v in m.items()}

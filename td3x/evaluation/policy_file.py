@@ -158,12 +158,13 @@ fine-positioning servo taking over in its capture region (`td3x.sim.servo`)."""
 
 
 def phase_env(
-    meta: Mapping[str, Any], servo: bool, shield: bool | None = None
+    meta: Mapping[str, Any], servo: bool | Mapping[str, float], shield: bool | None = None
 ) -> env_lib.ArmReachEnv:
     """The env a policy is scored in: `env_for_policy` alone, or with the fine-positioning phase.
 
     With the phase (``servo``), the servo takes the run's own settings when it trained with one
-    (else `td3x.sim.servo.ServoConfig`'s defaults), and episodes end on the executable arrival
+    (else `td3x.sim.servo.ServoConfig`'s defaults; a mapping of its fields replaces those, to
+    score the phase with other settings), and episodes end on the executable arrival
     (`criteria.EXECUTABLE.task`): the servo's work is to finish what a looser task stops short of.
     The policy still sees eq. 1's reached flags judged by its training task
     (`EnvConfig.flag_tolerances`), so until the servo takes over it acts as it learned to.
@@ -171,12 +172,16 @@ def phase_env(
     evaluated: with the shield where it trained or evaluated with one (``eval_shield``).
     """
     extra = {} if shield is None else {"shield": bool(shield), "eval_shield": False}
-    if not servo:
+    if not isinstance(servo, Mapping) and not servo:
         return env_for_policy(meta, servo=None, **extra)
     trained = reward.RewardConfig(**(meta["reward"] or {}))
+    own = meta["env"].get("servo")
+    setting = own or True
+    if isinstance(servo, Mapping):
+        setting = {**(own if isinstance(own, Mapping) else {}), **servo}
     return env_for_policy(
         meta,
-        servo=meta["env"].get("servo") or True,
+        servo=setting,
         reward=trained.replace(**criteria.EXECUTABLE.task()),
         flag_tolerances=(trained.r_T, trained.theta_T),
         **extra,

@@ -169,7 +169,8 @@ class Run:
             for epoch in range(first, last):
                 state, metrics = self._epoch(state, self.hparams)
                 done = epoch + 1
-                if done % cfg.eval_every == 0 or done == trainer.num_epochs:
+                evaluated = done % cfg.eval_every == 0 or done == trainer.num_epochs
+                if evaluated:
                     if not compiled_eval:  # its first call compiles: a wait of its own
                         _say(
                             console,
@@ -178,10 +179,11 @@ class Run:
                         )
                         compiled_eval = True
                     metrics.update(self._evaluate(state, jax.random.fold_in(eval_key, done)))
-                    self._keep_best(state, jax.device_get(metrics))
                 else:
                     metrics.update(no_eval)
                 metrics = jax.device_get(metrics)
+                if evaluated:
+                    self._keep_best(state, metrics)
                 reporter.report(trainer.env_steps_after(done), metrics)
                 level = metrics.get("train/curriculum_level")
                 if level is not None and float(level) != level_shown:
