@@ -724,16 +724,50 @@ def test_servo_takes_the_tool_onto_the_exact_pose_and_stops_there_within_the_lim
         check_limits(env, q[k], q[k - 1], qd[k], qd[k - 1])
 
 
-def test_servo_stops_short_where_its_straight_path_is_blocked():
-    wide = ServoConfig(capture_radius=0.5, capture_angle=3.2)  # captured at once, 31 cm off
-    env = small_env("open", filter_order=0, servo=wide, reward=EXECUTABLE_TASK)
-    problem = servo_problem(env, [0.7, 0.0, 0.0, 0.0, 0.0, 0.0])
-    # A 1 cm ball half-way along the tool's way to the target, 9 cm from the arm at the start.
+def blocking_ball(env, problem):
+    """A 1 cm ball half-way along the tool's way from the problem's start to its target."""
     middle = 0.5 * (np.asarray(problem.start_pos) + np.asarray(problem.target_pos))
-    obstacles = env.obstacles.replace(
+    return env.obstacles.replace(
         sphere_pos=jnp.asarray(middle[None], jnp.float32),
         sphere_radius=jnp.asarray([0.01], jnp.float32),
     )
+
+
+def test_time_optimal_servo_arrives_within_the_jerk_limit_sooner_than_the_proportional_one():
+    jerk = 100.0
+    arrivals = {}
+    for law in ("proportional", "time_optimal"):
+        wide = ServoConfig(capture_radius=0.5, capture_angle=3.2, law=law)  # 31 cm off
+        env = small_env(
+            "open", filter_order=0, servo=wide, reward=EXECUTABLE_TASK, max_joint_jerk=jerk
+        )
+        problem = servo_problem(env, [0.7, 0.0, 0.0, 0.0, 0.0, 0.0])
+        states = servo_rollout(env, problem)
+        done = np.asarray(states.done)
+        first = int(np.argmax(done > 0)) if done.any() else SERVO_STEPS
+        arrivals[law] = first
+        if law == "time_optimal":
+            assert states.metrics["executable"][first] == 1, states.metrics["d_t"]
+            q = np.concatenate([np.asarray(problem.start_q)[None], states.pipeline_state.q])
+            qd = np.concatenate([np.zeros((2, 6)), states.pipeline_state.qd])
+            for k in range(1, first + 2):
+                check_limits(env, q[k], q[k - 1], qd[k + 1], qd[k])
+            jerks = np.abs(np.diff(qd[: first + 3], n=2, axis=0)) / env.dt**2
+            assert jerks.max() <= jerk * (1 + 1e-3)
+    # Rest to rest over 0.7 rad of joint 1 takes 0.64 s (13 steps) at the full 10 rad/s^2 and
+    # 100 rad/s^3, 0.79 s at the law's default share of them (braking 0.7): 15 measured, 19 for
+    # the proportional law.
+    assert 13 <= arrivals["time_optimal"] <= 16 < arrivals["proportional"], arrivals
+
+
+@pytest.mark.parametrize("law", ["proportional", "time_optimal"])
+def test_servo_stops_short_where_its_straight_path_is_blocked(law):
+    wide = ServoConfig(
+        capture_radius=0.5, capture_angle=3.2, law=law
+    )  # captured at once, 31 cm off
+    env = small_env("open", filter_order=0, servo=wide, reward=EXECUTABLE_TASK)
+    problem = servo_problem(env, [0.7, 0.0, 0.0, 0.0, 0.0, 0.0])
+    obstacles = blocking_ball(env, problem)  # 9 cm from the arm at the start
     start_q = np.asarray(problem.start_q)[None]
     assert env.arm.configuration_distances(start_q, obstacles)[0][0] > 0.08
     states = servo_rollout(env, problem, obstacles)
@@ -745,6 +779,18 @@ def test_servo_stops_short_where_its_straight_path_is_blocked():
     # Without the obstacle the same problem is solved.
     free = servo_rollout(env, problem)
     assert np.any(np.asarray(free.metrics["success"]) == 1)
+
+
+def test_a_clear_way_hands_the_arm_to_the_servo_far_from_the_target_and_a_blocked_one_does_not():
+    config = ServoConfig(law="time_optimal", clear_path_nodes=16, ik_iterations=12)
+    env = small_env("open", filter_order=0, servo=config, reward=EXECUTABLE_TASK)
+    problem = servo_problem(env, [0.7, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert float(np.linalg.norm(problem.start_pos - problem.target_pos)) > 0.3  # far outside 5 cm
+    free = servo_rollout(env, problem)
+    assert np.all(np.asarray(free.metrics["servo"]) == 1)  # from the first step
+    assert np.any(np.asarray(free.metrics["executable"]) == 1)
+    blocked = servo_rollout(env, problem, blocking_ball(env, problem))
+    assert np.all(np.asarray(blocked.metrics["servo"]) == 0)  # zero actions: the arm stays
 
 
 def _alternating_rollout(env, steps: int = 24):

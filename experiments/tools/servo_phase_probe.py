@@ -21,7 +21,9 @@ import numpy as np
 from td3x.evaluation import policy_file, rollout
 
 
-def main(path: str, servo_fields: dict[str, float], episodes: int = 128, steps: int = 200) -> None:
+def main(
+    path: str, servo_fields: dict[str, float | str], episodes: int = 128, steps: int = 200
+) -> None:
     """Prints the table line for one policy and servo setting."""
     policy, meta = policy_file.load_policy(path)
     env = policy_file.phase_env(meta, servo=servo_fields)
@@ -48,4 +50,5 @@ def main(path: str, servo_fields: dict[str, float], episodes: int = 128, steps: 
 
 if __name__ == "__main__":
     fields = dict(arg.split("=") for arg in sys.argv[2:])
-    main(sys.argv[1], {k: float(v) for k, v in fields.items()})
+    kinds = {"law": str, "ik_iterations": int, "clear_path_nodes": int}
+    main(sys.argv[1], {k: kinds.get(k, float)(v) for k, v in fields.items()})

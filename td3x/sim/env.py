@@ -108,6 +108,8 @@ class ArmReachEnv(Env):
             self.kinematics, self.limits, config.reward.r_D, config.self_collision_margin
         )
         self.shield = self._make_shield() if config.shield else None
+        clear_way = config.servo is not None and config.servo.clear_path_nodes
+        self._path_check = self._make_shield() if clear_way else None
         self._scene_pool = problem_pool.draw_pool(
             self.arm,
             config.pool_size,
@@ -362,17 +364,7 @@ class ArmReachEnv(Env):
         dt = self.config.control_dt
         qd_desired, servo_on = filtered / dt, jnp.zeros((), bool)
         if self.config.servo is not None:
-            servo_on = prev.servo_active | (
-                (prev.d_t <= self.config.servo.capture_radius)
-                & (prev.angle <= self.config.servo.capture_angle)
-            )
-            qd_servo = servo.velocity(
-                self.config.servo,
-                self._tool_pose,
-                prev.q_cmd,
-                prev.problem.target_pos,
-                prev.problem.target_quat,
-            )
+            servo_on, qd_servo = self._servo(prev)
             qd_desired = jnp.where(servo_on, qd_servo, qd_desired)
         if self.config.max_joint_jerk < math.inf:
             qd_desired = limits.limit_jerk(
@@ -537,6 +529,37 @@ class ArmReachEnv(Env):
         """The tool's position and (x, y, z, w) quaternion at joint angles q, jittable."""
         kin = self.kinematics.forward(q)
         return kin.tool_pos, kin.tool_quat
+
+    def _servo(self, prev: ArmState) -> tuple[jax.Array, jax.Array]:
+        """Whether the fine-positioning servo has the arm this step, and its velocity command."""
+        config = self.config.servo
+        captured = prev.servo_active | (
+            (prev.d_t <= config.capture_radius) & (prev.angle <= config.capture_angle)
+        )
+        target = (prev.problem.target_pos, prev.problem.target_quat)
+        if config.law == "proportional" and not config.clear_path_nodes:
+            return captured, servo.proportional_velocity(
+                config, self._tool_pose, prev.q_cmd, target
+            )
+        goal, solved = servo.joint_goal(config, self._tool_pose, prev.q_cmd, *target, self.limits)
+        if config.clear_path_nodes:
+            way = jnp.linspace(0.0, 1.0, config.clear_path_nodes)[:, None]
+            nodes = prev.q_cmd + way * (goal - prev.q_cmd)
+            captured = captured | (solved & self._path_check.verify(nodes, prev.obstacles))
+        if config.law == "proportional":
+            return captured, servo.proportional_velocity(
+                config, self._tool_pose, prev.q_cmd, target
+            )
+        motion = (prev.qd_cmd, prev.qdd_cmd)
+        velocity = servo.profile_velocity(
+            config,
+            goal - prev.q_cmd,
+            *motion,
+            self.limits,
+            self.config.max_joint_jerk,
+            self.config.control_dt,
+        )
+        return captured, velocity
 
     def _guard(
         self, prev: ArmState, servo_on: jax.Array, q_cmd: jax.Array, qd_cmd: jax.Array
