@@ -12,7 +12,7 @@ from test_train import PointMass
 from td3x.compare.comparison import run_comparison
 from td3x.compare.config import config_from_mapping
 from td3x.compare.geometric import subsample_path
-from td3x.compare.learners import run_spec, train_td3_seeds
+from td3x.compare.learners import run_spec, servo_setting, train_td3_seeds
 from td3x.compare.results import (
     TRAJECTORIES_FILE,
     load_results,
@@ -240,3 +240,19 @@ def test_compare_script_reward_flag_changes_how_every_planner_is_scored(tmp_path
     (mixed / "problems.npz").write_bytes(other.read_bytes())
     with pytest.raises(ValueError, match="scored on other problems"):
         load_reused([tmp_path, mixed])
+
+
+def test_td3x_servo_replaces_the_fine_positioning_of_td3x_alone():
+    plain = config_from_mapping(TINY)
+    config = config_from_mapping({**TINY, "td3x_servo": {"law": "time_optimal"}})
+    assert run_spec(plain, "td3x").env["servo"] is True  # the executable preset's
+    assert run_spec(config, "td3x").env["servo"] == {"law": "time_optimal"}
+    assert run_spec(config, "td3").env == run_spec(plain, "td3").env
+    assert servo_setting({"gain": 8.0}, {"law": "time_optimal"}) == {
+        "gain": 8.0,
+        "law": "time_optimal",
+    }
+    with pytest.raises(ValueError, match="td3x_servo: .*'speed'"):
+        config_from_mapping({**TINY, "td3x_servo": {"speed": 1.0}})
+    with pytest.raises(ValueError, match="law must be one of"):
+        config_from_mapping({**TINY, "td3x_servo": {"law": "fast"}})

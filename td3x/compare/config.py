@@ -9,6 +9,7 @@ from typing import Any
 
 from td3x.compare.registry import PLANNERS
 from td3x.files import as_tuples, read_mapping
+from td3x.sim.servo import ServoConfig
 from td3x.training.presets import EXECUTABLE_JERK
 
 
@@ -43,6 +44,10 @@ class CompareConfig:
         `executable` preset's, `td3x.training.presets.EXECUTABLE_JERK`).
       toppra: `retime.retime_toppra` keyword arguments (safety, spacing), for rrt and td3x_toppra.
       path_stride: k, td3x_toppra keeps every k-th sample of td3x's path plus the last.
+      td3x_servo: `td3x.sim.servo.ServoConfig` fields that replace those of td3x's fine
+        positioning, trained here or loaded, shielded or not (e.g. ``law: time_optimal``, to
+        score runs trained with the proportional law under the time-optimal one); empty (the
+        default): the preset's or the runs' own.
     """
 
     scene: str = "shelf"
@@ -65,6 +70,7 @@ class CompareConfig:
     teaching_jerk_max: float = EXECUTABLE_JERK
     toppra: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     path_stride: int = 5
+    td3x_servo: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         unknown = sorted(set(self.planners) - set(PLANNERS))
@@ -78,6 +84,10 @@ class CompareConfig:
             raise ValueError(
                 f"brax_seeds must lie in [1, seeds={self.seeds}], got {self.brax_seeds}"
             )
+        try:
+            ServoConfig(**self.td3x_servo)
+        except TypeError as exc:
+            raise ValueError(f"td3x_servo: {exc}") from None
         for planner in self.planners:
             missing = [p for p in PLANNERS[planner].needs if p not in self.planners]
             if missing:
@@ -111,7 +121,8 @@ def config_from_mapping(data: Mapping[str, Any]) -> CompareConfig:
     if unknown:
         raise ValueError(f"unknown comparison setting(s) {unknown}; known: {sorted(names)}")
     values = dict(data)
-    for name in ("train", "hparams", "env", "reward", "sac", "ppo", "rrt", "teaching", "toppra"):
+    sections = ("train", "hparams", "env", "reward", "sac", "ppo", "rrt", "teaching", "toppra")
+    for name in (*sections, "td3x_servo"):
         if name in values:
             values[name] = _tuples(values[name])
     if "planners" in values:

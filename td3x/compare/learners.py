@@ -14,7 +14,7 @@ import dataclasses
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -49,7 +49,7 @@ def run_spec(config: CompareConfig, planner: str) -> RunSpec:
     Returns:
       The resolved spec (defaults, the preset, then the config's overrides).
     """
-    return resolve(
+    spec = resolve(
         PRESETS[planner],
         scene=config.scene,
         mode=config.mode,
@@ -58,6 +58,16 @@ def run_spec(config: CompareConfig, planner: str) -> RunSpec:
         env_overrides=config.env,
         reward_overrides=config.reward,
     )
+    if planner != "td3x" or not config.td3x_servo:
+        return spec
+    return dataclasses.replace(
+        spec, env={**spec.env, "servo": servo_setting(spec.env.get("servo"), config.td3x_servo)}
+    )
+
+
+def servo_setting(own: Any, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A run's servo setting (True, None or a mapping of `ServoConfig` fields) with `overrides`."""
+    return {**(own if isinstance(own, Mapping) else {}), **overrides}
 
 
 def train_td3_seeds(
@@ -136,13 +146,14 @@ def train_td3_seeds(
 
 
 def load_runs(
-    run_dirs: Sequence[str | Path], ps: ProblemSet
+    run_dirs: Sequence[str | Path], ps: ProblemSet, servo: Mapping[str, Any] | None = None
 ) -> tuple[list[scoring.DeterministicPolicy], env_lib.ArmReachEnv, dict[str, Any]]:
     """Policies exported by ``td3x train`` runs (one per directory, one seed each) and their env.
 
     Args:
       run_dirs: run directories (or ``policy.msgpack`` files), all of one scene and env.
       ps: the problems they will be scored on (`problems.check_compatible` is enforced).
+      servo: `ServoConfig` fields replacing the runs' own fine positioning (None: theirs).
 
     Returns:
       ``(policies, env, info)``: the env rebuilt from the first run's recorded settings.
@@ -157,9 +168,10 @@ def load_runs(
     keys = ("scene", "mode", "env", "reward")
     if any({k: m[k] for k in keys} != {k: metas[0][k] for k in keys} for m in metas):
         raise ValueError(f"runs {list(map(str, run_dirs))} were trained with different settings")
-    env = policy_file.env_for_policy(metas[0])
+    own = {"servo": servo_setting(metas[0]["env"].get("servo"), servo)} if servo else {}
+    env = policy_file.env_for_policy(metas[0], **own)
     problems.check_compatible(env, ps)
-    info = {"run_dirs": [str(d) for d in run_dirs], "epochs": [m["epoch"] for m in metas]}
+    info = {"run_dirs": [str(d) for d in run_dirs], "epochs": [m["epoch"] for m in metas], **own}
     return [policy for policy, _ in loaded], env, info
 
 
@@ -188,7 +200,8 @@ def run_td3(ctx: Context) -> PlannerRun:
     """
     config, envs, log = ctx.config, ctx.envs, ctx.log
     if ctx.run_dirs:
-        policies, env, info = load_runs(ctx.run_dirs, ctx.problem_set)
+        servo = config.td3x_servo if ctx.planner == "td3x" else None
+        policies, env, info = load_runs(ctx.run_dirs, ctx.problem_set, servo)
         log(f"{ctx.name}: loaded {len(policies)} runs")
         return policy_run(ctx, env, policies, list(range(len(policies))), info)
     spec = run_spec(config, ctx.planner)
