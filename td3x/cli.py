@@ -14,6 +14,7 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
@@ -21,7 +22,7 @@ import numpy as np
 from td3x.evaluation import policy_file, report, rollout, scoring
 from td3x.search import members, sweep
 from td3x.sim import env as env_lib
-from td3x.sim import env_config, scenes
+from td3x.sim import env_config, scenes, servo
 from td3x.training import checkpoint, flags, runner, sharding
 from td3x.training.presets import PRESETS
 from td3x.training.settings import TOP_KEYS, RunSpec, layered, read_config_file
@@ -171,9 +172,14 @@ _SCORES = (
 
 
 def _eval(args: argparse.Namespace) -> int:
+    servo_fields = {k: v for field in args.servo or () for k, v in field.items()} or None
     if args.out is None and args.problems is None:
         scores = policy_file.score_policy(
-            args.policy, num_problems=args.episodes, seed=args.seed, shield=args.shield
+            args.policy,
+            num_problems=args.episodes,
+            seed=args.seed,
+            shield=args.shield,
+            servo=servo_fields,
         )
         print(f"{args.policy}: {args.episodes} fresh problems (rates: fractions of them)")
         report.print_phases(scores, _SCORES)
@@ -187,7 +193,16 @@ def _eval(args: argparse.Namespace) -> int:
         export=args.export,
         video=args.video,
         shield=args.shield,
+        servo=servo_fields,
     )
+
+
+def _servo_field(pair: str) -> dict[str, Any]:
+    """One ``--servo FIELD=VALUE``, checked (argparse reports a ValueError as a usage error)."""
+    try:
+        return servo.parse_fields([pair])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -399,6 +414,14 @@ def build_parser() -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         help="score with the safety shield (td3x.sim.shield) on or off; default: as the run "
         "evaluated (on where it trained with --shield or --eval-shield)",
+    )
+    ev.add_argument(
+        "--servo",
+        nargs="+",
+        type=_servo_field,
+        metavar="FIELD=VALUE",
+        help="score the fine-positioning phase with these td3x.sim.servo.ServoConfig fields "
+        "replacing the run's, e.g. --servo law=time_optimal clear_path_nodes=16",
     )
     ev.set_defaults(func=_eval)
     demo = sub.add_parser("demo", help="roll out a random policy and print what the env does")

@@ -157,6 +157,20 @@ def test_quick_eval_and_report_agree_and_write_strict_json(trained, tmp_path, ca
     assert len(titles) == 2 and all(re.fullmatch(r"problem [01]: .+", t) for t in titles), titles
 
 
+def test_eval_scores_the_fine_positioning_with_the_servo_settings_given(trained, capsys):
+    out, _ = trained
+    argv = ["eval", str(out), "--episodes", "4", "--servo", "law=time_optimal", "gain=6"]
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "fine positioning on (time-optimal)" in printed
+    assert "fine positioning off" in printed  # the policy alone, beside it
+    for wrong, says in [("law=fast", "law must be one of"), ("speed=2", "FIELD in")]:
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(["eval", str(out), "--servo", wrong])
+        err = capsys.readouterr().err
+        assert exit_info.value.code == 2 and says in err and "Traceback" not in err
+
+
 def test_eval_help_names_the_files_it_writes(capsys):
     with pytest.raises(SystemExit):
         cli.main(["eval", "--help"])

@@ -273,6 +273,10 @@ def test_conditions_name_the_filter_the_servo_and_the_shield():
     )
     shielded = td3x.make_env("open", pool_size=16, shield=True)
     assert evaluate.conditions(shielded).endswith("fine positioning off, shield on")
+    fast = td3x.make_env("open", pool_size=16, servo={"law": "time_optimal"})
+    assert "fine positioning on (time-optimal), no shield" in evaluate.conditions(fast)
+    way = td3x.make_env("open", pool_size=16, servo={"law": "time_optimal", "clear_path_nodes": 8})
+    assert "fine positioning on (time-optimal, clear-way capture)," in evaluate.conditions(way)
 
 
 def test_summarize_takes_time_and_jerk_over_successes_only():

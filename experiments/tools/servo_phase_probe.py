@@ -14,16 +14,16 @@ replaces a `td3x.sim.servo.ServoConfig` field (capture_radius, gain, ...) for th
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import jax
 import numpy as np
 
 from td3x.evaluation import policy_file, rollout
+from td3x.sim import servo
 
 
-def main(
-    path: str, servo_fields: dict[str, float | str], episodes: int = 128, steps: int = 200
-) -> None:
+def main(path: str, servo_fields: dict[str, Any], episodes: int = 128, steps: int = 200) -> None:
     """Prints the table line for one policy and servo setting."""
     policy, meta = policy_file.load_policy(path)
     env = policy_file.phase_env(meta, servo=servo_fields)
@@ -49,6 +49,4 @@ def main(
 
 
 if __name__ == "__main__":
-    fields = dict(arg.split("=") for arg in sys.argv[2:])
-    kinds = {"law": str, "ik_iterations": int, "clear_path_nodes": int}
-    main(sys.argv[1], {k: kinds.get(k, float)(v) for k, v in fields.items()})
+    main(sys.argv[1], servo.parse_fields(sys.argv[2:]))

@@ -158,7 +158,7 @@ fine-positioning servo taking over in its capture region (`td3x.sim.servo`)."""
 
 
 def phase_env(
-    meta: Mapping[str, Any], servo: bool | Mapping[str, float], shield: bool | None = None
+    meta: Mapping[str, Any], servo: bool | Mapping[str, Any], shield: bool | None = None
 ) -> env_lib.ArmReachEnv:
     """The env a policy is scored in: `env_for_policy` alone, or with the fine-positioning phase.
 
@@ -189,7 +189,11 @@ def phase_env(
 
 
 def score_policy(
-    path: str | os.PathLike, num_problems: int = 64, seed: int = 0, shield: bool | None = None
+    path: str | os.PathLike,
+    num_problems: int = 64,
+    seed: int = 0,
+    shield: bool | None = None,
+    servo: Mapping[str, Any] | None = None,
 ) -> dict[str, tuple[dict[str, float], dict[str, str]]]:
     """Scores an exported policy on fresh problems of its own scene, alone and with the servo.
 
@@ -198,6 +202,7 @@ def score_policy(
       num_problems: problems drawn (`problems.make_problem_set`), all rolled out at once.
       seed: seed of the draw.
       shield: the safety shield on or off in both phases (`phase_env`); None keeps the run's.
+      servo: `td3x.sim.servo.ServoConfig` fields replacing the run's fine positioning.
 
     Returns:
       For each of `PHASES`: ``(summary, criteria)``, `scoring.summarize`'s rates and means
@@ -208,8 +213,8 @@ def score_policy(
     """
     policy, meta = load_policy(path)
     out = {}
-    for phase, servo in PHASES.items():
-        env = phase_env(meta, servo, shield)
+    for phase, with_servo in PHASES.items():
+        env = phase_env(meta, (servo or True) if with_servo else False, shield)
         problem_set = problems.make_problem_set(env, num_problems, seed)
         record, seconds = scoring.record_episodes(env, problem_set, policy)
         _, summary = scoring.score_record(env, problem_set, record, seconds)

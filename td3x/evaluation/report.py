@@ -23,7 +23,9 @@ from __future__ import annotations
 import csv
 import math
 import os
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -92,7 +94,7 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
         writer.writerows(rows)
 
 
-def evaluate_run(
+def evaluate_run(  # noqa: PLR0913 (td3x eval's options, one each)
     policy_path: str | os.PathLike,
     out: str | os.PathLike | None = None,
     problems: str | os.PathLike | None = None,
@@ -101,6 +103,7 @@ def evaluate_run(
     export: int = 4,
     video: bool = False,
     shield: bool | None = None,
+    servo: Mapping[str, Any] | None = None,
 ) -> int:
     """Scores a policy on a problem set and writes the report (see the module docstring).
 
@@ -113,6 +116,7 @@ def evaluate_run(
       export: how many problems' trajectories are exported and plotted.
       video: also render problem 0.
       shield: the safety shield on or off (`EnvConfig.shield`); None scores as the run evaluated.
+      servo: `td3x.sim.servo.ServoConfig` fields replacing the run's fine positioning.
 
     Returns:
       0 (a CLI exit status).
@@ -132,8 +136,9 @@ def evaluate_run(
         "(rates: fractions of them)"
     )
     summaries, records, scores = {}, {}, {}
-    for phase, servo in policy_file.PHASES.items():
-        phase_env = policy_file.phase_env(meta, servo, shield)
+    for phase, with_servo in policy_file.PHASES.items():
+        setting = (servo or True) if with_servo else False
+        phase_env = policy_file.phase_env(meta, setting, shield)
         record, seconds = evaluate.record_episodes(phase_env, problem_set, policy)
         scores[phase], summaries[phase] = evaluate.score_record(
             phase_env, problem_set, record, seconds

@@ -263,7 +263,9 @@ def conditions(env: ArmReachEnv) -> str:
     """What acted between the policy and the arm in this env, in words.
 
     E.g. ``Butterworth filter order 2 at 3 Hz, jerk limit 100 rad/s^3, fine positioning on, no
-    shield`` (the jerk limit only where there is one; ``shield on`` with `EnvConfig.shield`):
+    shield`` (the jerk limit only where there is one; the servo's law and capture where they are
+    not the defaults, ``fine positioning on (time-optimal, clear-way capture)``; ``shield on``
+    with `EnvConfig.shield`):
     every printed success rate names these beside its criterion.
     """
     config = env.config
@@ -277,7 +279,13 @@ def conditions(env: ArmReachEnv) -> str:
         if config.max_joint_jerk < math.inf
         else ""
     )
-    servo = "on" if config.servo else "off"
+    servo = "off"
+    if config.servo:
+        kinds = [
+            *(["time-optimal"] if config.servo.law == "time_optimal" else []),
+            *(["clear-way capture"] if config.servo.clear_path_nodes else []),
+        ]
+        servo = f"on ({', '.join(kinds)})" if kinds else "on"
     shield = "shield on" if config.shield else "no shield"
     return f"{action_filter}{jerk}, fine positioning {servo}, {shield}"
 

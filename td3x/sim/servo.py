@@ -32,7 +32,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -108,6 +109,28 @@ class ServoConfig:
             )
         if self.clear_path_nodes == 1:
             raise ValueError("ServoConfig.clear_path_nodes must be 0 or >= 2 (the path's two ends)")
+
+
+def parse_fields(pairs: Sequence[str]) -> dict[str, Any]:
+    """``FIELD=VALUE`` strings (a command line's) as `ServoConfig` fields, each of its type.
+
+    Raises:
+      ValueError: a string without ``=``, an unknown field, or a value of the wrong type.
+    """
+    defaults = ServoConfig()
+    fields = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not hasattr(defaults, name):
+            known = [f.name for f in dataclasses.fields(ServoConfig)]
+            raise ValueError(f"servo setting {pair!r}: expected FIELD=VALUE with FIELD in {known}")
+        kind = type(getattr(defaults, name))
+        try:
+            fields[name] = kind(value)
+        except ValueError:
+            raise ValueError(f"servo setting {pair!r}: {name} takes a {kind.__name__}") from None
+    ServoConfig(**fields)
+    return fields
 
 
 def pose_error(
