@@ -5,7 +5,9 @@
 # positioning, both under the executable criterion and the paper's eq. 17; with SHIELD_EPISODES > 0
 # it is scored again on that many problems with the safety shield on. With FUZZ_ENVS > 0 the scene's
 # shield fuzz and cost follow (benchmarks/shield_throughput.py: FUZZ_ENVS envs x FUZZ_STEPS random
-# steps, default 64, with the shield off and on) into $OUT/<scene>_shield_fuzz.json.
+# steps, default 64, with the shield off and on) into $OUT/<scene>_shield_fuzz.json. With SERVO set
+# (FIELD=VALUE settings of td3x.sim.servo.ServoConfig) the EPISODES problems are scored once more,
+# shielded, with that fine positioning (`td3x eval --servo`).
 #   SCENES="shelf" MINUTES=5 EPISODES=512 SHIELD_EPISODES=4096 OUT=$OUT bash experiments/gpu_executable.sh
 # The device returns at most 8 files, so each scene comes back as $OUT/<scene>.tgz (the run's
 # metrics, policy and run.json, the evaluations' metrics and plots) beside its two logs
@@ -27,6 +29,10 @@ for scene in $SCENES; do
   if [ "$SHIELD_EPISODES" -gt 0 ]; then
     python3 -m td3x.cli eval "$run" --episodes "$SHIELD_EPISODES" --seed 9137 --shield \
       --out "$work/eval_shield" 2>&1 | grep -v warp | tee -a "$OUT/${scene}_eval.log" | tail -30
+  fi
+  if [ -n "${SERVO:-}" ]; then  # e.g. SERVO="law=time_optimal clear_path_nodes=16"
+    python3 -m td3x.cli eval "$run" --episodes "$EPISODES" --seed 9137 --shield --servo $SERVO \
+      --out "$work/eval_servo" 2>&1 | grep -v warp | tee -a "$OUT/${scene}_eval.log" | tail -30
   fi
   tar czf "$OUT/$scene.tgz" -C "$work" .
   if [ "${FUZZ_ENVS:-0}" -gt 0 ]; then
