@@ -15,6 +15,10 @@ success only on arrival at rest) change the reward every planner is trained and 
         --planners td3x td3 sac ppo --train-minutes 2 --out gpu/pillars
     python experiments/compare.py --config experiments/configs/compare_gpu.yaml --scene pillars \
         --reuse gpu/pillars --out results/compare_pillars
+    # td3x's runs scored again under another fine positioning, the other planners reused:
+    python experiments/compare.py --config experiments/configs/compare_executable_open_cpu.yaml \
+        --td3x-runs RUN0 RUN1 --td3x-servo law=time_optimal --reuse results/compare_executable_open \
+        --rerun td3x td3x_unshielded td3x_toppra --out /tmp/cmp_open_time_optimal
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from td3x.compare.comparison import run_comparison
 from td3x.compare.config import load_config
 from td3x.compare.registry import PLANNERS
 from td3x.compare.results import load_reused, write_outputs
+from td3x.sim import servo
 from td3x.training import flags
 
 
@@ -69,6 +74,14 @@ def _parser() -> argparse.ArgumentParser:
         choices=list(PLANNERS),
         help="planners to run again although a --reuse folder holds them",
     )
+    p.add_argument(
+        "--td3x-servo",
+        nargs="+",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="td3x's fine positioning with these td3x.sim.servo.ServoConfig fields replaced "
+        "(the config's td3x_servo), e.g. --td3x-servo law=time_optimal",
+    )
     p.add_argument("--no-plots", action="store_true", help="write no pictures")
     flags.add_reward_flags(
         p.add_argument_group(
@@ -96,6 +109,12 @@ def main(argv: list[str] | None = None) -> int:
         changes["num_problems"] = args.num_problems
     if args.train_minutes is not None:
         changes["train_time_limit_s"] = 60.0 * args.train_minutes
+    try:
+        servo_fields = servo.parse_fields(args.td3x_servo)
+    except ValueError as err:
+        raise SystemExit(f"compare.py: --td3x-servo: {err}") from None
+    if servo_fields:
+        changes["td3x_servo"] = {**config.td3x_servo, **servo_fields}
     planners = tuple(args.planners or config.planners)
     changes["planners"] = tuple(p for p in planners if p not in args.skip)
     config = dataclasses.replace(config, **changes)

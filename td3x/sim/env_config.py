@@ -53,10 +53,13 @@ class EnvConfig:
         level as training succeeds (`td3x.training.config.TrainConfig.tolerance_curriculum`).
         (5 cm, 0.5 rad, 1 rad/s): within reach of an untrained policy, ten times the paper's.
       servo: the terminal fine-positioning phase (`td3x.sim.servo`): inside its capture region
-        a pose servo takes over from the policy for the rest of the episode, puts the tool on the
-        exact pose and brings the arm to rest, under eq. 3 and the collision test. None (the
-        default) or False: the policy alone; True: `ServoConfig`'s defaults; a `ServoConfig` or a
-        mapping of its fields. Kinematic mode runs the forward kinematics twice per step with it.
+        (or where its way is clear, `ServoConfig.clear_path_nodes`) a pose servo takes over from
+        the policy for the rest of the episode, puts the tool on the exact pose and brings the arm
+        to rest, under eq. 3 and the collision test. None (the default) or False: the policy
+        alone; True: `ServoConfig`'s defaults; a `ServoConfig` or a mapping of its fields.
+        Kinematic mode runs the forward kinematics twice per step with the proportional law;
+        the time-optimal law adds ``ik_iterations`` Jacobians, a clear-way capture
+        ``clear_path_nodes`` forward kinematics and distance evaluations.
       flag_tolerances: the (r_T m, theta_T rad) that eq. 1's position- and pose-reached flags are
         judged by, where a policy is scored under another task than the one it learned: the
         fine-positioning phase ends episodes on the executable arrival (1 cm, 0.01 rad), and a
