@@ -15,6 +15,7 @@ from td3x.compare.geometric import subsample_path
 from td3x.compare.learners import run_spec, servo_setting, train_td3_seeds
 from td3x.compare.results import (
     TRAJECTORIES_FILE,
+    Comparison,
     load_results,
     load_reused,
     solved_by_both,
@@ -252,6 +253,9 @@ def test_td3x_servo_replaces_the_fine_positioning_of_td3x_alone():
         "gain": 8.0,
         "law": "time_optimal",
     }
+    loaded = PlannerRun("td3x", [], [], info={"servo": {"law": "time_optimal"}})
+    notes = Comparison(config, None, None, {"td3x": loaded}, 0.0).notes()
+    assert "fine positioning with law=time_optimal" in notes["td3x"]
     with pytest.raises(ValueError, match="td3x_servo: .*'speed'"):
         config_from_mapping({**TINY, "td3x_servo": {"speed": 1.0}})
     with pytest.raises(ValueError, match="law must be one of"):

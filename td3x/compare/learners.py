@@ -219,6 +219,8 @@ def run_td3(ctx: Context) -> PlannerRun:
         log(f"{ctx.name}: {error}")
         return failed_run(ctx, config.seed_list, error)
     log(f"{ctx.name}: trained in {info['wall_time_s']:.1f} s, {info['env_steps']:,} steps")
+    if config.td3x_servo and ctx.planner == "td3x":
+        info["servo"] = spec.env["servo"]
     return policy_run(ctx, env.evaluation_env, policies, config.seed_list, info)
 
 
@@ -241,6 +243,8 @@ def run_unshielded(ctx: Context) -> PlannerRun:
     spec = run_spec(ctx.config, "td3x")
     spec = dataclasses.replace(spec, env={**spec.env, "shield": False, "eval_shield": False})
     info = {"policies_of": "td3x", "preset": source.info.get("preset")}
+    if "servo" in source.info:
+        info["servo"] = source.info["servo"]
     env = cached_env(ctx.envs, spec).evaluation_env
     return policy_run(ctx, env, source.policies, seeds, info)
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +70,9 @@ class Comparison:
                 note = (f"{note}; " if note else "") + f"on {run.info['device']}"
             if "reused_from" in run.info:
                 note = (f"{note}; " if note else "") + f"taken from {run.info['reused_from']}"
+            if isinstance(run.info.get("servo"), Mapping):
+                fields = ", ".join(f"{k}={v}" for k, v in run.info["servo"].items())
+                note = (f"{note}; " if note else "") + f"fine positioning with {fields}"
             trained = trained_under_other_reward(run, self.config)
             if trained is not None:
                 note += f"; trained under reward overrides {trained}, scored under this report's"
