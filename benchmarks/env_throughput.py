@@ -12,6 +12,8 @@ with ``--native-workers`` processes at once. Rows carry ``impl`` ("td3x", "nativ
     python benchmarks/env_throughput.py --modes kinematic --native mujoco pybullet --native-workers 1 2
     python benchmarks/env_throughput.py --num-envs 1024 8192 65536 --steps 100 --json out.json  # GPU
     python benchmarks/env_throughput.py --modes dynamic --num-envs 8192 --auto-reset on off  # its cost
+    python benchmarks/env_throughput.py --scene open --modes kinematic --servo off proportional \
+        time_optimal clear_way  # the fine positioning's cost per step
     python benchmarks/env_throughput.py --smoke --json /tmp/env.json  # CPU, seconds
 """
 
@@ -34,6 +36,14 @@ from td3x.sim import env as env_lib
 from td3x.sim import env_config
 from td3x.sim.kinematics import KINEMATICS
 
+SERVOS: dict[str, dict | None] = {
+    "off": None,
+    "proportional": {},
+    "time_optimal": {"law": "time_optimal"},
+    "clear_way": {"law": "time_optimal", "clear_path_nodes": 16, "ik_iterations": 12},
+}
+"""The fine positioning (`EnvConfig.servo`) each ``--servo`` name times; its law runs every step."""
+
 
 def measure(  # noqa: PLR0913
     scene: str,
@@ -44,9 +54,17 @@ def measure(  # noqa: PLR0913
     kinematics: str = "tree",
     physics: str = "auto",
     auto_reset: bool = True,
+    servo: str = "off",
 ) -> dict:
     """Times one configuration; returns its row of the results table."""
-    env = env_lib.make_env(scene, mode=mode, pool_size=1024, kinematics=kinematics, physics=physics)
+    env = env_lib.make_env(
+        scene,
+        mode=mode,
+        pool_size=1024,
+        kinematics=kinematics,
+        physics=physics,
+        servo=SERVOS[servo] if SERVOS[servo] is not None else False,
+    )
     policy = rollout.random_policy(env.action_size)
     run = rollout.make_rollout(env, policy, num_envs, steps, auto_reset)
     key = jax.random.PRNGKey(0)
@@ -66,6 +84,7 @@ def measure(  # noqa: PLR0913
         "kinematics": kinematics,
         "physics": env.physics,
         "auto_reset": auto_reset,
+        "servo": servo,
         "num_envs": num_envs,
         "steps": steps,
         "compile_s": round(compile_s, 2),
@@ -104,6 +123,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         default=["on"],
         choices=["on", "off"],
         help="time with the auto-reset (on) and, side by side, without it (off: what it costs)",
+    )
+    parser.add_argument(
+        "--servo",
+        nargs="+",
+        default=["off"],
+        choices=list(SERVOS),
+        help="time with these fine-positioning settings side by side (SERVOS; off: none)",
     )
     parser.add_argument(
         "--native",
@@ -158,7 +184,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         physics_impls = args.physics if mode == "dynamic" else ["auto"]
         for n in args.num_envs:
             for kinematics in args.kinematics:
-                for physics, reset in itertools.product(physics_impls, args.auto_reset):
+                for physics, reset, servo in itertools.product(
+                    physics_impls, args.auto_reset, args.servo
+                ):
                     row = measure(
                         args.scene,
                         mode,
@@ -168,11 +196,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         kinematics,
                         physics,
                         reset == "on",
+                        servo,
                     )
                     rows.append(row)
                     write(args.json, header, rows)
                     impl = "td3x-" + kinematics + (f"-{row['physics']}" if row["physics"] else "")
                     impl += "" if row["auto_reset"] else "-noreset"
+                    impl += "" if servo == "off" else f"-{servo}"
                     print(
                         f"{impl:22s} {mode:10s} {n:7d} {row['compile_s']:10.2f} "
                         f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",

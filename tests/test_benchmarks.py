@@ -93,6 +93,15 @@ def _rows(path: Path) -> list[dict]:
     return data["rows"]
 
 
+def test_env_throughput_times_the_fine_positioning_it_is_given(tmp_path):
+    out = tmp_path / "servo.json"
+    importlib.import_module("env_throughput").main(
+        ["--smoke", "--servo", "clear_way", "--json", str(out)]
+    )
+    (row,) = _rows(out)
+    assert row["servo"] == "clear_way" and row["env_steps_per_s"] > 0
+
+
 def test_env_throughput_smoke_writes_td3x_and_native_rows(tmp_path):
     out = tmp_path / "env.json"
     importlib.import_module("env_throughput").main(
