@@ -245,9 +245,9 @@ def test_compare_script_reward_flag_changes_how_every_planner_is_scored(tmp_path
 
 def test_td3x_servo_replaces_the_fine_positioning_of_td3x_alone():
     plain = config_from_mapping(TINY)
-    config = config_from_mapping({**TINY, "td3x_servo": {"law": "time_optimal"}})
-    assert run_spec(plain, "td3x").env["servo"] is True  # the executable preset's
-    assert run_spec(config, "td3x").env["servo"] == {"law": "time_optimal"}
+    assert run_spec(plain, "td3x").env["servo"] == {"law": "time_optimal"}  # the preset's
+    config = config_from_mapping({**TINY, "td3x_servo": {"clear_path_nodes": 16}})
+    assert run_spec(config, "td3x").env["servo"] == {"law": "time_optimal", "clear_path_nodes": 16}
     assert run_spec(config, "td3").env == run_spec(plain, "td3").env
     assert servo_setting({"gain": 8.0}, {"law": "time_optimal"}) == {
         "gain": 8.0,

@@ -289,7 +289,8 @@ def test_presets():
     assert float(executable_hp.noise_decay_steps) == pytest.approx(60_000)  # the paper's noise
     assert executable_env["filter_order"] == 2 and executable_env["filter_anti_windup"]
     assert executable_env["observation"] == ("markov", "joint_accelerations")
-    assert executable_env["servo"] is True and executable_env["max_joint_jerk"] == 100.0
+    assert executable_env["servo"] == {"law": "time_optimal"}
+    assert executable_env["max_joint_jerk"] == 100.0
     assert executable_env["eval_shield"] is True and "shield" not in executable_env
     assert executable_reward == {
         "r_T": 0.01,
@@ -667,12 +668,14 @@ the suite's fast-compile settings (conftest's TEST_XLA_OPTIONS) the same run gav
 ARM_EXECUTABLE = 0.06
 """Executable arrivals the executable-preset arm test requires (1 cm, 0.01 rad, at rest; the
 preset's fine positioning and shield on). Measured by `python experiments/tools/arm_seed_budget.py
-150000 preset=executable` (seeds 0-3 vmapped, 128 eval episodes, 2026-12-21): 0.266, 0.109, 0.203,
-0.469 in 362 s with 4 updates per step; 0.148, 0.000, 0.008, 0.062 with 2, so the test takes 4.
-Untrained (`... 2700 preset=executable`: the prefill and one epoch) the same policy-and-servo gives
-0.000, 0.016, 0.023, 0.000, so the threshold sits between what training reaches and what the servo
-alone does from a random approach. At 100k env steps (`... 100000 preset=executable`, 284 s) the
-seeds gave 0.031, 0.023, 0.117, 0.250, seed 1 no better than untrained, so the budget stays 150k."""
+150000 preset=executable` (seeds 0-3 vmapped, 128 eval episodes, 2026-12-21), with the preset's
+time-optimal servo: 0.188, 0.313, 0.023, 0.055 in 449 s (with the proportional servo it trained with
+before: 0.266, 0.109, 0.203, 0.469 in 362 s, and 0.148, 0.000, 0.008, 0.062 with 2 updates per step
+instead of 4, so the test takes 4). Untrained (`... 2700 preset=executable`: the prefill and one
+epoch) the same policy-and-servo gives 0.023, 0.016, 0.023, 0.000 (0.000, 0.016, 0.023, 0.000 with
+the proportional servo), so the threshold sits between what seed 0's training reaches and what the
+servo alone does from a random approach. At 100k env steps (proportional servo, 284 s) the seeds
+gave 0.031, 0.023, 0.117, 0.250, seed 1 no better than untrained, so the budget stays 150k."""
 
 
 def _train_arm(preset: str, xla_defaults) -> tuple[dict, float]:

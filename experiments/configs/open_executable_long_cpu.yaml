@@ -1,7 +1,9 @@
 # The executable preset on the obstacle-free scene, long enough to learn on a CPU: the settings of
 # tests/test_train.py's executable test at 600,000 env steps (about 12 min on 2 cores). Measured with
 # experiments/tools/arm_seed_budget.py 600000 preset=executable: final executable rates 0.953, 0.289,
-# 0.672 and 0.945 for seeds 0-3 (experiments/README.md, "The executable preset's levers").
+# 0.672 and 0.945 for seeds 0-3 with the preset's former proportional servo (experiments/README.md,
+# "The executable preset's levers"); seed 0 with today's time-optimal servo: 0.992 on 512 held-out
+# problems, shield on (experiments/README.md, "... with its time-optimal servo").
 # td3x train --config experiments/configs/open_executable_long_cpu.yaml
 scene: open
 mode: kinematic

@@ -96,8 +96,9 @@ def executable_preset(config: TrainConfig) -> Preset:
     Butterworth filter, with the filter's wind-up fixed; a jerk limit (`EXECUTABLE_JERK`), so
     accelerations ramp; the filter's state, the joint velocities and accelerations and the
     previous action observed (``"markov"`` and ``"joint_accelerations"``); eq. 12 as an exact
-    potential difference; the terminal fine-positioning servo; the tolerance curriculum, from
-    (5 cm, 0.5 rad, 1 rad/s) to the task; and evaluation with the safety shield on (training
+    potential difference; the terminal fine-positioning servo, under its time-optimal law (a
+    hand-over settles sooner under the jerk limit, experiments/README.md); the tolerance
+    curriculum, from (5 cm, 0.5 rad, 1 rad/s) to the task; and evaluation with the safety shield on (training
     without it: ``td3x train --shield`` adds it there too).
 
     Args:
@@ -115,7 +116,7 @@ def executable_preset(config: TrainConfig) -> Preset:
             "filter_anti_windup": True,
             "max_joint_jerk": EXECUTABLE_JERK,
             "observation": ("markov", "joint_accelerations"),
-            "servo": True,
+            "servo": {"law": "time_optimal"},
             "eval_shield": True,
         },
         reward={**criteria.EXECUTABLE.task(), "precision_form": "potential"},
