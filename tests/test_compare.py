@@ -12,7 +12,7 @@ from test_train import PointMass
 from td3x.compare.comparison import run_comparison
 from td3x.compare.config import config_from_mapping
 from td3x.compare.geometric import subsample_path
-from td3x.compare.learners import run_spec, servo_setting, train_td3_seeds
+from td3x.compare.learners import run_spec, train_td3_seeds
 from td3x.compare.results import (
     TRAJECTORIES_FILE,
     Comparison,
@@ -23,6 +23,7 @@ from td3x.compare.results import (
 )
 from td3x.compare.runs import PlannerRun, planner_seed
 from td3x.evaluation import problems
+from td3x.sim import servo
 
 
 def test_planner_seeds_are_fixed_and_differ_between_problems_and_seeds():
@@ -249,7 +250,7 @@ def test_td3x_servo_replaces_the_fine_positioning_of_td3x_alone():
     config = config_from_mapping({**TINY, "td3x_servo": {"clear_path_nodes": 16}})
     assert run_spec(config, "td3x").env["servo"] == {"law": "time_optimal", "clear_path_nodes": 16}
     assert run_spec(config, "td3").env == run_spec(plain, "td3").env
-    assert servo_setting({"gain": 8.0}, {"law": "time_optimal"}) == {
+    assert servo.with_fields({"gain": 8.0}, {"law": "time_optimal"}) == {
         "gain": 8.0,
         "law": "time_optimal",
     }

@@ -80,13 +80,13 @@ def test_joint_goal_solves_a_reachable_pose_and_says_when_it_cannot():
     target = env._tool_pose(q_star)
     config = ServoConfig(law="time_optimal")
     start = q_star + jnp.asarray([0.1, -0.08, 0.1, 0.05, -0.1, 0.1])
-    goal, solved = servo.joint_goal(config, env._tool_pose, start, *target, env.limits)
-    assert bool(solved)
+    goal = servo.joint_goal(config, env._tool_pose, start, *target, env.limits)
+    assert bool(servo.solves(env._tool_pose, goal, *target))
     error = servo.pose_error(*env._tool_pose(goal), *target)
     assert float(jnp.linalg.norm(error)) < servo.IK_TOLERANCE
     far = (target[0] + 5.0, target[1])
-    _, solved = servo.joint_goal(config, env._tool_pose, start, *far, env.limits)
-    assert not bool(solved)
+    goal = servo.joint_goal(config, env._tool_pose, start, *far, env.limits)
+    assert not bool(servo.solves(env._tool_pose, goal, *far))
 
 
 @pytest.mark.parametrize(

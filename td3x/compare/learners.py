@@ -27,6 +27,7 @@ from td3x.compare.runs import Context, Log, PlannerRun, failed_run, policy_run
 from td3x.evaluation import policy_file, problems, scoring
 from td3x.evaluation.problems import ProblemSet
 from td3x.sim import env as env_lib
+from td3x.sim import servo as servo_lib
 from td3x.training.config import check_config, default_hparams
 from td3x.training.loop import make_train
 from td3x.training.settings import RunSpec, build_env, resolve
@@ -61,13 +62,9 @@ def run_spec(config: CompareConfig, planner: str) -> RunSpec:
     if planner != "td3x" or not config.td3x_servo:
         return spec
     return dataclasses.replace(
-        spec, env={**spec.env, "servo": servo_setting(spec.env.get("servo"), config.td3x_servo)}
+        spec,
+        env={**spec.env, "servo": servo_lib.with_fields(spec.env.get("servo"), config.td3x_servo)},
     )
-
-
-def servo_setting(own: Any, overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """A run's servo setting (True, None or a mapping of `ServoConfig` fields) with `overrides`."""
-    return {**(own if isinstance(own, Mapping) else {}), **overrides}
 
 
 def train_td3_seeds(
@@ -168,7 +165,7 @@ def load_runs(
     keys = ("scene", "mode", "env", "reward")
     if any({k: m[k] for k in keys} != {k: metas[0][k] for k in keys} for m in metas):
         raise ValueError(f"runs {list(map(str, run_dirs))} were trained with different settings")
-    own = {"servo": servo_setting(metas[0]["env"].get("servo"), servo)} if servo else {}
+    own = {"servo": servo_lib.with_fields(metas[0]["env"].get("servo"), servo)} if servo else {}
     env = policy_file.env_for_policy(metas[0], **own)
     problems.check_compatible(env, ps)
     info = {"run_dirs": [str(d) for d in run_dirs], "epochs": [m["epoch"] for m in metas], **own}

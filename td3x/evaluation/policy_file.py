@@ -31,6 +31,7 @@ from td3x.evaluation import problems, scoring
 from td3x.files import as_tuples
 from td3x.sim import criteria, reward
 from td3x.sim import env as env_lib
+from td3x.sim import servo as servo_lib
 
 POLICY_FORMAT = "td3x-policy/1"
 """Format tag stored in every policy file written by `export_policy`."""
@@ -178,7 +179,7 @@ def phase_env(
     own = meta["env"].get("servo")
     setting = own or True
     if isinstance(servo, Mapping):
-        setting = {**(own if isinstance(own, Mapping) else {}), **servo}
+        setting = servo_lib.with_fields(own, servo)
     return env_for_policy(
         meta,
         servo=setting,

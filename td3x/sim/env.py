@@ -537,24 +537,26 @@ class ArmReachEnv(Env):
             (prev.d_t <= config.capture_radius) & (prev.angle <= config.capture_angle)
         )
         target = (prev.problem.target_pos, prev.problem.target_quat)
-        if config.law == "proportional" and not config.clear_path_nodes:
-            return captured, servo.proportional_velocity(
-                config, self._tool_pose, prev.q_cmd, target
-            )
-        goal, solved = servo.joint_goal(config, self._tool_pose, prev.q_cmd, *target, self.limits)
+        needs_goal = config.law == "time_optimal" or config.clear_path_nodes
+        goal = (
+            servo.joint_goal(config, self._tool_pose, prev.q_cmd, *target, self.limits)
+            if needs_goal
+            else None
+        )
         if config.clear_path_nodes:
             way = jnp.linspace(0.0, 1.0, config.clear_path_nodes)[:, None]
             nodes = prev.q_cmd + way * (goal - prev.q_cmd)
-            captured = captured | (solved & self._path_check.verify(nodes, prev.obstacles))
+            clear = self._path_check.verify(nodes, prev.obstacles)
+            captured = captured | (servo.solves(self._tool_pose, goal, *target) & clear)
         if config.law == "proportional":
             return captured, servo.proportional_velocity(
                 config, self._tool_pose, prev.q_cmd, target
             )
-        motion = (prev.qd_cmd, prev.qdd_cmd)
         velocity = servo.profile_velocity(
             config,
             goal - prev.q_cmd,
-            *motion,
+            prev.qd_cmd,
+            prev.qdd_cmd,
             self.limits,
             self.config.max_joint_jerk,
             self.config.control_dt,

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -210,20 +210,30 @@ def joint_goal(
     target_pos: jax.Array,
     target_quat: jax.Array,
     limits: joint_limits.JointLimits,
-) -> tuple[jax.Array, jax.Array]:
-    """Joint angles of the target pose from q: ``ik_iterations`` DLS steps, kept in the limits.
-
-    Returns:
-      The joint angles (n,) and whether their pose is within `IK_TOLERANCE` of the target.
-    """
+) -> jax.Array:
+    """Joint angles (n,) of the target pose from q: ``ik_iterations`` DLS steps, in the limits."""
 
     def iterate(_, qk):
         step = dls_step(config, pose, qk, target_pos, target_quat)
         return jnp.clip(qk + step, limits.q_min, limits.q_max)
 
-    goal = jax.lax.fori_loop(0, config.ik_iterations, iterate, q)
+    return jax.lax.fori_loop(0, config.ik_iterations, iterate, q)
+
+
+def solves(
+    pose: Callable[[jax.Array], tuple[jax.Array, jax.Array]],
+    goal: jax.Array,
+    target_pos: jax.Array,
+    target_quat: jax.Array,
+) -> jax.Array:
+    """Whether the pose at joint angles `goal` is within `IK_TOLERANCE` of the target."""
     error = pose_error(*pose(goal), target_pos, target_quat)
-    return goal, jnp.linalg.norm(error) <= IK_TOLERANCE
+    return jnp.linalg.norm(error) <= IK_TOLERANCE
+
+
+def with_fields(own: Any, fields: Mapping[str, Any]) -> dict[str, Any]:
+    """A run's servo setting (True, None or a mapping of `ServoConfig` fields) with `fields` on top."""
+    return {**(own if isinstance(own, Mapping) else {}), **fields}
 
 
 def _stop_from_coasting(speed: jax.Array, accel: jax.Array, jerk: jax.Array) -> jax.Array:
