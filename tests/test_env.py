@@ -13,7 +13,7 @@ from mujoco import mjx
 import td3x
 from td3x.evaluation import rollout as rollouts
 from td3x.sim import env as env_lib
-from td3x.sim import env_config, reward, wrappers
+from td3x.sim import env_config, kinematics, reward, wrappers
 from td3x.sim.servo import ServoConfig
 
 N_ENVS = 8
@@ -564,6 +564,31 @@ def test_tree_kinematics_equals_mjx_kinematics_on_random_configurations():
         jax.tree.leaves((kin, dist)), jax.tree.leaves((ref_kin, ref_dist)), strict=True
     ):
         np.testing.assert_allclose(ours, theirs, atol=KINEMATICS_TOL)
+
+
+def test_the_closed_form_tool_jacobian_equals_autodiff_and_the_base_joints_hand_column():
+    tree_env, mjx_env = small_env("overhead"), small_env("overhead", kinematics="mjx")
+    q = jnp.asarray(random_configurations(tree_env, 32))
+
+    def pose(x):
+        kin = tree_env.kinematics.forward(x)
+        return kin.tool_pos, kin.tool_quat
+
+    pos, quat, jac = jax.jit(jax.vmap(tree_env.kinematics.tool_jacobian))(q)
+    reference = jax.jit(jax.vmap(lambda x: kinematics.autodiff_jacobian(pose, x)))(q)
+    np.testing.assert_allclose(jac, reference, atol=KINEMATICS_TOL)
+    ref_pos, ref_quat = jax.vmap(pose)(q)
+    np.testing.assert_allclose(pos, ref_pos, atol=KINEMATICS_TOL)
+    np.testing.assert_allclose(quat, ref_quat, atol=KINEMATICS_TOL)
+    # The mjx path (no tree) differentiates its own forward kinematics: the same Jacobian.
+    np.testing.assert_allclose(
+        jax.jit(jax.vmap(mjx_env.kinematics.tool_jacobian))(q)[2], jac, atol=KINEMATICS_TOL
+    )
+    # Joint 1 turns the arm about the world z axis through the origin (mjcf/fr5.xml): the tool
+    # moves at z x p = (-y, x, 0) per rad/s and turns at (0, 0, 1).
+    x, y = np.asarray(pos[:, 0]), np.asarray(pos[:, 1])
+    hand = np.stack([-y, x, 0 * x, 0 * x, 0 * x, 1 + 0 * x], axis=1)
+    np.testing.assert_allclose(jac[:, :, 0], hand, atol=KINEMATICS_TOL)
 
 
 def test_tree_and_mjx_kinematics_give_the_same_rollout():

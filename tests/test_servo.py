@@ -77,16 +77,17 @@ def test_the_time_optimal_path_law_turns_an_arm_that_arrives_at_speed():
 def test_joint_goal_solves_a_reachable_pose_and_says_when_it_cannot():
     env = td3x.make_env("open", pool_size=8)
     q_star = jnp.asarray([0.3, -1.2, 1.4, -1.6, -1.5, 0.2], jnp.float32)
-    target = env._tool_pose(q_star)
+    pose_jacobian = env.kinematics.tool_jacobian
+    target = pose_jacobian(q_star)[:2]
     config = ServoConfig(law="time_optimal")
     start = q_star + jnp.asarray([0.1, -0.08, 0.1, 0.05, -0.1, 0.1])
-    goal = servo.joint_goal(config, env._tool_pose, start, *target, env.limits)
-    assert bool(servo.solves(env._tool_pose, goal, *target))
-    error = servo.pose_error(*env._tool_pose(goal), *target)
+    goal = servo.joint_goal(config, pose_jacobian, start, *target, env.limits)
+    assert bool(servo.solves(pose_jacobian, goal, *target))
+    error = servo.pose_error(*pose_jacobian(goal)[:2], *target)
     assert float(jnp.linalg.norm(error)) < servo.IK_TOLERANCE
     far = (target[0] + 5.0, target[1])
-    goal = servo.joint_goal(config, env._tool_pose, start, *far, env.limits)
-    assert not bool(servo.solves(env._tool_pose, goal, *far))
+    goal = servo.joint_goal(config, pose_jacobian, start, *far, env.limits)
+    assert not bool(servo.solves(pose_jacobian, goal, *far))
 
 
 @pytest.mark.parametrize(

@@ -525,11 +525,6 @@ class ArmReachEnv(Env):
         """Eq. 1, s_t = [A, P, D, T], and the other fields of `observation_fields`."""
         return observation.observe(self.observation_fields, arm, flags, self._max_increment)
 
-    def _tool_pose(self, q: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """The tool's position and (x, y, z, w) quaternion at joint angles q, jittable."""
-        kin = self.kinematics.forward(q)
-        return kin.tool_pos, kin.tool_quat
-
     def _servo(self, prev: ArmState) -> tuple[jax.Array, jax.Array]:
         """Whether the fine-positioning servo has the arm this step, and its velocity command."""
         config = self.config.servo
@@ -537,9 +532,10 @@ class ArmReachEnv(Env):
             (prev.d_t <= config.capture_radius) & (prev.angle <= config.capture_angle)
         )
         target = (prev.problem.target_pos, prev.problem.target_quat)
+        pose_jacobian = self.kinematics.tool_jacobian
         needs_goal = config.law == "time_optimal" or config.clear_path_nodes
         goal = (
-            servo.joint_goal(config, self._tool_pose, prev.q_cmd, *target, self.limits)
+            servo.joint_goal(config, pose_jacobian, prev.q_cmd, *target, self.limits)
             if needs_goal
             else None
         )
@@ -547,11 +543,9 @@ class ArmReachEnv(Env):
             way = jnp.linspace(0.0, 1.0, config.clear_path_nodes)[:, None]
             nodes = prev.q_cmd + way * (goal - prev.q_cmd)
             clear = self._path_check.verify(nodes, prev.obstacles)
-            captured = captured | (servo.solves(self._tool_pose, goal, *target) & clear)
+            captured = captured | (servo.solves(pose_jacobian, goal, *target) & clear)
         if config.law == "proportional":
-            return captured, servo.proportional_velocity(
-                config, self._tool_pose, prev.q_cmd, target
-            )
+            return captured, servo.proportional_velocity(config, pose_jacobian, prev.q_cmd, target)
         velocity = servo.profile_velocity(
             config,
             goal - prev.q_cmd,

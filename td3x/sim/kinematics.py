@@ -18,6 +18,8 @@ import contextlib
 import dataclasses
 import functools
 import io
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -127,6 +129,34 @@ def joint_tree(
     )
 
 
+def _ancestors(model: mujoco.MjModel, body: int) -> frozenset[int]:
+    """`body` and the bodies above it, up to (not including) the world body."""
+    chain = set()
+    while body > 0:
+        chain.add(body)
+        body = int(model.body_parentid[body])
+    return frozenset(chain)
+
+
+def autodiff_jacobian(
+    pose: Callable[[jax.Array], tuple[jax.Array, jax.Array]], q: jax.Array
+) -> jax.Array:
+    """The tool's geometric Jacobian (6, n) by forward-mode autodiff of a pose function.
+
+    Args:
+      pose: joint angles -> (tool position (3,), quaternion (4,) (x, y, z, w)), jittable.
+      q: the joint angles (n,).
+
+    Returns:
+      Rows 0-2 d(position)/dq; rows 3-5 omega per unit joint speed, ``2 vec(dquat ⊗ quat*)``.
+    """
+    _, quat = pose(q)
+    dpos, dquat = jax.jacfwd(pose)(q)
+    conj = rotations.quat_conjugate_xyzw(quat)
+    angular = jax.vmap(lambda d: 2.0 * rotations.quat_mul_xyzw(d, conj)[:3], in_axes=1, out_axes=1)
+    return jnp.concatenate([dpos, angular(dquat)], axis=0)
+
+
 class ArmKinematics:
     """One scene's forward kinematics: jittable (tree or mjx), from MJX data, or native MuJoCo."""
 
@@ -147,6 +177,7 @@ class ArmKinematics:
         self.scene = scene
         self._mjx_model = mjx_model
         self.tree = joint_tree(mjx_model, scene.model, scene) if path == "tree" else None
+        self._tool_chain = _ancestors(scene.model, int(scene.model.site_bodyid[scene.tcp_site]))
         self._capsule_geoms = jnp.asarray(scene.capsule_geoms)
         self._capsule_radius = jnp.asarray(scene.capsule_radius, jnp.float32)
         self._capsule_half = jnp.asarray(scene.capsule_half_length, jnp.float32)
@@ -206,13 +237,22 @@ class ArmKinematics:
           Body id -> position (3,) and body id -> quaternion (4,), as `mjx.kinematics` leaves them
           in ``xpos`` and ``xquat``, for body 0 and every body of `JointTree.chain`.
         """
+        pos, quat, _ = self._tree_recursion(q)
+        return pos, quat
+
+    def _tree_recursion(
+        self, q: jax.Array
+    ) -> tuple[dict[int, jax.Array], dict[int, jax.Array], list[tuple[Any, ...]]]:
+        """`tree_body_frames`, and per driven joint (body, index, is hinge, world anchor, axis)."""
         tree = self.tree
         pos, quat = {0: tree.body_pos[0]}, {0: tree.body_quat[0]}
+        axes = []
         for body, parent, joints in tree.chain:
             p = pos[parent] + rotations.quat_rotate_wxyz(tree.body_pos[body], quat[parent])
             r = rotations.quat_mul_wxyz(quat[parent], tree.body_quat[body])
             for joint, index, hinge in joints:  # qpos - qpos0; 0 for joints the env leaves at qpos0
                 offset = q[index] - tree.qpos0[joint] if index >= 0 else jnp.float32(0.0)
+                axis = rotations.quat_rotate_wxyz(tree.jnt_axis[joint], r)
                 if hinge:
                     anchor = rotations.quat_rotate_wxyz(tree.jnt_pos[joint], r) + p
                     r = rotations.quat_mul_wxyz(
@@ -220,9 +260,43 @@ class ArmKinematics:
                     )
                     p = anchor - rotations.quat_rotate_wxyz(tree.jnt_pos[joint], r)
                 else:
-                    p = p + rotations.quat_rotate_wxyz(tree.jnt_axis[joint], r) * offset
+                    anchor = p
+                    p = p + axis * offset
+                if index >= 0:
+                    axes.append((body, index, hinge, anchor, axis))
             pos[body], quat[body] = jax.lax.optimization_barrier((p, r))
-        return pos, quat
+        return pos, quat, axes
+
+    def tool_jacobian(self, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """The tool's position, (x, y, z, w) quaternion and geometric Jacobian (6, n) at q.
+
+        The Jacobian's rows are the tool's linear velocity, then its world angular velocity, per
+        unit joint speed. On the tree path it comes from one pass of the recursion: a hinge's
+        column is ``[axis x (tool - anchor); axis]`` and a slide's ``[axis; 0]``, from the joint's
+        world axis and anchor, and a joint off the tool's chain has a zero column; otherwise it is
+        `autodiff_jacobian` through `forward`. The two agree to float32 rounding.
+        """
+        if self.tree is None:
+
+            def pose(x):
+                kin = self.forward(x)
+                return kin.tool_pos, kin.tool_quat
+
+            return *pose(q), autodiff_jacobian(pose, q)
+        tree = self.tree
+        pos, quat, axes = self._tree_recursion(q)
+        site = tree.site_body
+        tool = pos[site] + rotations.quat_rotate_wxyz(tree.site_pos, quat[site])
+        tool_mat = rotations.quat_wxyz_to_mat(rotations.quat_mul_wxyz(quat[site], tree.site_quat))
+        columns = [jnp.zeros(6, q.dtype)] * q.shape[-1]
+        for body, index, hinge, anchor, axis in axes:
+            if body not in self._tool_chain:
+                continue
+            linear = jnp.cross(axis, tool - anchor) if hinge else axis
+            angular = axis if hinge else jnp.zeros_like(axis)
+            columns[index] = jnp.concatenate([linear, angular])
+        tool_quat = rotations.quat_wxyz_to_xyzw(rotations.mat_to_quat_wxyz(tool_mat))
+        return tool, tool_quat, jnp.stack(columns, axis=1)
 
     def mjx_forward(self, q: jax.Array) -> Kinematics:
         """Forward kinematics through `mjx.kinematics` (every body, geom and site)."""

@@ -10,8 +10,9 @@ the rest of the episode. Its laws (`ServoConfig.law`):
 
       dq = J^T (J J^T + damping I)^-1 e,   e = [target_pos - tool_pos; rotation vector to target],
 
-  on the tool Jacobian J of the jittable forward kinematics (autodiff: `jacobian`), commanded as the
-  joint velocity ``gain * dq``; it vanishes with the error, so the arm comes to rest on the pose.
+  on the tool Jacobian J of the jittable forward kinematics (closed form on the joint tree:
+  `td3x.sim.kinematics.ArmKinematics.tool_jacobian`), commanded as the joint velocity
+  ``gain * dq``; it vanishes with the error, so the arm comes to rest on the pose.
 - ``"time_optimal"``: the target's joint angles are solved (`joint_goal`, DLS iterated from the
   current angles) and the arm moves to them on the straight joint path, accelerating while a
   brake under the acceleration and jerk limits can still stop it there (`path_acceleration`,
@@ -40,6 +41,11 @@ import jax.numpy as jnp
 
 from td3x.sim import limits as joint_limits
 from td3x.sim import rotations
+
+PoseJacobian = Callable[[jax.Array], tuple[jax.Array, jax.Array, jax.Array]]
+"""Joint angles (n,) -> the tool's position (3,), (x, y, z, w) quaternion (4,) and geometric
+Jacobian (6, n) (linear, then angular velocity rows), jittable: the env's
+`td3x.sim.kinematics.ArmKinematics.tool_jacobian`."""
 
 LAWS = ("proportional", "time_optimal")
 """The servo's control laws (`ServoConfig.law`)."""
@@ -151,26 +157,9 @@ def pose_error(
     return jnp.concatenate([target_pos - tool_pos, scale * vector])
 
 
-def jacobian(pose: Callable[[jax.Array], tuple[jax.Array, jax.Array]], q: jax.Array) -> jax.Array:
-    """The tool's geometric Jacobian (6, n): linear velocity, then world angular velocity.
-
-    Args:
-      pose: joint angles -> (tool position (3,), quaternion (4,) (x, y, z, w)), jittable.
-      q: the joint angles (n,).
-
-    Returns:
-      Rows 0-2 d(position)/dq; rows 3-5 omega per unit joint speed, ``2 vec(dquat ⊗ quat*)``.
-    """
-    _, quat = pose(q)
-    dpos, dquat = jax.jacfwd(pose)(q)
-    conj = rotations.quat_conjugate_xyzw(quat)
-    angular = jax.vmap(lambda d: 2.0 * rotations.quat_mul_xyzw(d, conj)[:3], in_axes=1, out_axes=1)
-    return jnp.concatenate([dpos, angular(dquat)], axis=0)
-
-
 def proportional_velocity(
     config: ServoConfig,
-    pose: Callable[[jax.Array], tuple[jax.Array, jax.Array]],
+    pose_jacobian: PoseJacobian,
     q: jax.Array,
     target: tuple[jax.Array, jax.Array],
 ) -> jax.Array:
@@ -178,34 +167,33 @@ def proportional_velocity(
 
     Args:
       config: the servo's settings.
-      pose: joint angles -> (tool position, quaternion), jittable (the env's forward kinematics).
+      pose_jacobian: the tool pose and Jacobian at joint angles (`PoseJacobian`).
       q: the joint angles (n,).
       target: the target position (3,), m, and orientation (4,), (x, y, z, w).
 
     Returns:
       The commanded joint velocity, rad/s, before eq. 3's projection.
     """
-    return config.gain * dls_step(config, pose, q, *target)
+    return config.gain * dls_step(config, pose_jacobian, q, *target)
 
 
 def dls_step(
     config: ServoConfig,
-    pose: Callable[[jax.Array], tuple[jax.Array, jax.Array]],
+    pose_jacobian: PoseJacobian,
     q: jax.Array,
     target_pos: jax.Array,
     target_quat: jax.Array,
 ) -> jax.Array:
     """The damped-least-squares joint step ``J^T (J J^T + damping I)^-1 e`` at q (n,), rad."""
-    tool_pos, tool_quat = pose(q)
+    tool_pos, tool_quat, jac = pose_jacobian(q)
     error = pose_error(tool_pos, tool_quat, target_pos, target_quat)
-    jac = jacobian(pose, q)
     gram = jac @ jac.T + config.damping * jnp.eye(6, dtype=jac.dtype)
     return jac.T @ jnp.linalg.solve(gram, error)
 
 
 def joint_goal(
     config: ServoConfig,
-    pose: Callable[[jax.Array], tuple[jax.Array, jax.Array]],
+    pose_jacobian: PoseJacobian,
     q: jax.Array,
     target_pos: jax.Array,
     target_quat: jax.Array,
@@ -214,26 +202,41 @@ def joint_goal(
     """Joint angles (n,) of the target pose from q: ``ik_iterations`` DLS steps, in the limits."""
 
     def iterate(_, qk):
-        step = dls_step(config, pose, qk, target_pos, target_quat)
+        step = dls_step(config, pose_jacobian, qk, target_pos, target_quat)
         return jnp.clip(qk + step, limits.q_min, limits.q_max)
 
     return jax.lax.fori_loop(0, config.ik_iterations, iterate, q)
 
 
 def solves(
-    pose: Callable[[jax.Array], tuple[jax.Array, jax.Array]],
+    pose_jacobian: PoseJacobian,
     goal: jax.Array,
     target_pos: jax.Array,
     target_quat: jax.Array,
 ) -> jax.Array:
     """Whether the pose at joint angles `goal` is within `IK_TOLERANCE` of the target."""
-    error = pose_error(*pose(goal), target_pos, target_quat)
+    tool_pos, tool_quat, _ = pose_jacobian(goal)
+    error = pose_error(tool_pos, tool_quat, target_pos, target_quat)
     return jnp.linalg.norm(error) <= IK_TOLERANCE
 
 
 def with_fields(own: Any, fields: Mapping[str, Any]) -> dict[str, Any]:
     """A run's servo setting (True, None or a mapping of `ServoConfig` fields) with `fields` on top."""
     return {**(own if isinstance(own, Mapping) else {}), **fields}
+
+
+def merge(base: Any, over: Any) -> Any:
+    """The servo setting `over` given on top of `base` (a preset's or a config file's).
+
+    A setting is off (None or False), on with the defaults (True), or on with a mapping of
+    `ServoConfig` fields. A mapping `over` adds its fields to `base`'s and turns the servo on;
+    True turns it on and keeps `base`'s fields; off turns it off.
+    """
+    if over is True:
+        return base if isinstance(base, Mapping) else True
+    if isinstance(over, Mapping):
+        return with_fields(base, over)
+    return over
 
 
 def _stop_from_coasting(speed: jax.Array, accel: jax.Array, jerk: jax.Array) -> jax.Array:
