@@ -14,7 +14,6 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import jax
 import numpy as np
@@ -22,7 +21,7 @@ import numpy as np
 from td3x.evaluation import policy_file, report, rollout, scoring
 from td3x.search import members, sweep
 from td3x.sim import env as env_lib
-from td3x.sim import env_config, scenes, servo
+from td3x.sim import env_config, scenes
 from td3x.training import checkpoint, flags, runner, sharding
 from td3x.training.presets import PRESETS
 from td3x.training.settings import TOP_KEYS, RunSpec, layered, read_config_file
@@ -195,14 +194,6 @@ def _eval(args: argparse.Namespace) -> int:
         shield=args.shield,
         servo=servo_fields,
     )
-
-
-def _servo_field(pair: str) -> dict[str, Any]:
-    """One ``--servo FIELD=VALUE``, checked (argparse reports a ValueError as a usage error)."""
-    try:
-        return servo.parse_fields([pair])
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -418,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--servo",
         nargs="+",
-        type=_servo_field,
+        type=flags.servo_field,
         metavar="FIELD=VALUE",
         help="score the fine-positioning phase with these td3x.sim.servo.ServoConfig fields "
         "replacing the run's, e.g. --servo law=time_optimal clear_path_nodes=16",

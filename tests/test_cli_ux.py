@@ -227,6 +227,37 @@ def test_errors_name_the_flag_and_config_key(flags, words, tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+def test_servo_flags_add_fields_to_what_the_preset_and_the_config_file_set(tmp_path, capsys):
+    def servo_of(argv, data=None):
+        args = cli.build_parser().parse_args(["train", *argv])
+        top = {k: v for k, v in vars(args).items() if k in settings.TOP_KEYS}
+        return settings.layered(data or {}, top, flags.run_overrides(args))[0].env.get("servo")
+
+    executable = ["--preset", "executable"]
+    assert servo_of(executable) == {"law": "time_optimal"}  # the preset's
+    assert servo_of([*executable, "--servo"]) == {"law": "time_optimal"}  # on, as it was
+    assert servo_of([*executable, "--servo", "clear_path_nodes=16", "gain=6"]) == {
+        "law": "time_optimal",
+        "clear_path_nodes": 16,
+        "gain": 6.0,
+    }
+    assert servo_of([*executable, "--no-servo"]) is False
+    assert servo_of(["--preset", "paper", "--servo"]) is True  # on with ServoConfig's defaults
+    # A config file's fields land on the preset's, and the flag's on the file's.
+    data = {"preset": "executable", "env": {"servo": {"ik_iterations": 12}}}
+    assert servo_of([], data) == {"law": "time_optimal", "ik_iterations": 12}
+    assert servo_of(["--servo", "braking=0.5"], data) == {
+        "law": "time_optimal",
+        "ik_iterations": 12,
+        "braking": 0.5,
+    }
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["train", *TINY, "--servo", "law=fast", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "law must be one of" in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_setting_without_a_flag_is_named_by_its_config_key():
     message = "curriculum_start must be three positive finite numbers (r_T m, theta_T rad, ...)"
     assert flags.in_user_words(message).startswith("env.curriculum_start in a config file must")

@@ -19,7 +19,7 @@ from typing import Any, get_type_hints
 
 from td3x.agent import td3
 from td3x.files import as_tuples
-from td3x.sim import env_config, reward
+from td3x.sim import env_config, reward, servo
 from td3x.training.config import HPARAM_FIELDS, Hparams, TrainConfig
 from td3x.training.settings import SECTION_FIELDS, SECTIONS, default_words
 
@@ -122,6 +122,22 @@ def add_dataclass_flags(
         )
 
 
+def servo_field(pair: str) -> dict[str, Any]:
+    """One ``--servo FIELD=VALUE``, checked (argparse reports a ValueError as a usage error)."""
+    try:
+        return servo.parse_fields([pair])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+class _ServoAction(argparse.Action):
+    """``--servo [FIELD=VALUE ...]``: True alone, else the mapping of the fields given."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        fields = {k: v for field in values for k, v in field.items()}
+        setattr(namespace, self.dest, fields or True)
+
+
 def add_run_flags(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()) -> None:
     """td3x train's flags of a run's settings: training, hyperparameters, env and reward groups.
 
@@ -141,10 +157,22 @@ def add_run_flags(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()
         "--servo",
         dest="env.servo",
         default=argparse.SUPPRESS,
-        action=argparse.BooleanOptionalAction,
-        help="the terminal fine-positioning phase (td3x.sim.servo) with its default capture "
-        "region and gain; a config file's env.servo may set its fields "
+        nargs="*",
+        type=servo_field,
+        action=_ServoAction,
+        metavar="FIELD=VALUE",
+        help="the terminal fine-positioning phase (td3x.sim.servo) on; FIELD=VALUE pairs set "
+        "td3x.sim.servo.ServoConfig fields on top of the preset's and the config file's "
+        "(e.g. --servo clear_path_nodes=16 ik_iterations=12); --no-servo turns it off "
         f"(default: {default_words('env')['servo']})",
+    )
+    group.add_argument(
+        "--no-servo",
+        dest="env.servo",
+        default=argparse.SUPPRESS,
+        action="store_const",
+        const=False,
+        help="no fine-positioning phase (default: see --servo)",
     )
     add_reward_flags(parser.add_argument_group("reward (eqs. 9-17)"))
 

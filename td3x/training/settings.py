@@ -30,7 +30,7 @@ import numpy as np
 from td3x.agent.td3 import TD3Hparams
 from td3x.files import as_tuples, read_mapping
 from td3x.sim import env as env_lib
-from td3x.sim import reward
+from td3x.sim import reward, servo
 from td3x.training.config import HPARAM_FIELDS, Hparams, TrainConfig, default_hparams
 from td3x.training.presets import PRESETS, apply_preset
 
@@ -149,7 +149,7 @@ def resolve(
         preset=preset,
         train=config,
         hparams=values,
-        env={**preset_env, **dict(env_overrides or {})},
+        env=merge_env(preset_env, env_overrides or {}),
         reward={**preset_reward, **dict(reward_overrides or {})},
         checkpoint_every=checkpoint_every,
     )
@@ -242,12 +242,29 @@ def layered(
 def merge_sections(
     data: Mapping[str, Any], overrides: Mapping[str, Mapping[str, Any]]
 ) -> dict[str, dict[str, Any]]:
-    """A config file's four sections (lists as tuples) with ``overrides`` on top, field by field."""
+    """A config file's four sections (lists as tuples) with ``overrides`` on top, field by field.
+
+    The env's ``servo`` merges field by field too (`merge_env`).
+    """
+    sections = {s: {k: as_tuples(v) for k, v in dict(data.get(s) or {}).items()} for s in SECTIONS}
     return {
-        s: {k: as_tuples(v) for k, v in dict(data.get(s) or {}).items()}
-        | dict(overrides.get(s, {}))
+        s: merge_env(sections[s], overrides.get(s, {}))
+        if s == "env"
+        else sections[s] | dict(overrides.get(s, {}))
         for s in SECTIONS
     }
+
+
+def merge_env(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Env settings `over` on top of `base`; a ``servo`` in both merges (`td3x.sim.servo.merge`).
+
+    So ``servo: {clear_path_nodes: 16}`` in a config file keeps the preset's ``law``, and a bare
+    ``--servo`` keeps the file's fields.
+    """
+    merged = {**base, **over}
+    if "servo" in base and "servo" in over:
+        merged["servo"] = servo.merge(base["servo"], over["servo"])
+    return merged
 
 
 def build_env(spec: RunSpec) -> env_lib.ArmReachEnv:
