@@ -2,7 +2,8 @@
 # One device call on an offline GPU host: install the carried wheelhouse, then train the executable
 # preset (experiments/configs/<scene>_executable_gpu.yaml) on SCENES for MINUTES each and score the
 # exported policy on EPISODES held-out problems (seed 9137) without the shield, alone and with the fine
-# positioning, both under the executable criterion and the paper's eq. 17; with SHIELD_EPISODES > 0
+# positioning, both under the executable criterion and the paper's eq. 17 (the run's best policy by
+# its training-time evaluation, policy_best.msgpack, where it wrote one); with SHIELD_EPISODES > 0
 # it is scored again on that many problems with the safety shield on. With FUZZ_ENVS > 0 the scene's
 # shield fuzz and cost follow (benchmarks/shield_throughput.py: FUZZ_ENVS envs x FUZZ_STEPS random
 # steps, default 64, with the shield off and on) into $OUT/<scene>_shield_fuzz.json. With SERVO set
@@ -23,15 +24,16 @@ for scene in $SCENES; do
     --out "$run" --time-limit-min "$MINUTES" "$@" 2>&1 | grep -v warp > "$OUT/${scene}_train.log"
   tail -25 "$OUT/${scene}_train.log"
   cp "$run"/metrics.jsonl "$run"/run.json "$run"/policy*.msgpack "$work"/ 2>/dev/null
-  python3 -m td3x.cli eval "$run" --episodes "$EPISODES" --seed 9137 --no-shield --out "$work/eval" 2>&1 \
+  policy=$run/policy_best.msgpack; [ -f "$policy" ] || policy=$run
+  python3 -m td3x.cli eval "$policy" --episodes "$EPISODES" --seed 9137 --no-shield --out "$work/eval" 2>&1 \
     | grep -v warp | tee "$OUT/${scene}_eval.log" | tail -30
   tar czf "$OUT/$scene.tgz" -C "$work" .  # again below: a run cut off at the limit still returns this
   if [ "$SHIELD_EPISODES" -gt 0 ]; then
-    python3 -m td3x.cli eval "$run" --episodes "$SHIELD_EPISODES" --seed 9137 --shield \
+    python3 -m td3x.cli eval "$policy" --episodes "$SHIELD_EPISODES" --seed 9137 --shield \
       --out "$work/eval_shield" 2>&1 | grep -v warp | tee -a "$OUT/${scene}_eval.log" | tail -30
   fi
   if [ -n "${SERVO:-}" ]; then  # e.g. SERVO="law=time_optimal clear_path_nodes=16"
-    python3 -m td3x.cli eval "$run" --episodes "$EPISODES" --seed 9137 --shield --servo $SERVO \
+    python3 -m td3x.cli eval "$policy" --episodes "$EPISODES" --seed 9137 --shield --servo $SERVO \
       --out "$work/eval_servo" 2>&1 | grep -v warp | tee -a "$OUT/${scene}_eval.log" | tail -30
   fi
   tar czf "$OUT/$scene.tgz" -C "$work" .
