@@ -322,24 +322,28 @@ class ArmKinematics:
         """`forward` for a batch (B, n) in native MuJoCo, as float32 numpy arrays."""
         scene = self.scene
         model, data = scene.model, mujoco.MjData(scene.model)
-        pos, mats, xpos, xmat = [], [], [], []
-        for q in qs:
-            data.qpos[scene.qpos_adr] = q
+        site, geoms, adr = scene.tcp_site, scene.capsule_geoms, scene.qpos_adr
+        n = len(qs)
+        pos, mats = np.empty((n, 3)), np.empty((n, 9))
+        centre, xmat = np.empty((n, len(geoms), 3)), np.empty((n, len(geoms), 9))
+        # MjData's arrays are views of its buffers: bound once, they read each mj_kinematics'
+        # result without the per-access cost (most of this loop's time when looked up each step).
+        qpos, site_xpos, site_xmat = data.qpos, data.site_xpos, data.site_xmat
+        geom_xpos, geom_xmat = data.geom_xpos, data.geom_xmat
+        for i in range(n):
+            qpos[adr] = qs[i]
             mujoco.mj_kinematics(model, data)
-            pos.append(data.site_xpos[scene.tcp_site].copy())
-            mats.append(data.site_xmat[scene.tcp_site].copy())
-            xpos.append(data.geom_xpos[scene.capsule_geoms].copy())
-            xmat.append(data.geom_xmat[scene.capsule_geoms].copy())
-        quat = np.zeros((len(qs), 4))
-        for i, m in enumerate(mats):
-            mujoco.mju_mat2Quat(quat[i], m)
+            pos[i], mats[i] = site_xpos[site], site_xmat[site]
+            centre[i], xmat[i] = geom_xpos[geoms], geom_xmat[geoms]
+        quat = np.zeros((n, 4))
+        for i in range(n):
+            mujoco.mju_mat2Quat(quat[i], mats[i])
         quat *= np.where(quat[:, :1] < 0, -1.0, 1.0)
-        axis = np.stack(xmat).reshape(len(qs), -1, 3, 3)[..., 2]
+        axis = xmat.reshape(n, len(geoms), 3, 3)[..., 2]
         half = scene.capsule_half_length[None, :, None] * axis
-        centre = np.stack(xpos)
         f32 = np.float32
         return Kinematics(
-            tool_pos=np.stack(pos).astype(f32),
+            tool_pos=pos.astype(f32),
             tool_quat=quat[:, [1, 2, 3, 0]].astype(f32),
             capsules=geometry.Capsules(
                 a=(centre - half).astype(f32),
