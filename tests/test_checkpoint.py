@@ -248,7 +248,7 @@ def test_sigkill_during_save_keeps_previous_checkpoint(tmp_path):
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
         )
-    deadline = time.monotonic() + 60.0
+    deadline = time.monotonic() + 300.0  # a hang guard: two jax imports on a loaded 2-core CPU
     for phase, child in children.items():
         # The child signals when it reaches its blocking point; the kill is never a timing race.
         while not (tmp_path / f"{phase}.sig").exists():
