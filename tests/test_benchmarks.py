@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import td3x
+from td3x.evaluation import problems
 from td3x.sim import reward, scenes
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -161,6 +162,23 @@ def test_train_throughput_smoke_writes_a_td3x_row(tmp_path):
     assert math.isclose(row["updates_per_s"], row["env_steps_per_s"] / 4, rel_tol=1e-3)
     # One transition is obs + next_obs (20 floats each), 6 actions, reward, discount: 48 floats.
     assert row["buffer_bytes_per_transition"] >= 48 * 4
+
+
+def test_score_throughput_smoke_scores_rest_to_rest_moves(tmp_path):
+    out = tmp_path / "score.json"
+    module = importlib.import_module("score_throughput")
+    module.main(["--smoke", "--steps", "20", "--json", str(out)])
+    (row,) = _rows(out)
+    assert row["scene"] == "shelf" and row["problems"] == 32 and row["samples_per_trajectory"] == 21
+    assert row["trajectories_per_s"] > 0 and 0.0 <= row["collision_rate"] <= 1.0
+    # The scored moves go from each start to its target and are at rest at both ends.
+    env = shelf_env()
+    problem_set = problems.make_problem_set(env, 3, seed=0)
+    q = module.straight_moves(problem_set, 20)
+    np.testing.assert_allclose(q[:, 0], problem_set.problems.start_q, atol=1e-6)
+    np.testing.assert_allclose(q[:, -1], problem_set.problems.target_q, atol=1e-6)
+    np.testing.assert_allclose(q[:, 1] - q[:, 0], 0.0, atol=2e-3 * np.ptp(q, axis=1).max())
+    assert np.abs(q[:, 11] - q[:, 10]).max() > np.abs(q[:, 1] - q[:, 0]).max()
 
 
 def test_time_to_solve_smoke_writes_a_td3x_row(tmp_path):

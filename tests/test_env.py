@@ -474,6 +474,11 @@ def test_configuration_checks_agree_with_the_step():
         pos, np.asarray(states.pipeline_state.tool_pos).reshape(-1, 3)[:3], atol=1e-5
     )
     assert quat.shape == (3, 4)
+    # The scorer's one-pass form returns exactly what the two separate calls do.
+    one_pass = env.arm.poses_and_distances(q)
+    separate = (*env.arm.tool_poses(q), *env.arm.configuration_distances(q))
+    for got, want in zip(one_pass, separate, strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 def test_jittered_pool_stays_valid_and_floor_is_not_inflated():

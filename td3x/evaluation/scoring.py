@@ -1,8 +1,8 @@
 """One scorer for every planner: joint trajectories on a fixed `ProblemSet`, judged by the env's checks.
 
 `score_trajectory` replays a joint trajectory q (T+1, n), sampled at the set's dt, on one problem:
-forward kinematics and distances come from the env itself (``env.arm.tool_poses`` and
-``env.arm.configuration_distances`` against that problem's obstacle layout), and the collision
+forward kinematics and distances come from the env itself (``env.arm.poses_and_distances``
+against that problem's obstacle layout, one native pass), and the collision
 comparison is `td3x.sim.reward`'s, so a planner's path and the learned policy's are judged by the
 very tests the MDP uses. Success is judged three ways (`td3x.sim.criteria`): ``success``, the
 executable arrival (the paper's tolerances, at rest, no collision or limit violation anywhere);
@@ -196,8 +196,7 @@ def score_trajectory(
         values.update(duration_s=duration, planning_time_s=planning)
         return {**flags, **counts, **values}
 
-    d_o, d_self = env.arm.configuration_distances(q, layout)
-    tool_pos, tool_quat = env.arm.tool_poses(q)
+    tool_pos, tool_quat, d_o, d_self = env.arm.poses_and_distances(q, layout)
     checks = _sample_checks(
         env.config.reward, env.config.self_collision_margin, task, tool_pos, tool_quat, d_o, d_self
     )

@@ -94,6 +94,21 @@ class Arm:
         Returns:
           (d_o, d_self), each of shape (B,) in metres.
         """
+        _, _, d_o, d_self = self.poses_and_distances(qs, obstacles)
+        return d_o, d_self
+
+    def poses_and_distances(
+        self, qs: np.ndarray, obstacles: geometry.Obstacles | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`tool_poses` and `configuration_distances` from one forward-kinematics pass.
+
+        Args:
+          qs: joint configurations, shape (B, n) (rad).
+          obstacles: the layout to check against; None means the scene's own.
+
+        Returns:
+          (tool_pos (B, 3) m, tool_quat (B, 4) (x, y, z, w), d_o (B,) m, d_self (B,) m).
+        """
         qs = np.asarray(qs, np.float32).reshape(-1, self.scene.num_joints)
         # Padded to a power of two so that planners' varying batch sizes compile a few times only.
         size = max(16, 1 << max(0, len(qs) - 1).bit_length())
@@ -102,7 +117,13 @@ class Arm:
         d_o, d_self = self.batch_distances(
             kin.capsules, self.obstacles if obstacles is None else obstacles
         )
-        return np.asarray(d_o)[: len(qs)], np.asarray(d_self)[: len(qs)]
+        count = len(qs)
+        return (
+            kin.tool_pos[:count],
+            kin.tool_quat[:count],
+            np.asarray(d_o)[:count],
+            np.asarray(d_self)[:count],
+        )
 
     def collision_free(self, d_o: np.ndarray, d_self: np.ndarray) -> np.ndarray:
         """The env's collision test on distances: d_o > r_D and self-distance > the margin."""
