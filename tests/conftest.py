@@ -6,10 +6,10 @@ its workers: whole files, the longest first.
 compiled functions there, as ``--dist loadfile`` would. Unlike loadfile, the groups are handed out
 in the order below, longest first (xdist's ``--no-loadscope-reorder``, set in `pytest_configure`):
 xdist's own order, most tests first, started the two-test sharding file last, and the suite then
-waited on one worker. The two arm learning tests are a group each (they share nothing with the rest
-of test_train.py), so they start together, one per worker, and the rest of their file runs behind
-them; test_report.py, test_runner.py and test_cli_ux.py make one group, whose later files load the
-first one's compiles from `xla_cache`.
+waited on one worker. The arm learning test is a group of its own (it shares nothing with the
+rest of test_train.py), so it starts first and the rest of its file runs behind it;
+test_report.py, test_runner.py and test_cli_ux.py make one group, whose later files load the first
+one's compiles from `xla_cache`.
 
 `HEAVY_FIRST` comes from ``pytest --durations=0`` on a 2-core CPU machine (2 workers, with
 `TEST_XLA_OPTIONS`: 193 s for the arm test down to 15 s for test_geometry.py); groups not
@@ -47,15 +47,11 @@ import jax  # noqa: E402  (after XLA_FLAGS, which XLA reads when jax starts its 
 import pytest  # noqa: E402
 
 ARM_TESTS = {
-    "tests/test_train.py::test_arm_open_scene_learns_executable_arrivals_within_150k_steps": (
-        "arm-executable"
-    ),
-    "tests/test_train.py::test_arm_open_scene_kinematic_reaches_80_percent_within_150k_steps": (
-        "arm-vanilla"
-    ),
+    "tests/test_train.py::"
+    "test_arm_open_scene_learns_to_reach_and_with_fine_positioning_arrives_executable": "arm",
 }
-"""The two arm learning tests (~3.7 and ~1.9 min in the suite): a group each, started first, so
-they run side by side on the two workers while the rest of the suite fills in behind them."""
+"""The arm learning test (~4 min in the suite): a group of its own, started first, so it runs on
+one worker while the rest of the suite fills in behind it on both."""
 OWN_GROUPS = {
     **ARM_TESTS,
     # One tiny CLI run each, with the same settings: on one worker they share `xla_cache`, so
@@ -66,8 +62,7 @@ OWN_GROUPS = {
 }
 """Node id (or file) -> xdist group, for tests that do not make a group of their own file."""
 HEAVY_FIRST = (
-    "arm-executable",
-    "arm-vanilla",
+    "arm",
     "tests/test_env.py",
     "tests/test_benchmarks.py",
     "cli-runs",

@@ -1,19 +1,23 @@
-"""The CI arm learning tests' settings at another step budget, for seeds 0-3 vmapped (CPU).
+"""The CI arm learning test's settings at another step budget, for seeds 0-3 vmapped (CPU).
 
-    python experiments/tools/arm_seed_budget.py STEPS [envs=N] [utd=N] [preset=NAME] [HPARAM=VALUE ...]
+    python experiments/tools/arm_seed_budget.py STEPS [envs=N] [utd=N] [preset=NAME] [fine=LAW]
+        [HPARAM=VALUE ...]
     e.g. python experiments/tools/arm_seed_budget.py 150000   (~9 min on 2 cores)
 
 Prints the eval success rate of each seed (128 episodes) at the end of the run, under the env's
 own task (the vanilla run's: 5 cm, orientation free), and its executable rate (1 cm, 0.01 rad, at
 rest; with the preset's fine positioning where it has it); this is how `tests/test_train.py`'s
-ARM_ENV_STEPS, ARM_SUCCESS and ARM_EXECUTABLE were chosen, and the tests build their trainer with
-`arm_trainer` below. With preset=executable the env's task is that preset's (the executable
+ARM_ENV_STEPS, ARM_SUCCESS and ARM_FINE_EXECUTABLE were chosen (the last with fine=time_optimal),
+and the test builds its trainer with `arm_trainer` below. With preset=executable the env's task is that preset's (the executable
 arrival, through its tolerance curriculum), scored with its eval shield on; the collision rate of
-each seed follows.
+each seed follows. With fine=LAW (``proportional`` or ``time_optimal``) each seed's final policy is
+then scored as `td3x eval` scores a policy with its fine positioning (`fine_positioning_rates`):
+the executable rate on 128 held-out problems with the servo of that law taking over at 5 cm.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -22,23 +26,29 @@ import jax
 import numpy as np
 
 import td3x
-from td3x.sim import reward
+from td3x.agent import networks
+from td3x.evaluation import problems, scoring
+from td3x.sim import criteria, reward
+from td3x.sim.env import ArmReachEnv
+from td3x.sim.servo import ServoConfig
 from td3x.training.config import Hparams, TrainConfig, check_config, default_hparams
 from td3x.training.loop import Trainer, make_train
 from td3x.training.presets import apply_preset
 
 STEPS_PER_EPOCH, PREFILL = 20, 2048
+FINE_PROBLEMS, FINE_SEED = 128, 9137
+"""Held-out problems `fine_positioning_rates` scores on, and the seed of their draw."""
 
 
 def arm_trainer(
     preset: str, steps: int, num_envs: int = 32, utd: int = 4, **hparams: float
-) -> tuple[Trainer, Hparams]:
-    """The arm tests' trainer on the open scene for `steps` env steps.
+) -> tuple[Trainer, Hparams, ArmReachEnv]:
+    """The arm test's trainer on the open scene for `steps` env steps, its hparams and its env.
 
     Kinematic, 256 problems, 100-step episodes, 128-128 networks, one evaluation of 128 episodes
     at the end.
     The task is the preset's where it sets one (the executable arrival), else the vanilla test's
-    (5 cm, orientation free). ``hparams`` override the tests' learning rates and the defaults.
+    (5 cm, orientation free). ``hparams`` override the test's learning rates and the defaults.
     """
     num_epochs = math.ceil((steps - PREFILL) / (num_envs * STEPS_PER_EPOCH))
     config = TrainConfig(
@@ -65,7 +75,46 @@ def arm_trainer(
         **env_over,
     )
     check_config(config, hp, env)
-    return make_train(config, env), hp
+    return make_train(config, env), hp, env
+
+
+def fine_positioning_rates(
+    env: ArmReachEnv, trainer: Trainer, state, law: str, seeds: int | None = None
+) -> list[float]:
+    """Executable rates of trained policies with the fine positioning, as `td3x eval` scores them.
+
+    The env is the training env with the servo of ``law`` on (its other settings the defaults:
+    capture at 5 cm) and episodes ending on the executable arrival; the policy still sees the
+    reached flags of its training task (`td3x.evaluation.policy_file.phase_env`). Filter as the
+    trainer's, shield off; `FINE_PROBLEMS` held-out problems (pool seed `FINE_SEED`).
+
+    Args:
+      env: the env the trainer trained in (`arm_trainer`'s).
+      trainer: the trainer that produced ``state``.
+      state: its final training state; with ``seeds``, stacked over that many seeds.
+      law: the servo's law (`td3x.sim.servo.ServoConfig.law`).
+      seeds: the number of stacked seeds, or None for one unstacked state.
+    """
+    config = dataclasses.replace(
+        env.config,
+        servo=ServoConfig(law=law),
+        reward=env.config.reward.replace(**criteria.EXECUTABLE.task()),
+        flag_tolerances=(env.config.reward.r_T, env.config.reward.theta_T),
+    )
+    env = ArmReachEnv(env.scene, config).evaluation_env
+    problem_set = problems.make_problem_set(env, FINE_PROBLEMS, FINE_SEED)
+    rates = []
+    for k in range(1 if seeds is None else seeds):
+        pick = (lambda x: x) if seeds is None else (lambda x, k=k: x[k])
+        policy = networks.ActorPolicy(
+            trainer.networks,
+            trainer.config.normalize_obs,
+            jax.tree.map(pick, state.agent.actor_params),
+            jax.tree.map(pick, state.normalizer),
+        )
+        record, seconds = scoring.record_episodes(env, problem_set, policy)
+        rates.append(scoring.score_record(env, problem_set, record, seconds)[1]["success_rate"])
+    return rates
 
 
 def main(argv: list[str]) -> None:
@@ -73,13 +122,13 @@ def main(argv: list[str]) -> None:
     steps = int(argv[0])
     extra = dict(a.split("=") for a in argv[1:])
     num_envs, utd = int(extra.pop("envs", 32)), int(extra.pop("utd", 4))
-    preset = extra.pop("preset", "vanilla")
-    trainer, hp = arm_trainer(
+    preset, fine = extra.pop("preset", "vanilla"), extra.pop("fine", None)
+    trainer, hp, env = arm_trainer(
         preset, steps, num_envs, utd, **{k: float(v) for k, v in extra.items()}
     )
     keys = jax.vmap(jax.random.PRNGKey)(np.arange(4))
     t = time.perf_counter()
-    _, m = jax.block_until_ready(jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))(keys, hp))
+    state, m = jax.block_until_ready(jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))(keys, hp))
     print(
         steps,
         extra,
@@ -93,6 +142,9 @@ def main(argv: list[str]) -> None:
         f"{time.perf_counter() - t:.0f}s",
         flush=True,
     )
+    if fine:
+        rates = fine_positioning_rates(env, trainer, state, fine, seeds=len(keys))
+        print(f"executable per seed with {fine} fine positioning", np.round(rates, 3), flush=True)
 
 
 if __name__ == "__main__":
