@@ -157,6 +157,14 @@ def autodiff_jacobian(
     return jnp.concatenate([dpos, angular(dquat)], axis=0)
 
 
+def _local_to_global(
+    body_pos: jax.Array, body_quat: jax.Array, local_pos: jax.Array, local_quat: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """A body-fixed frame's world position and rotation matrix (mjx's ``local_to_global``)."""
+    world = body_pos + rotations.quat_rotate_wxyz(local_pos, body_quat)
+    return world, rotations.quat_wxyz_to_mat(rotations.quat_mul_wxyz(body_quat, local_quat))
+
+
 class ArmKinematics:
     """One scene's forward kinematics: jittable (tree or mjx), from MJX data, or native MuJoCo."""
 
@@ -208,24 +216,26 @@ class ArmKinematics:
         """
         tree = self.tree
         pos, quat = self.tree_body_frames(q)
-
-        def frame(body_pos, body_quat, local_pos, local_quat):  # support.local_to_global
-            world = body_pos + rotations.quat_rotate_wxyz(local_pos, body_quat)
-            return world, rotations.quat_wxyz_to_mat(rotations.quat_mul_wxyz(body_quat, local_quat))
-
-        site_pos, site_mat = frame(
-            pos[tree.site_body], quat[tree.site_body], tree.site_pos, tree.site_quat
-        )
+        tool_pos, tool_quat = self._tree_tool_pose(pos, quat)
         at_geoms = [jnp.stack([x[int(b)] for b in tree.geom_body]) for x in (pos, quat)]
-        xpos, mats = jax.vmap(frame)(*at_geoms, tree.geom_pos, tree.geom_quat)
+        xpos, mats = jax.vmap(_local_to_global)(*at_geoms, tree.geom_pos, tree.geom_quat)
         axis = mats[:, :, 2]
         half = self._capsule_half[:, None] * axis
-        quat_tool = rotations.mat_to_quat_wxyz(site_mat)
         return Kinematics(
-            tool_pos=site_pos,
-            tool_quat=rotations.quat_wxyz_to_xyzw(quat_tool),
+            tool_pos=tool_pos,
+            tool_quat=tool_quat,
             capsules=geometry.Capsules(a=xpos - half, b=xpos + half, radius=self._capsule_radius),
         )
+
+    def _tree_tool_pose(
+        self, pos: dict[int, jax.Array], quat: dict[int, jax.Array]
+    ) -> tuple[jax.Array, jax.Array]:
+        """The tool site's world position and (x, y, z, w) quaternion from the tree's body frames."""
+        tree = self.tree
+        site_pos, site_mat = _local_to_global(
+            pos[tree.site_body], quat[tree.site_body], tree.site_pos, tree.site_quat
+        )
+        return site_pos, rotations.quat_wxyz_to_xyzw(rotations.mat_to_quat_wxyz(site_mat))
 
     def tree_body_frames(self, q: jax.Array) -> tuple[dict[int, jax.Array], dict[int, jax.Array]]:
         """World positions and (w, x, y, z) quaternions of the world body and the tree's chain.
@@ -283,11 +293,8 @@ class ArmKinematics:
                 return kin.tool_pos, kin.tool_quat
 
             return *pose(q), autodiff_jacobian(pose, q)
-        tree = self.tree
         pos, quat, axes = self._tree_recursion(q)
-        site = tree.site_body
-        tool = pos[site] + rotations.quat_rotate_wxyz(tree.site_pos, quat[site])
-        tool_mat = rotations.quat_wxyz_to_mat(rotations.quat_mul_wxyz(quat[site], tree.site_quat))
+        tool, tool_quat = self._tree_tool_pose(pos, quat)
         columns = [jnp.zeros(6, q.dtype)] * q.shape[-1]
         for body, index, hinge, anchor, axis in axes:
             if body not in self._tool_chain:
@@ -295,7 +302,6 @@ class ArmKinematics:
             linear = jnp.cross(axis, tool - anchor) if hinge else axis
             angular = axis if hinge else jnp.zeros_like(axis)
             columns[index] = jnp.concatenate([linear, angular])
-        tool_quat = rotations.quat_wxyz_to_xyzw(rotations.mat_to_quat_wxyz(tool_mat))
         return tool, tool_quat, jnp.stack(columns, axis=1)
 
     def mjx_forward(self, q: jax.Array) -> Kinematics:
