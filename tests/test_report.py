@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 
 import jax
 import numpy as np
@@ -48,6 +49,8 @@ def test_eval_report_files_and_reproducible_problem_set(run, tmp_path, capsys):
     alone, fine = conditions.format("off"), conditions.format("on")
     assert f"policy alone ({alone}):" in printed
     assert f"policy + fine positioning ({fine}):" in printed
+    # Each phase says how long its rollout and its scoring took (a large set takes minutes).
+    assert re.search(r"policy alone: rolled out in \d+\.\d s .*, scored in \d+\.\d s", printed)
     servo = summary["with_fine_positioning"]
     assert summary["conditions"] == alone and servo["conditions"] == fine
     assert servo["num_problems"] == 5 and set(servo["criteria"]) == set(summary["criteria"])

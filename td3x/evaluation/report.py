@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -139,9 +140,16 @@ def evaluate_run(  # noqa: PLR0913 (td3x eval's options, one each)
     for phase, with_servo in policy_file.PHASES.items():
         setting = (servo or True) if with_servo else False
         phase_env = policy_file.phase_env(meta, setting, shield)
+        began = time.perf_counter()
         record, seconds = evaluate.record_episodes(phase_env, problem_set, policy)
+        rolled = time.perf_counter()
         scores[phase], summaries[phase] = evaluate.score_record(
             phase_env, problem_set, record, seconds
+        )
+        print(
+            f"  {phase}: rolled out in {rolled - began:.1f} s (compile included), "
+            f"scored in {time.perf_counter() - rolled:.1f} s",
+            flush=True,
         )
         records[phase] = record
         summaries[phase]["criteria"] = evaluate.criteria_labels(phase_env)
