@@ -10,6 +10,10 @@
 # (FIELD=VALUE settings of td3x.sim.servo.ServoConfig) the EPISODES problems are scored once more,
 # shielded, with that fine positioning (`td3x eval --servo`).
 #   SCENES="shelf" MINUTES=5 EPISODES=512 SHIELD_EPISODES=4096 OUT=$OUT bash experiments/gpu_executable.sh
+# With POLICY set (a policy file or run directory, e.g. a committed experiments/results/*/policy_best.msgpack)
+# nothing trains: that policy is scored as above, for the one scene of SCENES.
+#   SCENES=shelf POLICY=experiments/results/shelf_h100_executable/policy_best.msgpack EPISODES=512 \
+#     SHIELD_EPISODES=10000 OUT=$OUT bash experiments/gpu_executable.sh
 # The device returns at most 8 files, so each scene comes back as $OUT/<scene>.tgz (the run's
 # metrics, policy and run.json, the evaluations' metrics and plots) beside its two logs
 # $OUT/<scene>_train.log and $OUT/<scene>_eval.log. Extra arguments go to `td3x train`.
@@ -18,13 +22,20 @@ OUT=${OUT:-gpu_out}; MINUTES=${MINUTES:-5}; SCENES=${SCENES:-shelf}; EPISODES=${
 SHIELD_EPISODES=${SHIELD_EPISODES:-0}
 mkdir -p "$OUT"
 source benchmarks/install_wheelhouse.sh || exit 1  # also writes $OUT/host.txt
+if [ -n "${POLICY:-}" ] && [ "$(echo $SCENES | wc -w)" -ne 1 ]; then
+  echo "POLICY scores one policy: give one scene in SCENES, not '$SCENES'" >&2; exit 2
+fi
 for scene in $SCENES; do
   run=/tmp/run_$scene; work=/tmp/result_$scene; mkdir -p "$work"
-  python3 -m td3x.cli train --config "experiments/configs/${scene}_executable_gpu.yaml" \
-    --out "$run" --time-limit-min "$MINUTES" "$@" 2>&1 | grep -v warp > "$OUT/${scene}_train.log"
-  tail -25 "$OUT/${scene}_train.log"
-  cp "$run"/metrics.jsonl "$run"/run.json "$run"/policy*.msgpack "$work"/ 2>/dev/null
-  policy=$run/policy_best.msgpack; [ -f "$policy" ] || policy=$run
+  if [ -n "${POLICY:-}" ]; then
+    policy=$POLICY
+  else
+    python3 -m td3x.cli train --config "experiments/configs/${scene}_executable_gpu.yaml" \
+      --out "$run" --time-limit-min "$MINUTES" "$@" 2>&1 | grep -v warp > "$OUT/${scene}_train.log"
+    tail -25 "$OUT/${scene}_train.log"
+    cp "$run"/metrics.jsonl "$run"/run.json "$run"/policy*.msgpack "$work"/ 2>/dev/null
+    policy=$run/policy_best.msgpack; [ -f "$policy" ] || policy=$run
+  fi
   python3 -m td3x.cli eval "$policy" --episodes "$EPISODES" --seed 9137 --no-shield --out "$work/eval" 2>&1 \
     | grep -v warp | tee "$OUT/${scene}_eval.log" | tail -30
   tar czf "$OUT/$scene.tgz" -C "$work" .  # again below: a run cut off at the limit still returns this
