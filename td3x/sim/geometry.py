@@ -419,8 +419,12 @@ def capsules_obstacles_distances(
     d_plane = capsule_plane_distance(a, b, r, obs.plane_point[None], obs.plane_normal[None])
     if plane_mask is not None:
         d_plane = jnp.where(plane_mask[:, None], d_plane, jnp.inf)
-    per_group = jnp.stack([_row_min(d) for d in (d_sphere, d_capsule, d_box, d_plane)], axis=0)
-    return jnp.min(per_group, axis=0)
+    # Only the groups the scene has: an empty one's +inf would be a constant that XLA folds at
+    # compile time, broadcast over every batch dimension (seconds for 10,000 shielded episodes).
+    present = [_row_min(d) for d in (d_sphere, d_capsule, d_box, d_plane) if d.shape[-1] > 0]
+    if not present:
+        return jnp.full(caps.radius.shape, jnp.inf, caps.radius.dtype)
+    return jnp.min(jnp.stack(present, axis=0), axis=0)
 
 
 def min_obstacle_distance(
