@@ -90,6 +90,29 @@ def test_actor_policies_of_one_architecture_share_one_compiled_rollout():
     np.testing.assert_allclose(closure, second, atol=1e-5)
 
 
+def test_per_seed_policies_of_a_stacked_state_are_the_seeds_own():
+    env = pillars_env()
+    nets = networks.make_networks(env.observation_size, env.action_size, (16,))
+    actors = [nets.init_actor(jax.random.PRNGKey(k)) for k in range(3)]
+    norms = [
+        networks.init_normalizer(env.observation_size).replace(
+            mean=jnp.full(env.observation_size, float(k))
+        )
+        for k in range(3)
+    ]
+
+    def stack(trees):
+        return jax.tree.map(lambda *x: jnp.stack(x), *trees)
+
+    policies = networks.ActorPolicy.per_seed(nets, True, stack(actors), stack(norms))
+    assert len(policies) == 3
+    obs = jnp.linspace(-1.0, 1.0, env.observation_size)
+    for actor, norm, policy in zip(actors, norms, policies, strict=True):
+        alone = networks.ActorPolicy(nets, True, actor, norm)
+        np.testing.assert_array_equal(policy(obs), alone(obs))
+    assert np.abs(np.asarray(policies[0](obs) - policies[2](obs))).max() > 1e-4
+
+
 def test_random_policy_scores_agree_with_the_env_step_metrics():
     per_problem, summary = random_run()
     assert len(per_problem) == NUM

@@ -18,6 +18,7 @@ import pytest
 from brax.envs.base import Env, State
 
 import td3x
+from td3x.agent import networks
 from td3x.sim.wrappers import ENV_PARAMS_KEY
 from td3x.training.config import Hparams, TrainConfig, check_config, default_hparams
 from td3x.training.loop import Trainer, make_train
@@ -705,5 +706,8 @@ def test_arm_open_scene_learns_to_reach_and_with_fine_positioning_arrives_execut
     result = {k: float(v[-1]) for k, v in metrics.eval.items()}
     result["seconds"] = round(time.perf_counter() - start)
     assert result["eval/success_rate"] >= ARM_SUCCESS, result
-    [fine] = ARM_SEED_BUDGET.fine_positioning_rates(env, trainer, state, "time_optimal")
+    policy = networks.ActorPolicy(
+        trainer.networks, trainer.config.normalize_obs, state.agent.actor_params, state.normalizer
+    )
+    [fine] = ARM_SEED_BUDGET.fine_positioning_rates(env, [policy], "time_optimal")
     assert fine >= ARM_FINE_EXECUTABLE, (fine, result)

@@ -8,9 +8,9 @@ Prints the eval success rate of each seed (128 episodes) at the end of the run, 
 own task (the vanilla run's: 5 cm, orientation free), and its executable rate (1 cm, 0.01 rad, at
 rest; with the preset's fine positioning where it has it); this is how `tests/test_train.py`'s
 ARM_ENV_STEPS, ARM_SUCCESS and ARM_FINE_EXECUTABLE were chosen (the last with fine=time_optimal),
-and the test builds its trainer with `arm_trainer` below. With preset=executable the env's task is that preset's (the executable
-arrival, through its tolerance curriculum), scored with its eval shield on; the collision rate of
-each seed follows. With fine=LAW (``proportional`` or ``time_optimal``) each seed's final policy is
+and the test builds its trainer with `arm_trainer` below. With preset=executable the env's task
+is that preset's (the executable arrival, through its tolerance curriculum), scored with its eval
+shield on; the collision rate of each seed follows. With fine=LAW (``proportional`` or ``time_optimal``) each seed's final policy is
 then scored as `td3x eval` scores a policy with its fine positioning (`fine_positioning_rates`):
 the executable rate on 128 held-out problems with the servo of that law taking over at 5 cm.
 """
@@ -27,8 +27,8 @@ import numpy as np
 
 import td3x
 from td3x.agent import networks
-from td3x.evaluation import problems, scoring
-from td3x.sim import criteria, reward
+from td3x.evaluation import policy_file, problems, scoring
+from td3x.sim import reward
 from td3x.sim.env import ArmReachEnv
 from td3x.sim.servo import ServoConfig
 from td3x.training.config import Hparams, TrainConfig, check_config, default_hparams
@@ -79,39 +79,28 @@ def arm_trainer(
 
 
 def fine_positioning_rates(
-    env: ArmReachEnv, trainer: Trainer, state, law: str, seeds: int | None = None
+    env: ArmReachEnv, policies: list[networks.ActorPolicy], law: str
 ) -> list[float]:
     """Executable rates of trained policies with the fine positioning, as `td3x eval` scores them.
 
     The env is the training env with the servo of ``law`` on (its other settings the defaults:
-    capture at 5 cm) and episodes ending on the executable arrival; the policy still sees the
-    reached flags of its training task (`td3x.evaluation.policy_file.phase_env`). Filter as the
-    trainer's, shield off; `FINE_PROBLEMS` held-out problems (pool seed `FINE_SEED`).
+    capture at 5 cm) and `policy_file.fine_positioning_task`'s task; filter as in training,
+    shield off; `FINE_PROBLEMS` held-out problems (pool seed `FINE_SEED`).
 
     Args:
-      env: the env the trainer trained in (`arm_trainer`'s).
-      trainer: the trainer that produced ``state``.
-      state: its final training state; with ``seeds``, stacked over that many seeds.
+      env: the env the policies trained in (`arm_trainer`'s).
+      policies: the policies to score, e.g. `networks.ActorPolicy.per_seed` of a vmapped run.
       law: the servo's law (`td3x.sim.servo.ServoConfig.law`).
-      seeds: the number of stacked seeds, or None for one unstacked state.
     """
     config = dataclasses.replace(
         env.config,
         servo=ServoConfig(law=law),
-        reward=env.config.reward.replace(**criteria.EXECUTABLE.task()),
-        flag_tolerances=(env.config.reward.r_T, env.config.reward.theta_T),
+        **policy_file.fine_positioning_task(env.config.reward),
     )
     env = ArmReachEnv(env.scene, config).evaluation_env
     problem_set = problems.make_problem_set(env, FINE_PROBLEMS, FINE_SEED)
     rates = []
-    for k in range(1 if seeds is None else seeds):
-        pick = (lambda x: x) if seeds is None else (lambda x, k=k: x[k])
-        policy = networks.ActorPolicy(
-            trainer.networks,
-            trainer.config.normalize_obs,
-            jax.tree.map(pick, state.agent.actor_params),
-            jax.tree.map(pick, state.normalizer),
-        )
+    for policy in policies:
         record, seconds = scoring.record_episodes(env, problem_set, policy)
         rates.append(scoring.score_record(env, problem_set, record, seconds)[1]["success_rate"])
     return rates
@@ -143,7 +132,13 @@ def main(argv: list[str]) -> None:
         flush=True,
     )
     if fine:
-        rates = fine_positioning_rates(env, trainer, state, fine, seeds=len(keys))
+        policies = networks.ActorPolicy.per_seed(
+            trainer.networks,
+            trainer.config.normalize_obs,
+            state.agent.actor_params,
+            state.normalizer,
+        )
+        rates = fine_positioning_rates(env, policies, fine)
         print(f"executable per seed with {fine} fine positioning", np.round(rates, 3), flush=True)
 
 

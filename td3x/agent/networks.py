@@ -415,3 +415,26 @@ class ActorPolicy(flax.struct.PyTreeNode):
         """The action pi(normalize(s)) in [-1, 1] for observations of shape (..., obs_size)."""
         x = normalize(self.normalizer, obs) if self.normalize_obs else obs
         return self.nets.policy(self.actor_params, x)
+
+    @classmethod
+    def per_seed(
+        cls, nets: Networks, normalize_obs: bool, actor_params: dict, normalizer: ObsNormalizer
+    ) -> list[ActorPolicy]:
+        """One policy per seed of actors and statistics stacked over seeds (a vmapped training's).
+
+        Args:
+          nets: the trainer's networks.
+          normalize_obs: whether the trainer normalized observations.
+          actor_params: the actors' parameters, every leaf with a leading seed axis.
+          normalizer: their observation statistics, stacked the same way.
+        """
+        count = jax.tree.leaves(actor_params)[0].shape[0]
+        return [
+            cls(
+                nets,
+                normalize_obs,
+                jax.tree.map(lambda x, k=k: x[k], actor_params),
+                jax.tree.map(lambda x, k=k: x[k], normalizer),
+            )
+            for k in range(count)
+        ]

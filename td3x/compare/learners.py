@@ -130,15 +130,9 @@ def train_td3_seeds(
         epochs=int(epochs),
         env_steps=trainer.env_steps_after(int(epochs)),
     )
-    policies = [
-        networks.ActorPolicy(
-            trainer.networks,
-            spec.train.normalize_obs,
-            jax.tree.map(lambda x, k=k: x[k], state.agent.actor_params),
-            jax.tree.map(lambda x, k=k: x[k], state.normalizer),
-        )
-        for k in range(len(seeds))
-    ]
+    policies = networks.ActorPolicy.per_seed(
+        trainer.networks, spec.train.normalize_obs, state.agent.actor_params, state.normalizer
+    )
     return policies, info
 
 

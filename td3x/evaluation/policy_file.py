@@ -158,6 +158,18 @@ PHASES: dict[str, bool] = {"policy alone": False, "policy + fine positioning": T
 fine-positioning servo taking over in its capture region (`td3x.sim.servo`)."""
 
 
+def fine_positioning_task(trained: reward.RewardConfig) -> dict[str, Any]:
+    """The env options of the fine-positioning phase for a policy trained on ``trained``'s task.
+
+    Episodes end on the executable arrival (`criteria.EXECUTABLE.task`), while the policy still
+    sees eq. 1's reached flags judged by its training task (`EnvConfig.flag_tolerances`).
+    """
+    return {
+        "reward": trained.replace(**criteria.EXECUTABLE.task()),
+        "flag_tolerances": (trained.r_T, trained.theta_T),
+    }
+
+
 def phase_env(
     meta: Mapping[str, Any], servo: bool | Mapping[str, Any], shield: bool | None = None
 ) -> env_lib.ArmReachEnv:
@@ -165,10 +177,10 @@ def phase_env(
 
     With the phase (``servo``), the servo takes the run's own settings when it trained with one
     (else `td3x.sim.servo.ServoConfig`'s defaults; a mapping of its fields replaces those, to
-    score the phase with other settings), and episodes end on the executable arrival
-    (`criteria.EXECUTABLE.task`): the servo's work is to finish what a looser task stops short of.
-    The policy still sees eq. 1's reached flags judged by its training task
-    (`EnvConfig.flag_tolerances`), so until the servo takes over it acts as it learned to.
+    score the phase with other settings), and the task is `fine_positioning_task`'s: episodes end
+    on the executable arrival, the servo's work being to finish what a looser task stops short
+    of, while the policy still sees the reached flags of its training task, so until the servo
+    takes over it acts as it learned to.
     ``shield`` switches the safety shield (`EnvConfig.shield`) on or off; None scores as the run
     evaluated: with the shield where it trained or evaluated with one (``eval_shield``).
     """
@@ -180,13 +192,7 @@ def phase_env(
     setting = own or True
     if isinstance(servo, Mapping):
         setting = servo_lib.with_fields(own, servo)
-    return env_for_policy(
-        meta,
-        servo=setting,
-        reward=trained.replace(**criteria.EXECUTABLE.task()),
-        flag_tolerances=(trained.r_T, trained.theta_T),
-        **extra,
-    )
+    return env_for_policy(meta, servo=setting, **fine_positioning_task(trained), **extra)
 
 
 def score_policy(
