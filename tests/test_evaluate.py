@@ -285,6 +285,36 @@ def test_the_executable_arrival_against_hand_made_trajectories():
     assert s["collision"] and not s["success"] and not s["success_eq17"]
 
 
+def test_trajectories_scored_together_score_as_each_alone_across_blocks(monkeypatch):
+    """`score_trajectories` on a mix (lengths 1-21, a repeated problem, a non-finite one) equals
+    `score_trajectory` on each: every flag and count exactly, every measure to float32 rounding,
+    also when the samples are split over several jitted blocks."""
+    env, ps = pillars_env(), pool_set()
+    q, lengths, _ = evaluate.rollout_policy(env, ps, mixing_policy)
+    qs = [q[i, : lengths[i] + 1] for i in range(NUM)] + [q[3, :1], np.full((4, 6), np.nan)]
+    indices = [*range(NUM), 3, 5]
+    alone = [
+        evaluate.score_trajectory(env, ps, i, x, planning_time_s=0.5)
+        for i, x in zip(indices, qs, strict=True)
+    ]
+    assert sum(len(x) for x in qs) > 64 and any(s["collision"] for s in alone)
+    for block in (evaluate._SAMPLES_PER_CALL, 64, 16):
+        monkeypatch.setattr(evaluate, "_SAMPLES_PER_CALL", block)
+        together = evaluate.score_trajectories(env, ps, indices, qs, planning_time_s=0.5)
+        for a, b in zip(alone, together, strict=True):
+            assert a.keys() == b.keys()
+            for key, value in a.items():
+                if isinstance(value, bool | int):
+                    assert b[key] == value, (block, key)
+                else:
+                    np.testing.assert_allclose(b[key], value, rtol=1e-5, atol=1e-6, err_msg=key)
+    assert not together[-1]["finite"] and np.isnan(together[-1]["min_clearance_m"])
+    with pytest.raises(ValueError, match="2 problem indices for 1 trajectories"):
+        evaluate.score_trajectories(env, ps, [0, 1], qs[:1])
+    with pytest.raises(IndexError):
+        evaluate.score_trajectories(env, ps, [NUM], qs[:1])
+
+
 def test_conditions_name_the_filter_the_servo_and_the_shield():
     assert (
         evaluate.conditions(td3x.make_env("open", filter_order=3, filter_cutoff_hz=2.5))

@@ -127,10 +127,15 @@ def rescored(
             "them with the problems.npz they were scored on (`load_results` returns it)"
         )
     scores = [
-        [
-            score_planned(env, ps, i, score["seed"], q, score["planning_time_s"], score["status"])
-            for i, (score, q) in enumerate(zip(seed_scores, seed_q, strict=True))
-        ]
+        score_planned(
+            env,
+            ps,
+            seed_scores[0]["seed"],
+            [
+                (q, score["planning_time_s"], score["status"])
+                for score, q in zip(seed_scores, seed_q, strict=True)
+            ],
+        )
         for seed_scores, seed_q in zip(run.scores, run.trajectories, strict=True)
     ]
     return dataclasses.replace(run, scores=scores)

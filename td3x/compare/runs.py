@@ -4,7 +4,7 @@ Every planner's runner (`td3x.compare.registry`) gets a `Context` and returns a 
 helpers here score what it planned alike: `scored_run` for a planner that plans each problem,
 `policy_run` for a learned deterministic policy rolled out on the set, `failed_run` for one whose
 training failed. A problem without a trajectory is scored as a failure through
-`td3x.evaluation.scoring.score_trajectory` itself (`failure_score`), never dropped.
+`td3x.evaluation.scoring.score_trajectories` itself (`score_planned`), never dropped.
 """
 
 from __future__ import annotations
@@ -94,64 +94,46 @@ class Context:
         return self.envs["score"]
 
 
-def failure_score(
-    env: env_lib.ArmReachEnv, ps: ProblemSet, i: int, planning_time_s: float | None = None
-) -> dict:
-    """The score of "no trajectory" on problem i, by `score_trajectory` itself.
+Planned = tuple[np.ndarray | None, float, str]
+"""What a planner gave for one problem: its trajectory (None: it found none), seconds, status."""
 
-    A one-sample non-finite trajectory: every flag False (success 0), measured values NaN (so the
-    means leave them out), ``planning_time_s`` as given.
 
-    Args:
-      env: the scoring env.
-      ps: the problems.
-      i: the problem's index.
-      planning_time_s: the time spent before giving up.
+def score_planned(
+    env: env_lib.ArmReachEnv, ps: ProblemSet, seed: int, planned: Sequence[Planned]
+) -> list[dict]:
+    """Every problem's score of what a planner gave for it (problem i: ``planned[i]``), labelled.
 
-    Returns:
-      A score dict with the keys of a real one.
+    Scored together by `scoring.score_trajectories`. A problem without a trajectory is scored as
+    a one-sample non-finite trajectory: every flag False (success 0), measured values NaN (so
+    the means leave them out), its planning time as given. Beside `score_trajectory`'s keys:
+    ``problem``, ``seed``, ``planned`` and ``status``.
     """
     nowhere = np.full((1, env.action_size), np.nan)
-    return scoring.score_trajectory(env, ps, i, nowhere, planning_time_s=planning_time_s)
+    scores = scoring.score_trajectories(
+        env,
+        ps,
+        range(len(planned)),
+        [nowhere if q is None else q for q, _, _ in planned],
+        planning_time_s=[seconds for _, seconds, _ in planned],
+    )
+    for i, (score, (q, _, status)) in enumerate(zip(scores, planned, strict=True)):
+        score.update(problem=i, seed=seed, planned=q is not None, status=status)
+    return scores
 
 
-def score_planned(  # noqa: PLR0913
-    env: env_lib.ArmReachEnv,
-    ps: ProblemSet,
-    i: int,
-    seed: int,
-    q: np.ndarray | None,
-    planning_time_s: float,
-    status: str,
-) -> dict:
-    """Problem i's score of the trajectory q a planner gave (None: it gave none), with its labels.
-
-    Beside `score_trajectory`'s keys: ``problem``, ``seed``, ``planned`` and ``status``.
-    """
-    if q is None:
-        score = failure_score(env, ps, i, planning_time_s)
-    else:
-        score = scoring.score_trajectory(env, ps, i, q, planning_time_s=planning_time_s)
-    score.update(problem=i, seed=seed, planned=q is not None, status=status)
-    return score
-
-
-Plan = Callable[[int, int, int], tuple[np.ndarray | None, float, str]]
+Plan = Callable[[int, int, int], Planned]
 """``plan(k, seed, i) -> (q or None, seconds, status)`` for seed number k and problem i."""
 
 
 def scored_run(ctx: Context, seeds: Sequence[int], plan: Plan) -> PlannerRun:
-    """Plans and scores every problem for every seed; logs each seed's success rate."""
+    """Plans every problem for every seed, then scores each seed's plans; logs its success rate."""
     env, ps = ctx.env, ctx.problem_set
     scores, trajectories = [], []
     for k, seed in enumerate(seeds):
-        seed_scores, seed_q = [], []
-        for i in range(ps.num_problems):
-            q, seconds, status = plan(k, seed, i)
-            seed_scores.append(score_planned(env, ps, i, seed, q, seconds, status))
-            seed_q.append(q)
+        planned = [plan(k, seed, i) for i in range(ps.num_problems)]
+        seed_scores = score_planned(env, ps, seed, planned)
         scores.append(seed_scores)
-        trajectories.append(seed_q)
+        trajectories.append([q for q, _, _ in planned])
         rate = np.mean([s["success"] for s in seed_scores])
         ctx.log(f"{ctx.name} seed {seed}: executable success {rate:.2f}")
     return PlannerRun(ctx.planner, scores, trajectories)
@@ -160,9 +142,7 @@ def scored_run(ctx: Context, seeds: Sequence[int], plan: Plan) -> PlannerRun:
 def failed_run(ctx: Context, seeds: Sequence[int], error: str) -> PlannerRun:
     """Every problem of every seed scored as a failure, with the reason kept."""
     env, ps = ctx.env, ctx.problem_set
-    template = [
-        score_planned(env, ps, i, -1, None, math.nan, error) for i in range(ps.num_problems)
-    ]
+    template = score_planned(env, ps, -1, [(None, math.nan, error)] * ps.num_problems)
     scores = [[dict(score, seed=seed) for score in template] for seed in seeds]
     trajectories = [[None] * ps.num_problems for _ in seeds]
     return PlannerRun(ctx.planner, scores, trajectories, {"error": error})
@@ -181,11 +161,10 @@ def policy_run(
     for seed, policy in zip(seeds, policies, strict=True):
         qs, lengths, seconds = scoring.rollout_policy(rollout_env, ps, policy)
         per_problem = seconds / ps.num_problems
-        seed_scores, seed_q = [], []
-        for i in range(ps.num_problems):
-            q = np.asarray(qs[i, : int(lengths[i]) + 1], np.float64)
-            seed_scores.append(score_planned(ctx.env, ps, i, seed, q, per_problem, "rollout"))
-            seed_q.append(q)
+        seed_q = [np.asarray(q[: int(n) + 1], np.float64) for q, n in zip(qs, lengths, strict=True)]
+        seed_scores = score_planned(
+            ctx.env, ps, seed, [(q, per_problem, "rollout") for q in seed_q]
+        )
         scores.append(seed_scores)
         trajectories.append(seed_q)
         rate = np.mean([s["success"] for s in seed_scores])

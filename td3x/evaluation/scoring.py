@@ -1,8 +1,8 @@
 """One scorer for every planner: joint trajectories on a fixed `ProblemSet`, judged by the env's checks.
 
 `score_trajectory` replays a joint trajectory q (T+1, n), sampled at the set's dt, on one problem:
-forward kinematics and distances come from the env itself (``env.arm.poses_and_distances``
-against that problem's obstacle layout, one native pass), and the collision
+forward kinematics and distances come from the env itself (its arm's native forward kinematics,
+then its jitted `Arm.distances` against that problem's obstacle layout), and the collision
 comparison is `td3x.sim.reward`'s, so a planner's path and the learned policy's are judged by the
 very tests the MDP uses. Success is judged three ways (`td3x.sim.criteria`): ``success``, the
 executable arrival (the paper's tolerances, at rest, no collision or limit violation anywhere);
@@ -10,7 +10,7 @@ executable arrival (the paper's tolerances, at rest, no collision or limit viola
 on). It returns every metric of DOMAIN.md's "Trajectory quality".
 `rollout_policy` records the learned policy's deterministic episodes on the whole set at once (vmap
 over ``env.reset_to_problem``, ``lax.scan`` over ``env.step``), and `evaluate_policy` scores them
-and cross-checks the scores against the env's own step metrics.
+(`score_trajectories`, batched) and cross-checks the scores against the env's own step metrics.
 
 Replay accuracy: the env's step runs forward kinematics in float32
 (`td3x.sim.env.EnvConfig.kinematics`: its joint-tree recursion or MJX), the replay in native MuJoCo
@@ -25,6 +25,7 @@ import functools
 import math
 import time
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +35,7 @@ from flax import struct
 from td3x.evaluation import problems, trajectory
 from td3x.evaluation.problems import ProblemSet
 from td3x.sim import criteria, geometry, reward, rotations
+from td3x.sim.arm import Arm
 from td3x.sim.criteria import EQ17, EXECUTABLE, Criterion
 from td3x.sim.env import ArmReachEnv
 from td3x.sim.problem_pool import Problem
@@ -80,7 +82,10 @@ class SampleChecks:
     collision: np.ndarray
 
 
-@jax.jit
+_SAMPLES_PER_CALL = 1 << 13
+"""Samples (configurations) per batched distance call of `score_trajectories`: bounds its memory."""
+
+
 def _judge(
     cfg: reward.RewardConfig,
     margin: jax.Array,
@@ -97,26 +102,71 @@ def _judge(
     return SampleChecks(d_t=d_t, angle=angle, collision=collision)
 
 
-def _sample_checks(
+@functools.partial(jax.jit, static_argnames=("arm",))
+def _batch_checks(
+    arm: Arm,
     cfg: reward.RewardConfig,
-    margin: float,
-    task: Problem,
-    tool_pos: np.ndarray,
-    tool_quat: np.ndarray,
-    d_o: np.ndarray,
-    d_self: np.ndarray,
-) -> SampleChecks:
-    """`_judge` on samples padded to a power of two (few compiles for any trajectory length)."""
-    count = len(d_o)
-    size = max(16, 1 << max(0, count - 1).bit_length())
+    margin: jax.Array,
+    tasks: Problem,
+    layouts: geometry.Obstacles,
+    tool_pos: jax.Array,
+    tool_quat: jax.Array,
+    caps: geometry.Capsules,
+) -> tuple[jax.Array, jax.Array, SampleChecks]:
+    """d_o, self-distance and `_judge` for a batch of samples, each with its own task and layout."""
+    d_o, d_self = jax.vmap(arm.distances)(caps, layouts)
+    judge = jax.vmap(_judge, in_axes=(None, None, 0, 0, 0, 0, 0))
+    return d_o, d_self, judge(cfg, margin, tasks, tool_pos, tool_quat, d_o, d_self)
 
-    def pad(x: np.ndarray) -> np.ndarray:
-        return np.concatenate([x, np.repeat(x[:1], size - count, axis=0)]).astype(np.float32)
 
-    out = _judge(
-        cfg, np.float32(margin), task, pad(tool_pos), pad(tool_quat), pad(d_o), pad(d_self)
-    )
-    return jax.tree.map(lambda x: np.asarray(x)[:count], out)
+@struct.dataclass
+class _Samples:
+    """Per-sample measures of trajectories laid end to end: tool position, d_o, self-distance, checks."""
+
+    tool_pos: np.ndarray
+    d_o: np.ndarray
+    d_self: np.ndarray
+    checks: SampleChecks
+
+
+def _trajectory_samples(
+    env: ArmReachEnv, problem_set: ProblemSet, indices: Sequence[int], qs: Sequence[np.ndarray]
+) -> list[_Samples]:
+    """Each trajectory's `_Samples`, computed for all of their samples together.
+
+    The samples are laid end to end, each with its problem's task and obstacle layout, and go
+    through native forward kinematics and one jitted distance-and-check call per block of
+    `_SAMPLES_PER_CALL`, the last block padded to a power of two (at least 16), so that any mix of
+    lengths and counts compiles a few times only and padding costs less than the last block.
+    """
+    if not qs:
+        return []
+    lengths = [len(q) for q in qs]
+    flat = np.concatenate(qs).astype(np.float32)
+    rows = np.repeat(np.asarray(indices), lengths)
+    total = len(flat)
+    cfg, margin = env.config.reward, np.float32(env.config.self_collision_margin)
+    parts = []
+    for first in range(0, total, _SAMPLES_PER_CALL):
+        # A last, shorter block is filled up to a power of two with its first sample, dropped after.
+        kept = min(_SAMPLES_PER_CALL, total - first)
+        take = np.arange(first, first + max(16, 1 << (kept - 1).bit_length()))
+        take[take >= total] = first
+        kin = env.arm.kinematics.native(flat[take])
+        tasks, layouts = _rows((problem_set.problems, problem_set.obstacles), rows[take])
+        d_o, d_self, checks = _batch_checks(
+            env.arm, cfg, margin, tasks, layouts, kin.tool_pos, kin.tool_quat, kin.capsules
+        )
+        block = _Samples(tool_pos=kin.tool_pos, d_o=d_o, d_self=d_self, checks=checks)
+        parts.append(_rows(block, slice(kept)))
+    samples = jax.tree.map(lambda *x: np.concatenate(x), *parts)
+    ends = np.cumsum(lengths)
+    return [_rows(samples, slice(end - n, end)) for n, end in zip(lengths, ends, strict=True)]
+
+
+def _rows(tree: Any, which: np.ndarray | slice) -> Any:
+    """Every leaf of ``tree`` indexed by ``which`` along its first axis, as numpy arrays."""
+    return jax.tree.map(lambda x: np.asarray(x)[which], tree)
 
 
 def _arrived(checks: SampleChecks, speed: np.ndarray, criterion: Criterion) -> np.ndarray:
@@ -173,22 +223,89 @@ def score_trajectory(
     Raises:
       ValueError: q is not (T+1, n), or the set does not match the env.
     """
+    (score,) = score_trajectories(
+        env, problem_set, [i], [q], planning_time_s=planning_time_s, limit_tol=limit_tol
+    )
+    return score
+
+
+def score_trajectories(
+    env: ArmReachEnv,
+    problem_set: ProblemSet,
+    indices: Sequence[int],
+    qs: Sequence[np.ndarray],
+    *,
+    planning_time_s: float | Sequence[float] | None = None,
+    limit_tol: float = 1e-3,
+) -> list[dict[str, bool | int | float]]:
+    """Scores trajectory k on problem ``indices[k]``, each exactly as `score_trajectory` does.
+
+    The forward kinematics, distances and per-sample checks of all of them run batched (native
+    kinematics in one pass per batch, one jitted call for the distances and checks), which is
+    what makes scoring thousands of episodes take seconds rather than minutes.
+
+    Args:
+      env: the env the set was made for.
+      problem_set: the problems.
+      indices: each trajectory's problem index.
+      qs: the joint trajectories, each (T_k+1, n), lengths free.
+      planning_time_s: one time for all, one per trajectory, or None (NaN).
+      limit_tol: relative slack on the velocity and acceleration limits.
+
+    Returns:
+      One `score_trajectory` dict per trajectory, in order.
+
+    Raises:
+      ValueError: a trajectory is not (T+1, n), the counts differ, or the set does not match.
+    """
     problems.check_compatible(env, problem_set)
-    task = problems.problem(problem_set, i)
-    layout = problems.problem_obstacles(problem_set, i)
-    q = np.asarray(q, np.float64)
+    if len(indices) != len(qs):
+        raise ValueError(f"{len(indices)} problem indices for {len(qs)} trajectories")
+    if planning_time_s is None or np.ndim(planning_time_s) == 0:
+        planning = [float("nan") if planning_time_s is None else float(planning_time_s)] * len(qs)
+    else:
+        planning = [float(t) for t in planning_time_s]
     n = env.action_size
-    if q.ndim != 2 or q.shape[0] < 1 or q.shape[1] != n:
-        raise ValueError(f"q must have shape (T+1, {n}), got {q.shape}")
+    qs = [np.asarray(q, np.float64) for q in qs]
+    for i, q in zip(indices, qs, strict=True):
+        problems.problem(problem_set, i)  # checks the index
+        if q.ndim != 2 or q.shape[0] < 1 or q.shape[1] != n:
+            raise ValueError(f"q must have shape (T+1, {n}), got {q.shape}")
+    finite = [k for k, q in enumerate(qs) if np.isfinite(q).all()]
+    samples = dict(
+        zip(
+            finite,
+            _trajectory_samples(
+                env, problem_set, [indices[k] for k in finite], [qs[k] for k in finite]
+            ),
+            strict=True,
+        )
+    )
+    return [
+        _score(env, problem_set, i, q, samples.get(k), planning[k], limit_tol)
+        for k, (i, q) in enumerate(zip(indices, qs, strict=True))
+    ]
+
+
+def _score(  # noqa: PLR0913
+    env: ArmReachEnv,
+    problem_set: ProblemSet,
+    i: int,
+    q: np.ndarray,
+    samples: _Samples | None,
+    planning: float,
+    limit_tol: float,
+) -> dict[str, bool | int | float]:
+    """`score_trajectory`'s dict from the trajectory and its samples (None: it is not finite)."""
+    task = problems.problem(problem_set, i)
     dt, steps = problem_set.dt, q.shape[0] - 1
     duration = trajectory.execution_time(steps, dt)
-    planning = float("nan") if planning_time_s is None else float(planning_time_s)
     traj = trajectory.Trajectory.from_positions(q, dt)
     violations = trajectory.limit_violations(traj, env.limits, limit_tol)
     counts = {"steps": steps, **{k: v for k, v in violations.items() if k.endswith("violations")}}
     starts = bool(np.abs(q[0] - np.asarray(task.start_q)).max() <= START_TOL)
     limit_violation = any(counts[k] > 0 for k in counts if k.endswith("violations"))
-    if not np.isfinite(q).all():
+    if samples is None:
         flags = dict.fromkeys(_SUCCESSES, False)
         flags.update(collision=False, position_reached=False, pose_reached=False)
         flags.update(limit_violation=limit_violation, starts_at_start=starts, finite=False)
@@ -196,10 +313,7 @@ def score_trajectory(
         values.update(duration_s=duration, planning_time_s=planning)
         return {**flags, **counts, **values}
 
-    tool_pos, tool_quat, d_o, d_self = env.arm.poses_and_distances(q, layout)
-    checks = _sample_checks(
-        env.config.reward, env.config.self_collision_margin, task, tool_pos, tool_quat, d_o, d_self
-    )
+    checks, d_o = samples.checks, samples.d_o
     speed = np.abs(traj.qd).max(axis=1)
     collision = bool(checks.collision.any())
     clean = not collision and not limit_violation and starts
@@ -226,12 +340,12 @@ def score_trajectory(
         ),
         "duration_s": duration,
         "joint_path_length_rad": trajectory.joint_path_length(q),
-        "cartesian_path_length_m": trajectory.cartesian_path_length(tool_pos),
+        "cartesian_path_length_m": trajectory.cartesian_path_length(samples.tool_pos),
         "jerk_mean": jerk.mean,
         "jerk_max": jerk.max,
         "jerk_integrated_sq": jerk.integrated_sq,
         "min_clearance_m": float(d_o.min()),
-        "min_self_distance_m": float(d_self.min()),
+        "min_self_distance_m": float(samples.d_self.min()),
         "first_collision_time_s": float(np.argmax(checks.collision) * dt)
         if collision
         else float("nan"),
@@ -496,19 +610,21 @@ def score_record(
     Returns:
       ``(per_problem, summary)`` as `evaluate_policy`.
     """
-    per_time = seconds / problem_set.num_problems
-    per_problem = []
-    for i in range(problem_set.num_problems):
-        q = record.q[i, : int(record.lengths[i]) + 1]
-        score = score_trajectory(
-            env, problem_set, i, q, planning_time_s=per_time, limit_tol=limit_tol
-        )
+    count = problem_set.num_problems
+    per_problem = score_trajectories(
+        env,
+        problem_set,
+        range(count),
+        [record.q[i, : int(record.lengths[i]) + 1] for i in range(count)],
+        planning_time_s=seconds / count,
+        limit_tol=limit_tol,
+    )
+    for i, score in enumerate(per_problem):
         score.update(
             problem=i,
             env_success=bool(record.env_success[i]),
             env_collision=bool(record.env_collision[i]),
         )
-        per_problem.append(score)
     summary = summarize(per_problem)
     agree = [
         s["success_task"] == s["env_success"] and s["collision"] == s["env_collision"]
