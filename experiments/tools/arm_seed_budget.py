@@ -1,8 +1,10 @@
 """The CI arm learning test's settings at another step budget, for seeds 0-3 vmapped (CPU).
 
     python experiments/tools/arm_seed_budget.py STEPS [envs=N] [utd=N] [preset=NAME] [fine=LAW]
-        [HPARAM=VALUE ...]
+        [seeds=FIRST-LAST] [HPARAM=VALUE ...]
     e.g. python experiments/tools/arm_seed_budget.py 150000   (~9 min on 2 cores)
+    seeds=4-11 trains those seeds instead (inclusive), to see how far the test's thresholds sit
+    below a draw that is not the test's own (another machine's float rounding is such a draw).
 
 Prints the eval success rate of each seed (128 episodes) at the end of the run, under the env's
 own task (the vanilla run's: 5 cm, orientation free), and its executable rate (1 cm, 0.01 rad, at
@@ -107,15 +109,16 @@ def fine_positioning_rates(
 
 
 def main(argv: list[str]) -> None:
-    """Trains seeds 0-3 vmapped and prints their final eval rates (the module docstring)."""
+    """Trains the seeds vmapped and prints their final eval rates (the module docstring)."""
     steps = int(argv[0])
     extra = dict(a.split("=") for a in argv[1:])
     num_envs, utd = int(extra.pop("envs", 32)), int(extra.pop("utd", 4))
     preset, fine = extra.pop("preset", "vanilla"), extra.pop("fine", None)
+    first, last = (int(x) for x in extra.pop("seeds", "0-3").split("-"))
     trainer, hp, env = arm_trainer(
         preset, steps, num_envs, utd, **{k: float(v) for k, v in extra.items()}
     )
-    keys = jax.vmap(jax.random.PRNGKey)(np.arange(4))
+    keys = jax.vmap(jax.random.PRNGKey)(np.arange(first, last + 1))
     t = time.perf_counter()
     state, m = jax.block_until_ready(jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))(keys, hp))
     print(
