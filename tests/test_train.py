@@ -663,7 +663,9 @@ ARM_SUCCESS = 0.7
 """Eval success (5 cm, orientation free, the policy alone) the arm test requires. Measured at this
 budget, 128 eval episodes, seeds 0-3, by `python experiments/tools/arm_seed_budget.py 150000
 fine=time_optimal` (seeds vmapped, 503 s on this project's 2-core CPU, 2026-12-21): 0.813, 0.781,
-0.859, 0.930, mean 0.846 (the issue's 80 % is met on average, not by every seed). On 2026-12-17,
+0.859, 0.930, mean 0.846 (the issue's 80 % is met on average, not by every seed); seeds 4-11
+(`... seeds=4-11`, 222 s, 2026-12-22): 0.906, 0.867, 0.922, 0.898, 0.898, 0.898, 0.836, 0.836.
+On 2026-12-17,
 before later changes to the step's arithmetic, the same seeds gave 0.930, 0.859, 0.906, 0.914 with
 4 updates per step (0.844, 0.883, 0.875, 0.953 with 8, so the test takes 4). A threshold of 0.8
 sat inside that spread: a change of float rounding (another CPU's codegen, a reordered sum) is a
@@ -674,7 +676,8 @@ ARM_FINE_EXECUTABLE = 0.5
 """Executable arrivals (1 cm, 0.01 rad, at rest <= 0.05 rad/s, no collision, no limit violation)
 the same trained policy must reach with the fine positioning (the time-optimal servo taking over
 at 5 cm; filter off, no shield), on 128 held-out problems (`arm_seed_budget.fine_positioning_rates`).
-Measured with ARM_SUCCESS's run: 0.695, 0.820, 0.875, 0.812 for seeds 0-3; untrained (`...
+Measured with ARM_SUCCESS's run: 0.695, 0.820, 0.875, 0.812 for seeds 0-3 (seeds 4-11: 0.750,
+0.812, 0.766, 0.789, 0.820, 0.836, 0.703, 0.773); untrained (`...
 arm_seed_budget.py 2700 fine=time_optimal`: the prefill and one epoch) 0.008, 0.023, 0.000,
 0.016. The executable preset's own learning is not what this tests: on `open` its learning curve
 is flat to about 300,000 env steps (experiments/README.md), and at this budget seeds 0-3 gave
