@@ -847,8 +847,8 @@ def test_jerk_limit_ramps_the_accelerations_and_is_observable():
     np.testing.assert_allclose(obs[1:, :, EQ1_SIZE:], qdd, atol=2e-3)  # the field is qdd_cmd
     jerks = np.abs(np.diff(qdd, axis=0)) / dt
     gap = np.minimum(q[3:] - np.asarray(env.limits.q_min), np.asarray(env.limits.q_max) - q[3:])
-    far = gap > 0.5  # eq. 3's braking for a position limit may exceed it (limits.limit_jerk)
-    assert far.mean() > 0.5 and jerks[far].max() <= jerk * (1 + 1e-3)
+    # Near a position limit too: the jerk limit brakes in time for eq. 3 (limits.limit_jerk).
+    assert (gap < 0.5).any() and jerks.max() <= jerk * (1 + 1e-3)
     unlimited, _ = _alternating_rollout(small_env("open"))
     assert (np.abs(np.diff(unlimited, n=3, axis=0)) / dt**3).max() > 2 * jerk  # it can fail
     with pytest.raises(ValueError, match=r"max_joint_jerk must be > 0 \(inf: no limit\)"):

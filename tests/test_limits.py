@@ -101,8 +101,15 @@ JERK = 100.0
     ],
 )
 def test_limit_jerk_hand_computed(qd_prev, qdd_prev, qd_desired, expected):
+    far = lim.make_joint_limits([-100.0], [100.0], 5.0, QDD)  # no position limit in reach
     qd = lim.limit_jerk(
-        _one_joint(), jnp.array([qd_desired]), jnp.array([qd_prev]), jnp.array([qdd_prev]), JERK, DT
+        far,
+        jnp.array([0.0]),
+        jnp.array([qd_desired]),
+        jnp.array([qd_prev]),
+        jnp.array([qdd_prev]),
+        JERK,
+        DT,
     )
     np.testing.assert_allclose(np.asarray(qd), [expected], rtol=1e-5)
 
@@ -112,7 +119,7 @@ def test_jerk_limited_run_up_to_full_speed_ramps_every_acceleration():
     q, qd, qdd, speeds, accels = 0.0, 0.0, 0.0, [], []
     for _ in range(60):
         desired = lim.limit_jerk(
-            limits, jnp.array([5.0]), jnp.array([qd]), jnp.array([qdd]), JERK, DT
+            limits, jnp.array([q]), jnp.array([5.0]), jnp.array([qd]), jnp.array([qdd]), JERK, DT
         )
         q_next, qd_next = lim.step_positions(limits, jnp.array([q]), jnp.array([qd]), desired, DT)
         qdd = (float(qd_next[0]) - qd) / DT
@@ -123,6 +130,81 @@ def test_jerk_limited_run_up_to_full_speed_ramps_every_acceleration():
     assert steps.max() <= JERK * DT * (1 + 1e-4)  # the jerk limit held on every step
     assert max(accels) == pytest.approx(QDD, rel=1e-4)  # through the acceleration limit
     assert max(speeds) <= 5.0 and speeds[-1] == pytest.approx(5.0, abs=1e-3)  # onto full speed
+
+
+def _jerk_limited_run(limits, q0, desired, jerk, dt, horizon=None):
+    """One joint from rest at q0: limit_jerk then step_positions on each desired speed; (q, qdd)."""
+    q, qd, qdd, qs, accels = q0, 0.0, 0.0, [q0], [0.0]
+    for want in desired:
+        wanted = lim.limit_jerk(
+            limits, jnp.array([q]), jnp.array([want]), jnp.array([qd]), jnp.array([qdd]), jerk, dt,
+            horizon,
+        )  # fmt: skip
+        q_next, qd_next = lim.step_positions(limits, jnp.array([q]), jnp.array([qd]), wanted, dt)
+        qdd = (float(qd_next[0]) - qd) / dt
+        q, qd = float(q_next[0]), float(qd_next[0])
+        qs.append(q)
+        accels.append(qdd)
+    return np.asarray(qs), np.asarray(accels)
+
+
+def test_a_full_speed_run_at_a_position_limit_brakes_within_the_jerk_limit():
+    """[-1, 1] rad, 3 rad/s, 10 rad/s^2, jerk 100, dt 0.05: from rest at -0.9, full speed asked
+    towards +1 for 4 s, then towards -1. Before the position rule, eq. 3's brake at the limit took
+    the acceleration from 0 to -10 in a step or two (jerk 112 here). Now the jerk limit holds on
+    every step, and the joint still reaches each limit."""
+    limits = lim.make_joint_limits([-1.0], [1.0], 3.0, 10.0)
+    assert lim.brake_horizon(limits, 100.0, DT) == 13  # ceil(4 + 3.5 / 0.5) + 2
+    desired = [10.0] * 80 + [-10.0] * 80
+    q, accels = _jerk_limited_run(limits, -0.9, desired, 100.0, DT)
+    assert np.abs(np.diff(accels)).max() <= 100.0 * DT * (1 + 1e-4)
+    assert np.abs(accels).max() <= 10.0 * (1 + 1e-5) and np.abs(np.diff(q)).max() <= 3.0 * DT
+    assert q.min() >= -1.0 and q.max() <= 1.0
+    # Pressed on against each limit, it hovers within a few mm of it, slower than 0.05 rad/s.
+    assert q[70:81].min() > 0.99 and np.abs(np.diff(q[70:81])).max() < 0.05 * DT
+    assert q[150:].max() < -0.99 and np.abs(np.diff(q[150:])).max() < 0.05 * DT
+
+
+def test_fuzz_the_jerk_limit_holds_every_step_with_eq3():
+    """Random limits, dt, jerk limits and starts at rest (some at a limit); random, extreme and
+    limit-slamming commands for 200 steps: every step's acceleration differs from the previous one
+    by at most jerk dt, and eq. 3's speed, acceleration and position limits hold."""
+    limits, _, q0, desired = _fuzz_problem(seed=2)
+    rng = np.random.default_rng(2)
+    qdd_max = rng.uniform(5.0, 20.0, (N_TRAJ, N_JOINTS))
+    limits = limits.replace(qdd_max=jnp.asarray(qdd_max, jnp.float32))
+    dt = rng.uniform(0.02, 0.1, N_TRAJ)
+    jerk = np.exp(rng.uniform(np.log(50.0), np.log(400.0), N_TRAJ))
+    horizon = max(
+        lim.brake_horizon(jax.tree.map(lambda x, i=i: x[i], limits), jerk[i], dt[i])
+        for i in range(N_TRAJ)
+    )
+
+    def rollout(limits, dt, jerk, q0, desired):
+        def body(carry, qd_desired):
+            q, qd_prev, qdd_prev = carry
+            wanted = lim.limit_jerk(limits, q, qd_desired, qd_prev, qdd_prev, jerk, dt, horizon)
+            q_next, qd = lim.step_positions(limits, q, qd_prev, wanted, dt)
+            return (q_next, qd, (qd - qd_prev) / dt), (q_next, qd, (qd - qd_prev) / dt)
+
+        zeros = jnp.zeros_like(q0)
+        return jax.lax.scan(body, (q0, zeros, zeros), desired)[1]
+
+    batched = jax.jit(jax.vmap(rollout, in_axes=(0, 0, 0, 0, 1), out_axes=1))
+    f32 = jnp.float32
+    q, qd, qdd = (
+        np.asarray(x, np.float64)
+        for x in batched(limits, jnp.asarray(dt, f32), jnp.asarray(jerk, f32), q0, desired)
+    )
+    accels = np.concatenate([np.zeros_like(qdd[:1]), qdd])
+    step = jerk[None, :, None] * dt[None, :, None]
+    # float32 velocities divided by dt twice: about 1e-3 rad/s^2 of rounding per acceleration.
+    assert np.all(np.abs(np.diff(accels, axis=0)) <= step * (1 + 1e-4) + 2e-3)
+    assert np.all(np.abs(qd) <= np.asarray(limits.qd_max, np.float64) * (1 + REL_TOL))
+    assert np.all(np.abs(qdd) <= qdd_max * (1 + 1e-4) + 2e-3)
+    assert np.all((q >= np.asarray(limits.q_min)) & (q <= np.asarray(limits.q_max)))
+    near = np.minimum(q - np.asarray(limits.q_min), np.asarray(limits.q_max) - q) < 0.05
+    assert near.mean() > 0.05  # the commands drive the joints to their limits
 
 
 # --------------------------------------------------------------------------------------------------

@@ -95,6 +95,11 @@ class ArmReachEnv(Env):
             qd_max * config.control_dt if config.max_increment is None else config.max_increment
         )
         self._max_increment = jnp.asarray(np.broadcast_to(increment, qd_max.shape), jnp.float32)
+        self._brake_horizon = (
+            limits.brake_horizon(self.limits, config.max_joint_jerk, config.control_dt)
+            if config.max_joint_jerk < math.inf
+            else 0
+        )
         self.filter = (
             filters.make_butterworth(
                 config.filter_order, config.filter_cutoff_hz, config.control_dt
@@ -368,7 +373,14 @@ class ArmReachEnv(Env):
             qd_desired = jnp.where(servo_on, qd_servo, qd_desired)
         if self.config.max_joint_jerk < math.inf:
             qd_desired = limits.limit_jerk(
-                self.limits, qd_desired, prev.qd_cmd, prev.qdd_cmd, self.config.max_joint_jerk, dt
+                self.limits,
+                prev.q_cmd,
+                qd_desired,
+                prev.qd_cmd,
+                prev.qdd_cmd,
+                self.config.max_joint_jerk,
+                dt,
+                self._brake_horizon,
             )
         q_cmd, qd_cmd = limits.step_positions(self.limits, prev.q_cmd, prev.qd_cmd, qd_desired, dt)
         if self.config.servo is not None and self.shield is None:

@@ -8,6 +8,9 @@ all three limits now and keeps every future step feasible. The kinematic model i
 integrates: the velocity qd is held over the control period, so q_next = q + qd * dt, and the
 acceleration of a step is (qd - qd_prev) / dt.
 
+`limit_jerk`, run before it where the env has a jerk limit, ramps the accelerations and brakes for
+the speed and position limits early enough that `constrain_velocity` need not brake harder.
+
 `limits_from_model` reads the limits from an MJCF model: positions from the joints' `range`, and the
 velocity and acceleration limits from two custom numerics in the model file::
 
@@ -170,13 +173,66 @@ def constrain_velocity(
     return jnp.clip(qd, -v_neg, v_pos)
 
 
+JERK_CHOICES = 9
+"""Accelerations `limit_jerk` weighs per joint per step against the position limits, spread over one
+step's jerk-limited reach (beside the desired one itself)."""
+
+
+def brake_horizon(limits: JointLimits, jerk_max: float, dt: float) -> int:
+    """`limit_jerk`'s look-ahead: steps in which any joint's jerk-limited brake passes rest.
+
+    From any speed and acceleration inside the limits, with the acceleration ramped at
+    ``jerk_max`` to -qdd_max. Ramping the acceleration from +qdd_max to -qdd_max takes 2 qdd_max / (jerk dt) steps and adds
+    at most qdd_max^2 / (2 jerk) to the speed; braking that speed at qdd_max takes the rest.
+    Needs concrete limits (not traced).
+    """
+    qd_max, qdd_max = np.asarray(limits.qd_max, np.float64), np.asarray(limits.qdd_max, np.float64)
+    ramp = 2.0 * qdd_max / (jerk_max * dt)
+    brake = (qd_max + qdd_max**2 / (2.0 * jerk_max)) / (qdd_max * dt)
+    return int(np.ceil(np.max(ramp + brake))) + 2
+
+
+def _brakes_inside(
+    gap: jax.Array,
+    speed: jax.Array,
+    accel: jax.Array,
+    qdd_max: jax.Array,
+    jerk_max: float | jax.Array,
+    dt: float | jax.Array,
+    horizon: int,
+) -> jax.Array:
+    """Whether a step at ``speed`` with ``accel``, ``gap`` short of a position limit, can brake.
+
+    The gap is measured along the motion (rad). Braking: the acceleration ramped down at
+    ``jerk_max`` to -qdd_max; eq. 3's speed bound towards the limit (`_admissible_speed`) must
+    hold on this step and every later one, and the joint must come to rest within ``horizon``
+    steps.
+
+    ``speed`` and ``accel`` broadcast against ``gap`` (per joint, one column per candidate).
+    """
+
+    def step(carry, _):
+        gap, speed, accel, ok = carry
+        ok = ok & (speed <= _admissible_speed(gap, qdd_max, dt))
+        gap = gap - speed * dt
+        accel = jnp.maximum(accel - jerk_max * dt, -qdd_max)
+        return (gap, speed + accel * dt, accel, ok), None
+
+    shape = jnp.broadcast_shapes(gap.shape, speed.shape, accel.shape)
+    start = (*(jnp.broadcast_to(x, shape) for x in (gap, speed, accel)), jnp.ones(shape, bool))
+    (_, speed, _, ok), _ = jax.lax.scan(step, start, None, length=horizon, unroll=True)
+    return ok & (speed <= 0.0)
+
+
 def limit_jerk(
     limits: JointLimits,
+    q: jax.Array,
     qd_desired: jax.Array,
     qd_prev: jax.Array,
     qdd_prev: jax.Array,
     jerk_max: float | jax.Array,
     dt: float | jax.Array,
+    horizon: int | None = None,
 ) -> jax.Array:
     """Clips a desired joint velocity to what a jerk limit allows after the previous step.
 
@@ -185,25 +241,58 @@ def limit_jerk(
     down to zero at jerk_max before qd reaches qd_max: 1.5 a dt + a^2 / (2 jerk_max) <= qd_max -
     qd_prev, the rule `constrain_velocity` applies one derivative lower (and likewise towards
     -qd_max), so a full-speed approach ends on the speed limit without a jump in acceleration.
-    Where both cannot hold, the jerk bound wins. The limit is soft: `constrain_velocity` runs
-    after it, and where eq. 3 needs more (braking at qdd_max for a position limit) eq. 3 wins and
-    the jerk exceeds the limit on that step.
+    Towards a position limit it is held to what leaves a jerk-limited brake: among
+    `JERK_CHOICES` accelerations across the step's jerk-limited reach (and the desired one), the
+    largest (smallest, towards q_min) after which the acceleration ramped down at jerk_max to
+    -qdd_max keeps eq. 3's braking bound (`constrain_velocity`'s 3.) on every step until rest
+    (`_brakes_inside`), so eq. 3 never has to brake harder than the jerk limit allows. Each step
+    that passed leaves the next step's hardest choice passing too (the rest of the same brake),
+    so from a start at rest inside the limits the jerk limit holds up to float rounding.
+    Where both bounds cannot hold, the jerk bound wins. The limit is soft: `constrain_velocity`
+    runs after it and wins where a state was not reached this way (a start at speed, a shield's
+    brake).
 
     Args:
-      limits: the joint limits (their qd_max).
+      limits: the joint limits.
+      q: current joint angles, rad, shape (n,).
       qd_desired: desired velocity, rad/s, shape (n,).
       qd_prev: velocity commanded at the previous step, rad/s.
       qdd_prev: acceleration of the previous step, rad/s^2 (zero at episode start).
       jerk_max: the jerk limit, rad/s^3, > 0.
       dt: control period, s.
+      horizon: the brakes' look-ahead in steps; None: `brake_horizon` (concrete limits only).
 
     Returns:
       The clipped desired velocity, rad/s, shape (n,).
     """
+    if horizon is None:
+        horizon = brake_horizon(limits, float(jerk_max), float(dt))
     up = _admissible_speed(limits.qd_max - qd_prev, jerk_max, dt)
     down = _admissible_speed(limits.qd_max + qd_prev, jerk_max, dt)
     qdd = jnp.clip((qd_desired - qd_prev) / dt, -down, up)
-    qdd = jnp.clip(qdd, qdd_prev - jerk_max * dt, qdd_prev + jerk_max * dt)
+    low, high = qdd_prev - jerk_max * dt, qdd_prev + jerk_max * dt
+    spread = jnp.linspace(0.0, 1.0, JERK_CHOICES)
+    choices = jnp.concatenate(
+        [low[:, None] + spread * (high - low)[:, None], jnp.clip(qdd, low, high)[:, None]], axis=1
+    )
+    accel = jnp.clip(choices, -limits.qdd_max[:, None], limits.qdd_max[:, None])
+    speed = qd_prev[:, None] + accel * dt
+    qdd_max = limits.qdd_max[:, None]
+    towards_max = _brakes_inside(
+        (limits.q_max - q)[:, None], speed, accel, qdd_max, jerk_max, dt, horizon
+    )
+    towards_min = _brakes_inside(
+        (q - limits.q_min)[:, None], -speed, -accel, qdd_max, jerk_max, dt, horizon
+    )
+    highest = jnp.max(jnp.where(towards_max, choices, -jnp.inf), axis=1)
+    lowest = jnp.min(jnp.where(towards_min, choices, jnp.inf), axis=1)
+    # No passing choice: the hardest brake within the jerk bound, and eq. 3 does the rest.
+    qdd = jnp.clip(
+        qdd,
+        jnp.where(jnp.isfinite(lowest), lowest, high),
+        jnp.where(jnp.isfinite(highest), highest, low),
+    )
+    qdd = jnp.clip(qdd, low, high)
     return qd_prev + qdd * dt
 
 
