@@ -182,9 +182,9 @@ def brake_horizon(limits: JointLimits, jerk_max: float, dt: float) -> int:
     """`limit_jerk`'s look-ahead: steps in which any joint's jerk-limited brake passes rest.
 
     From any speed and acceleration inside the limits, with the acceleration ramped at
-    ``jerk_max`` to -qdd_max. Ramping the acceleration from +qdd_max to -qdd_max takes 2 qdd_max / (jerk dt) steps and adds
-    at most qdd_max^2 / (2 jerk) to the speed; braking that speed at qdd_max takes the rest.
-    Needs concrete limits (not traced).
+    ``jerk_max`` to -qdd_max. Ramping the acceleration from +qdd_max to -qdd_max takes
+    2 qdd_max / (jerk dt) steps and adds at most qdd_max^2 / (2 jerk) to the speed; braking that
+    speed at qdd_max takes the rest. Needs concrete limits (not traced).
     """
     qd_max, qdd_max = np.asarray(limits.qd_max, np.float64), np.asarray(limits.qdd_max, np.float64)
     ramp = 2.0 * qdd_max / (jerk_max * dt)
@@ -275,9 +275,9 @@ def limit_jerk(
     choices = jnp.concatenate(
         [low[:, None] + spread * (high - low)[:, None], jnp.clip(qdd, low, high)[:, None]], axis=1
     )
-    accel = jnp.clip(choices, -limits.qdd_max[:, None], limits.qdd_max[:, None])
-    speed = qd_prev[:, None] + accel * dt
     qdd_max = limits.qdd_max[:, None]
+    accel = jnp.clip(choices, -qdd_max, qdd_max)  # what eq. 3 would let each choice be
+    speed = qd_prev[:, None] + accel * dt
     towards_max = _brakes_inside(
         (limits.q_max - q)[:, None], speed, accel, qdd_max, jerk_max, dt, horizon
     )
