@@ -114,38 +114,30 @@ def test_limit_jerk_hand_computed(qd_prev, qdd_prev, qd_desired, expected):
     np.testing.assert_allclose(np.asarray(qd), [expected], rtol=1e-5)
 
 
-def test_jerk_limited_run_up_to_full_speed_ramps_every_acceleration():
-    limits = lim.make_joint_limits([-100.0], [100.0], 5.0, QDD)  # no position limit in reach
-    q, qd, qdd, speeds, accels = 0.0, 0.0, 0.0, [], []
-    for _ in range(60):
-        desired = lim.limit_jerk(
-            limits, jnp.array([q]), jnp.array([5.0]), jnp.array([qd]), jnp.array([qdd]), JERK, DT
-        )
-        q_next, qd_next = lim.step_positions(limits, jnp.array([q]), jnp.array([qd]), desired, DT)
-        qdd = (float(qd_next[0]) - qd) / DT
-        q, qd = float(q_next[0]), float(qd_next[0])
-        speeds.append(qd)
-        accels.append(qdd)
-    steps = np.abs(np.diff([0.0, *accels]))
-    assert steps.max() <= JERK * DT * (1 + 1e-4)  # the jerk limit held on every step
-    assert max(accels) == pytest.approx(QDD, rel=1e-4)  # through the acceleration limit
-    assert max(speeds) <= 5.0 and speeds[-1] == pytest.approx(5.0, abs=1e-3)  # onto full speed
+def _jerk_limited_run(limits, q0, desired, jerk, dt):
+    """One joint from rest at q0: limit_jerk then step_positions on each desired speed.
 
-
-def _jerk_limited_run(limits, q0, desired, jerk, dt, horizon=None):
-    """One joint from rest at q0: limit_jerk then step_positions on each desired speed; (q, qdd)."""
-    q, qd, qdd, qs, accels = q0, 0.0, 0.0, [q0], [0.0]
+    Returns q, qd and qdd per sample (the start's first: q0, 0, 0).
+    """
+    q, qd, qdd, out = q0, 0.0, 0.0, [(q0, 0.0, 0.0)]
     for want in desired:
         wanted = lim.limit_jerk(
-            limits, jnp.array([q]), jnp.array([want]), jnp.array([qd]), jnp.array([qdd]), jerk, dt,
-            horizon,
-        )  # fmt: skip
+            limits, jnp.array([q]), jnp.array([want]), jnp.array([qd]), jnp.array([qdd]), jerk, dt
+        )
         q_next, qd_next = lim.step_positions(limits, jnp.array([q]), jnp.array([qd]), wanted, dt)
         qdd = (float(qd_next[0]) - qd) / dt
         q, qd = float(q_next[0]), float(qd_next[0])
-        qs.append(q)
-        accels.append(qdd)
-    return np.asarray(qs), np.asarray(accels)
+        out.append((q, qd, qdd))
+    return tuple(np.asarray(x) for x in zip(*out, strict=True))
+
+
+def test_jerk_limited_run_up_to_full_speed_ramps_every_acceleration():
+    limits = lim.make_joint_limits([-100.0], [100.0], 5.0, QDD)  # no position limit in reach
+    _, speeds, accels = _jerk_limited_run(limits, 0.0, [5.0] * 60, JERK, DT)
+    steps = np.abs(np.diff(accels))
+    assert steps.max() <= JERK * DT * (1 + 1e-4)  # the jerk limit held on every step
+    assert max(accels) == pytest.approx(QDD, rel=1e-4)  # through the acceleration limit
+    assert max(speeds) <= 5.0 and speeds[-1] == pytest.approx(5.0, abs=1e-3)  # onto full speed
 
 
 def test_a_full_speed_run_at_a_position_limit_brakes_within_the_jerk_limit():
@@ -156,7 +148,7 @@ def test_a_full_speed_run_at_a_position_limit_brakes_within_the_jerk_limit():
     limits = lim.make_joint_limits([-1.0], [1.0], 3.0, 10.0)
     assert lim.brake_horizon(limits, 100.0, DT) == 13  # ceil(4 + 3.5 / 0.5) + 2
     desired = [10.0] * 80 + [-10.0] * 80
-    q, accels = _jerk_limited_run(limits, -0.9, desired, 100.0, DT)
+    q, _, accels = _jerk_limited_run(limits, -0.9, desired, 100.0, DT)
     assert np.abs(np.diff(accels)).max() <= 100.0 * DT * (1 + 1e-4)
     assert np.abs(accels).max() <= 10.0 * (1 + 1e-5) and np.abs(np.diff(q)).max() <= 3.0 * DT
     assert q.min() >= -1.0 and q.max() <= 1.0
@@ -185,7 +177,8 @@ def test_fuzz_the_jerk_limit_holds_every_step_with_eq3():
             q, qd_prev, qdd_prev = carry
             wanted = lim.limit_jerk(limits, q, qd_desired, qd_prev, qdd_prev, jerk, dt, horizon)
             q_next, qd = lim.step_positions(limits, q, qd_prev, wanted, dt)
-            return (q_next, qd, (qd - qd_prev) / dt), (q_next, qd, (qd - qd_prev) / dt)
+            after = (q_next, qd, (qd - qd_prev) / dt)
+            return after, after
 
         zeros = jnp.zeros_like(q0)
         return jax.lax.scan(body, (q0, zeros, zeros), desired)[1]

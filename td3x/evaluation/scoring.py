@@ -35,7 +35,7 @@ from flax import struct
 from td3x.evaluation import problems, trajectory
 from td3x.evaluation.problems import ProblemSet
 from td3x.sim import criteria, geometry, reward, rotations
-from td3x.sim.arm import Arm
+from td3x.sim.arm import Arm, padded_size
 from td3x.sim.criteria import EQ17, EXECUTABLE, Criterion
 from td3x.sim.env import ArmReachEnv
 from td3x.sim.problem_pool import Problem
@@ -136,7 +136,7 @@ def _trajectory_samples(
 
     The samples are laid end to end, each with its problem's task and obstacle layout, and go
     through native forward kinematics and one jitted distance-and-check call per block of
-    `_SAMPLES_PER_CALL`, the last block padded to a power of two (at least 16), so that any mix of
+    `_SAMPLES_PER_CALL`, the last block padded (`arm.padded_size`), so that any mix of
     lengths and counts compiles a few times only and padding costs less than the last block.
     """
     if not qs:
@@ -148,9 +148,9 @@ def _trajectory_samples(
     cfg, margin = env.config.reward, np.float32(env.config.self_collision_margin)
     parts = []
     for first in range(0, total, _SAMPLES_PER_CALL):
-        # A last, shorter block is filled up to a power of two with its first sample, dropped after.
+        # A last, shorter block is filled up (`padded_size`) with its first sample, dropped after.
         kept = min(_SAMPLES_PER_CALL, total - first)
-        take = np.arange(first, first + max(16, 1 << (kept - 1).bit_length()))
+        take = np.arange(first, first + padded_size(kept))
         take[take >= total] = first
         kin = env.arm.kinematics.native(flat[take])
         tasks, layouts = _rows((problem_set.problems, problem_set.obstacles), rows[take])

@@ -23,6 +23,15 @@ from td3x.sim.kinematics import ArmKinematics
 _JACOBIAN_EPS = 1e-3
 
 
+def padded_size(count: int) -> int:
+    """The batch a host-side check of ``count`` configurations is padded to.
+
+    A power of two, at least 16, so that planners' and scorers' varying batch sizes compile a few
+    times only.
+    """
+    return max(16, 1 << max(0, count - 1).bit_length())
+
+
 class Arm:
     """One scene's arm: its collision test and the checks planners make with it."""
 
@@ -110,9 +119,7 @@ class Arm:
           (tool_pos (B, 3) m, tool_quat (B, 4) (x, y, z, w), d_o (B,) m, d_self (B,) m).
         """
         qs = np.asarray(qs, np.float32).reshape(-1, self.scene.num_joints)
-        # Padded to a power of two so that planners' varying batch sizes compile a few times only.
-        size = max(16, 1 << max(0, len(qs) - 1).bit_length())
-        padded = np.concatenate([qs, np.repeat(qs[:1], size - len(qs), axis=0)])
+        padded = np.concatenate([qs, np.repeat(qs[:1], padded_size(len(qs)) - len(qs), axis=0)])
         kin = self.kinematics.native(padded)
         d_o, d_self = self.batch_distances(
             kin.capsules, self.obstacles if obstacles is None else obstacles
