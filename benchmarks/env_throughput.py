@@ -14,6 +14,8 @@ with ``--native-workers`` processes at once. Rows carry ``impl`` ("td3x", "nativ
     python benchmarks/env_throughput.py --modes dynamic --num-envs 8192 --auto-reset on off  # its cost
     python benchmarks/env_throughput.py --scene open --modes kinematic --servo off proportional \
         time_optimal clear_way  # the fine positioning's cost per step
+    python benchmarks/env_throughput.py --modes kinematic --num-envs 1024 --jerk inf 100 \
+        --repeats 10  # the jerk limit's cost per step (its position brakes included)
     python benchmarks/env_throughput.py --smoke --json /tmp/env.json  # CPU, seconds
 """
 
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import os
 import platform
 import statistics
@@ -55,6 +58,7 @@ def measure(  # noqa: PLR0913
     physics: str = "auto",
     auto_reset: bool = True,
     servo: str = "off",
+    jerk: float = math.inf,
 ) -> dict:
     """Times one configuration; returns its row of the results table."""
     env = env_lib.make_env(
@@ -64,6 +68,7 @@ def measure(  # noqa: PLR0913
         kinematics=kinematics,
         physics=physics,
         servo=SERVOS[servo] if SERVOS[servo] is not None else False,
+        max_joint_jerk=jerk,
     )
     policy = rollout.random_policy(env.action_size)
     run = rollout.make_rollout(env, policy, num_envs, steps, auto_reset)
@@ -85,6 +90,7 @@ def measure(  # noqa: PLR0913
         "physics": env.physics,
         "auto_reset": auto_reset,
         "servo": servo,
+        "max_joint_jerk": jerk,
         "num_envs": num_envs,
         "steps": steps,
         "compile_s": round(compile_s, 2),
@@ -130,6 +136,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         default=["off"],
         choices=list(SERVOS),
         help="time with these fine-positioning settings side by side (SERVOS; off: none)",
+    )
+    parser.add_argument(
+        "--jerk",
+        nargs="+",
+        type=float,
+        default=[math.inf],
+        help="time with these jerk limits side by side (EnvConfig.max_joint_jerk, rad/s^3; inf: none)",
     )
     parser.add_argument(
         "--native",
@@ -184,8 +197,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         physics_impls = args.physics if mode == "dynamic" else ["auto"]
         for n in args.num_envs:
             for kinematics in args.kinematics:
-                for physics, reset, servo in itertools.product(
-                    physics_impls, args.auto_reset, args.servo
+                for physics, reset, servo, jerk in itertools.product(
+                    physics_impls, args.auto_reset, args.servo, args.jerk
                 ):
                     row = measure(
                         args.scene,
@@ -197,12 +210,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         physics,
                         reset == "on",
                         servo,
+                        jerk,
                     )
                     rows.append(row)
                     write(args.json, header, rows)
                     impl = "td3x-" + kinematics + (f"-{row['physics']}" if row["physics"] else "")
                     impl += "" if row["auto_reset"] else "-noreset"
                     impl += "" if servo == "off" else f"-{servo}"
+                    impl += "" if jerk == math.inf else f"-jerk{jerk:g}"
                     print(
                         f"{impl:22s} {mode:10s} {n:7d} {row['compile_s']:10.2f} "
                         f"{row['median_s']:10.4f} {row['env_steps_per_s']:14,.0f}",

@@ -103,6 +103,16 @@ def test_env_throughput_times_the_fine_positioning_it_is_given(tmp_path):
     assert row["servo"] == "clear_way" and row["env_steps_per_s"] > 0
 
 
+def test_env_throughput_times_the_jerk_limits_side_by_side(tmp_path):
+    out = tmp_path / "jerk.json"
+    importlib.import_module("env_throughput").main(
+        ["--smoke", "--jerk", "inf", "100", "--json", str(out)]
+    )
+    rows = _rows(out)
+    assert [row["max_joint_jerk"] for row in rows] == [float("inf"), 100.0]
+    assert all(row["env_steps_per_s"] > 0 for row in rows)
+
+
 def test_env_throughput_smoke_writes_td3x_and_native_rows(tmp_path):
     out = tmp_path / "env.json"
     importlib.import_module("env_throughput").main(

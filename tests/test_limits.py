@@ -143,7 +143,7 @@ def test_jerk_limited_run_up_to_full_speed_ramps_every_acceleration():
 def test_a_full_speed_run_at_a_position_limit_brakes_within_the_jerk_limit():
     """[-1, 1] rad, 3 rad/s, 10 rad/s^2, jerk 100, dt 0.05: from rest at -0.9, full speed asked
     towards +1 for 4 s, then towards -1. Before the position rule, eq. 3's brake at the limit took
-    the acceleration from 0 to -10 in a step or two (jerk 112 here). Now the jerk limit holds on
+    the acceleration from 0 to -10 in a step or two (jerk 169 here). Now the jerk limit holds on
     every step, and the joint still reaches each limit."""
     limits = lim.make_joint_limits([-1.0], [1.0], 3.0, 10.0)
     assert lim.brake_horizon(limits, 100.0, DT) == 13  # ceil(4 + 3.5 / 0.5) + 2
