@@ -14,13 +14,15 @@ ROOT = Path(__file__).parents[1]
 CONFIGS = sorted((ROOT / "experiments/configs").glob("*.yaml"))
 
 
-def _ablation():
-    spec = importlib.util.spec_from_file_location(
-        "ablation", ROOT / "experiments/tools/ablation.py"
-    )
+def _tool(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / f"experiments/tools/{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _ablation():
+    return _tool("ablation")
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
@@ -108,3 +110,40 @@ def test_the_executable_comparison_keeps_each_learner_preset_task_and_filter():
     assert (paper.reward.get("r_T", 0.01), paper.reward.get("theta_T", 0.01)) == (0.01, 0.01)
     assert vanilla.env["filter_order"] == 0
     assert {"td3x_unshielded", "teaching_ruckig"} <= set(config.planners)
+
+
+def test_heldout_vs_planner_pairs_the_problems_both_solved(tmp_path):
+    """Three problems: td3x solves 0 and 1, the planner 1 and 2; only problem 1 is compared."""
+    import csv
+    import json
+
+    evals, compare = tmp_path / "eval", tmp_path / "cmp"
+    evals.mkdir()
+    compare.mkdir()
+    fields = ["success", "execution_time_s", "jerk_mean", "jerk_max", "jerk_integrated_sq"]
+    with open(evals / "per_problem_fine_positioning.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(fields)
+        writer.writerows(
+            [["True", 9, 9, 9, 9], ["True", 3.0, 40, 120, 9e4], ["False", "", "", "", ""]]
+        )
+    scores = [
+        {"problem": 2, "success": True, **dict.fromkeys(fields[1:], 1.0)},
+        {"problem": 0, "success": False, **dict.fromkeys(fields[1:], None)},
+        {
+            "problem": 1,
+            "success": True,
+            "execution_time_s": 2.0,
+            "jerk_mean": 20,
+            "jerk_max": 200,
+            "jerk_integrated_sq": 3e4,
+        },
+    ]
+    (compare / "results.json").write_text(json.dumps({"planners": {"rrt": {"scores": [scores]}}}))
+    out = _tool("heldout_vs_planner").main([str(evals), str(compare)])
+    assert out["td3x"] == pytest.approx(2 / 3) and out["rrt"] == pytest.approx(2 / 3)
+    assert out["both"] == 1
+    assert out["execution_time_s"] == {"td3x": 3.0, "rrt": 2.0}
+    assert out["jerk_max"] == {"td3x": 120.0, "rrt": 200.0}
+    with pytest.raises(SystemExit, match="no planner 'sac'"):
+        _tool("heldout_vs_planner").main([str(evals), str(compare), "--planner", "sac"])
