@@ -200,6 +200,81 @@ def test_fuzz_the_jerk_limit_holds_every_step_with_eq3():
     assert near.mean() > 0.05  # the commands drive the joints to their limits
 
 
+def test_jerk_limited_brake_step_by_hand():
+    """qdd_max 10, jerk 100, dt 0.05 (a jerk window of +-5 rad/s^2 per step), from 1 rad/s, qdd 0.
+    Each step aims at the hardest deceleration that can still be ramped back to 0 before rest,
+    v(g) = 2 g / (1.5 dt + sqrt(2.25 dt^2 + 2 g / jerk)) at g = |qd|: v(1) = 8.508, clipped to the
+    window: -5, qd 0.75; v(0.75) = 6.8614: qd 0.40693; v(0.40693) = 4.2318: qd 0.19534; then
+    |qd| <= jerk dt^2 = 0.25 and -qd / dt = -3.9068 lies in the window: the step ends at rest, and
+    the acceleration's return from -3.9 to 0 is inside the jerk limit too. At rest it stays."""
+    limits = lim.make_joint_limits([-100.0], [100.0], 5.0, QDD)
+    q, qd, qdd, speeds, accels = jnp.zeros(1), jnp.ones(1), jnp.zeros(1), [], []
+    for _ in range(6):
+        q, qd_next = lim.brake_step(limits, q, qd, qdd, DT, JERK)
+        qd, qdd = qd_next, (qd_next - qd) / DT
+        speeds.append(float(qd[0]))
+        accels.append(float(qdd[0]))
+    np.testing.assert_allclose(speeds, [0.75, 0.40693, 0.19534, 0, 0, 0], atol=1e-5)
+    np.testing.assert_allclose(accels, [-5, -6.8614, -4.2318, -3.9068, 0, 0], atol=1e-3)
+    assert speeds[3:] == [0.0, 0.0, 0.0]  # exactly at rest
+    # Without a jerk limit it is eq. 3's brake at qdd_max: 1 -> 0.5 -> 0.
+    _, qd_plain = lim.brake_step(limits, jnp.zeros(1), jnp.ones(1), jnp.zeros(1), DT)
+    assert float(qd_plain[0]) == pytest.approx(0.5)
+
+
+def test_fuzz_the_jerk_limited_brake_keeps_the_limit_and_comes_to_rest_in_the_horizon():
+    """The jerk fuzz's runs, each switched at a random step to `brake_step`: from every state the
+    jerk limit reached, the brake keeps the jerk limit and eq. 3, is at rest within
+    `brake_horizon` steps and stays there (what the shield's failsafe relies on)."""
+    limits, _, q0, desired = _fuzz_problem(seed=3)
+    rng = np.random.default_rng(3)
+    qdd_max = rng.uniform(5.0, 20.0, (N_TRAJ, N_JOINTS))
+    limits = limits.replace(qdd_max=jnp.asarray(qdd_max, jnp.float32))
+    dt = rng.uniform(0.02, 0.1, N_TRAJ)
+    jerk = np.exp(rng.uniform(np.log(50.0), np.log(400.0), N_TRAJ))
+    horizons = [
+        lim.brake_horizon(jax.tree.map(lambda x, i=i: x[i], limits), jerk[i], dt[i])
+        for i in range(N_TRAJ)
+    ]
+    horizon = max(horizons)
+    switch = rng.integers(1, N_STEPS - horizon, N_TRAJ)
+
+    def rollout(limits, dt, jerk, q0, desired, switch):
+        def body(carry, inputs):
+            q, qd_prev, qdd_prev = carry
+            qd_desired, k = inputs
+            wanted = lim.limit_jerk(limits, q, qd_desired, qd_prev, qdd_prev, jerk, dt, horizon)
+            driven = lim.step_positions(limits, q, qd_prev, wanted, dt)
+            braked = lim.brake_step(limits, q, qd_prev, qdd_prev, dt, jerk)
+            q_next, qd = jax.tree.map(lambda a, b: jnp.where(k >= switch, b, a), driven, braked)
+            after = (q_next, qd, (qd - qd_prev) / dt)
+            return after, after
+
+        zeros = jnp.zeros_like(q0)
+        steps = jnp.arange(desired.shape[0])
+        return jax.lax.scan(body, (q0, zeros, zeros), (desired, steps))[1]
+
+    batched = jax.jit(jax.vmap(rollout, in_axes=(0, 0, 0, 0, 1, 0), out_axes=1))
+    f32 = jnp.float32
+    q, qd, qdd = (
+        np.asarray(x, np.float64)
+        for x in batched(
+            limits, jnp.asarray(dt, f32), jnp.asarray(jerk, f32), q0, desired, jnp.asarray(switch)
+        )
+    )
+    accels = np.concatenate([np.zeros_like(qdd[:1]), qdd])
+    step = jerk[None, :, None] * dt[None, :, None]
+    assert np.all(np.abs(np.diff(accels, axis=0)) <= step * (1 + 1e-4) + 2e-3)
+    assert np.all(np.abs(qd) <= np.asarray(limits.qd_max, np.float64) * (1 + REL_TOL))
+    assert np.all((q >= np.asarray(limits.q_min)) & (q <= np.asarray(limits.q_max)))
+    moving = 0
+    for i in range(N_TRAJ):
+        braking = qd[switch[i] :, i]
+        moving += np.any(braking[0] != 0)
+        assert np.all(braking[horizons[i] :] == 0), i  # at rest within the horizon, and stays
+    assert moving > N_TRAJ // 2  # most brakes start at speed
+
+
 # --------------------------------------------------------------------------------------------------
 # constrain_velocity: fuzz over random limits, starts and extreme commands
 # --------------------------------------------------------------------------------------------------

@@ -97,7 +97,9 @@ def test_braking_steps_motion_and_swept_margin_by_hand():
     lim = limits.make_joint_limits([-10.0, -10.0], [10.0, 10.0], [1.0, 2.0], [4.0, 4.0])
     # ceil(max(1, 2) / (4 * 0.1)) = ceil(5) = 5, plus one against rounding.
     assert shield.braking_steps(lim, 0.1) == 6
-    qs, qds = shield.braking_motion(lim, jnp.zeros(2), jnp.array([1.0, -2.0]), 0.1, 6)
+    qs, qds, _ = shield.braking_motion(
+        lim, jnp.zeros(2), jnp.array([1.0, -2.0]), jnp.zeros(2), 0.1, 6
+    )
     np.testing.assert_allclose(qds[:, 0], [0.6, 0.2, 0, 0, 0, 0], atol=1e-6)
     np.testing.assert_allclose(qds[:, 1], [-1.6, -1.2, -0.8, -0.4, 0, 0], atol=1e-6)
     np.testing.assert_allclose(qs[-1], [0.08, -0.4], atol=1e-6)  # sum of qd dt
@@ -175,16 +177,17 @@ def test_far_from_obstacles_the_shield_leaves_the_step_unchanged_bit_for_bit(sce
     prev = out["prev"]
     # The plain env's proposals from the shielded states, through the shield itself.
     rows = np.random.default_rng(0).choice(STEPS * N_ENVS, 64, replace=False)
-    pieces = (prev.q_cmd, prev.qd_cmd, cross_arm.q_cmd, cross_arm.qd_cmd)
+    pieces = (prev.q_cmd, prev.qd_cmd, prev.qdd_cmd, cross_arm.q_cmd, cross_arm.qd_cmd)
     flat = [x.reshape(-1, 6)[rows] for x in pieces]
 
     @jax.jit
-    def shielded(q0, qd0, q1, qd1):
+    def shielded(q0, qd0, qdd0, q1, qd1):
         apply = functools.partial(on.shield.apply, obstacles=on.obstacles)
-        nodes = jax.vmap(on.shield.nodes)(q0, q1, qd1)
+        braking_qs = jax.vmap(on.shield.braking)(q1, qd1, (qd1 - qd0) / on.dt)[0]
+        nodes = jax.vmap(on.shield.nodes)(q0, q1, braking_qs)
         caps = jax.vmap(jax.vmap(on.kinematics.forward))(nodes).capsules
         clear = jax.vmap(jax.vmap(on.arm.capsule_clearances, (0, None)), (0, None))
-        return jax.vmap(apply)(q0, qd0, q1, qd1), (
+        return jax.vmap(apply)(q0, qd0, qdd0, q1, qd1), (
             clear(caps, on.obstacles),
             jax.vmap(jax.vmap(on.arm.pair_distances))(caps),
         )
@@ -198,8 +201,8 @@ def test_far_from_obstacles_the_shield_leaves_the_step_unchanged_bit_for_bit(sce
         d_pair - on.config.self_collision_margin - slack > sh.pair_step_bound / 2, axis=(1, 2)
     )
     assert far.mean() > 0.1, far.mean()
-    np.testing.assert_array_equal(outcome.q[far], flat[2][far])
-    np.testing.assert_array_equal(outcome.qd[far], flat[3][far])
+    np.testing.assert_array_equal(outcome.q[far], flat[3][far])
+    np.testing.assert_array_equal(outcome.qd[far], flat[4][far])
     assert not outcome.intervened[far].any() and np.all(outcome.change[far] == 0)
     # In the env: where the shield accepted, the step is the unshielded one. The two envs' steps
     # are different XLA programs, whose float32 rounding differs by an ulp here and there
@@ -318,3 +321,32 @@ def test_the_servo_under_the_shield_never_collides():
         assert np.all(np.asarray(state.metrics["collision"]) == 0)
         intervened += float(np.sum(state.metrics["shield_intervened"]))
     assert intervened > 0, "the servo's straight-line approaches must need the shield somewhere"
+
+
+def test_with_a_jerk_limit_the_shield_brakes_within_it_and_never_collides():
+    """With `max_joint_jerk` the failsafe brake ramps its acceleration (`limits.brake_step`): the
+    fuzz's actions never collide, and every step, the shield's interventions among them, keeps the
+    jerk limit, where eq. 3's brake at qdd_max from the same states would not."""
+    jerk = 100.0
+    on = td3x.make_env("shelf", pool_size=64, shield=True, max_joint_jerk=jerk)
+    assert on.shield.steps == limits.brake_horizon(on.limits, jerk, on.dt)
+    state = jax.jit(jax.vmap(on.reset))(jax.random.split(jax.random.PRNGKey(1), N_ENVS))
+
+    def body(state, action):
+        nxt = jax.vmap(on.step)(state, action)
+        return nxt, (state.pipeline_state, nxt.pipeline_state, nxt.metrics)
+
+    run = jax.jit(lambda s, a: jax.lax.scan(body, s, a)[1])
+    prev, arm, metrics = jax.tree.map(np.asarray, run(state, fuzz_actions()))
+    assert np.all(metrics["d_o"] > on.config.reward.r_D)
+    assert np.all(metrics["d_self"] > on.config.self_collision_margin)
+    assert np.all(metrics["collision"] == 0)
+    check_limits(on, arm.q_cmd, prev.q_cmd, arm.qd_cmd, prev.qd_cmd)
+    jumps = np.abs(arm.qdd_cmd - prev.qdd_cmd)  # from rest at qdd = 0 after the reset
+    assert jumps.max() <= jerk * on.dt * (1 + 1e-4) + 2e-3, jumps.max()
+    intervened = metrics["shield_intervened"] > 0
+    assert intervened.sum() > 10
+    brake = jax.jit(jax.vmap(lambda q, qd: limits.brake_step(on.limits, q, qd, 0 * qd, on.dt)))
+    _, hard = brake(prev.q_cmd[intervened], prev.qd_cmd[intervened])
+    hard_qdd = (np.asarray(hard) - prev.qd_cmd[intervened]) / on.dt
+    assert np.abs(hard_qdd - prev.qdd_cmd[intervened]).max() > 2 * jerk * on.dt

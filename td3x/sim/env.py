@@ -340,10 +340,14 @@ class ArmReachEnv(Env):
         return plain
 
     def _make_shield(self) -> shield.Shield:
-        """The safety shield of this env's arm, control period, r_W and `shield_fractions`."""
+        """The safety shield of this env's arm, control period, r_W, `shield_fractions` and jerk limit."""
         config = self.config
         return shield.Shield(
-            self.arm, config.control_dt, config.reward.r_W, tuple(config.shield_fractions)
+            self.arm,
+            config.control_dt,
+            config.reward.r_W,
+            tuple(config.shield_fractions),
+            config.max_joint_jerk,
         )
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -386,9 +390,12 @@ class ArmReachEnv(Env):
         if self.config.servo is not None and self.shield is None:
             q_cmd, qd_cmd = self._guard(prev, servo_on, q_cmd, qd_cmd)
         intervened, change = jnp.zeros((), bool), jnp.zeros((), jnp.float32)
+        qdd_cmd = (qd_cmd - prev.qd_cmd) / dt
         if self.shield is not None:
-            shielded = self.shield.apply(prev.q_cmd, prev.qd_cmd, q_cmd, qd_cmd, prev.obstacles)
-            q_cmd, qd_cmd = shielded.q, shielded.qd
+            shielded = self.shield.apply(
+                prev.q_cmd, prev.qd_cmd, prev.qdd_cmd, q_cmd, qd_cmd, prev.obstacles
+            )
+            q_cmd, qd_cmd, qdd_cmd = shielded.q, shielded.qd, shielded.qdd
             intervened, change = shielded.intervened, shielded.change
         if self.config.filter_anti_windup:
             filter_state = filters.saturated(
@@ -410,7 +417,7 @@ class ArmReachEnv(Env):
             qd=qd,
             q_cmd=q_cmd,
             qd_cmd=qd_cmd,
-            qdd_cmd=(qd_cmd - prev.qd_cmd) / dt,
+            qdd_cmd=qdd_cmd,
             filter_state=filter_state,
             action=jnp.clip(action, -1.0, 1.0),
             servo_active=servo_on,

@@ -31,10 +31,11 @@ class EnvConfig:
       max_joint_jerk: a jerk limit (rad/s^3, one value for every joint) on the commanded motion:
         each step's acceleration may change by at most this times control_dt
         (`limits.limit_jerk`), so the arm ramps its accelerations instead of switching them; it
-        starts braking early enough at a position limit that eq. 3 need not brake harder. It
-        yields to eq. 3 (position, speed, acceleration), to the servo's guard and to the
-        shield's brake, which hold whatever it asks; inf (the default, the paper's) sets no
-        limit.
+        starts braking early enough at a position limit that eq. 3 need not brake harder. The
+        shield's failsafe brake keeps it too (`limits.brake_step`, over `limits.brake_horizon`
+        steps instead of the K of a brake at qdd_max). It yields to eq. 3 (position, speed,
+        acceleration) and to the servo's guard, which hold whatever it asks; inf (the default,
+        the paper's) sets no limit.
       reward: the composite reward's constants; its ``max_steps_one_episode`` is the step limit.
       self_collision_margin: non-adjacent arm capsules closer than this (m) are a collision.
       min_target_distance: least tool distance (m) between an episode's start and its target.

@@ -321,6 +321,52 @@ def step_positions(
     return q_next, qd
 
 
+def brake_step(
+    limits: JointLimits,
+    q: jax.Array,
+    qd_prev: jax.Array,
+    qdd_prev: jax.Array,
+    dt: float | jax.Array,
+    jerk_max: float | jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """One control step of braking to rest inside eq. 3's limits: the safety shield's failsafe.
+
+    Without a jerk limit every joint decelerates at qdd_max (`step_positions` towards qd = 0).
+    With one, each joint's acceleration moves at most jerk_max dt from qdd_prev towards
+    -sign(qd) min(qdd_max, `_admissible_speed`(|qd|, jerk_max, dt)), the hardest deceleration
+    that can still be ramped back to 0 at jerk_max before the speed reaches 0 (the rule
+    `limit_jerk` applies towards the speed limits); the step that can end at rest, where -qd / dt
+    lies inside that window and within jerk_max dt of 0 (so the acceleration's own return to 0 is
+    jerk-limited too), ends there. From a state the jerk limit allows (|qdd| within what can be
+    ramped down before a speed limit), no step exceeds the jerk limit and the joint is at rest
+    within `brake_horizon` steps (tests/test_limits.py); eq. 3's projection runs last and brakes
+    harder only near a position limit. At rest with qdd_prev = 0 the joint stays at rest.
+
+    Args:
+      limits: the joint limits.
+      q: current joint angles, rad, shape (n,).
+      qd_prev: velocity commanded at the previous step, rad/s.
+      qdd_prev: acceleration of the previous step, rad/s^2 (unused without a jerk limit).
+      dt: control period, s.
+      jerk_max: the jerk limit, rad/s^3 (None: none).
+
+    Returns:
+      (q_next, qd): the braking step, as `step_positions` returns it.
+    """
+    if jerk_max is None:
+        return step_positions(limits, q, qd_prev, jnp.zeros_like(qd_prev), dt)
+    speed = jnp.abs(qd_prev)
+    target = -jnp.sign(qd_prev) * jnp.minimum(
+        limits.qdd_max, _admissible_speed(speed, jerk_max, dt)
+    )
+    low = jnp.maximum(qdd_prev - jerk_max * dt, -limits.qdd_max)
+    high = jnp.minimum(qdd_prev + jerk_max * dt, limits.qdd_max)
+    stop = -qd_prev / dt
+    ends = (stop >= low) & (stop <= high) & (speed <= jerk_max * dt * dt)
+    qdd = jnp.where(ends, stop, jnp.clip(target, low, high))
+    return step_positions(limits, q, qd_prev, jnp.where(ends, 0.0, qd_prev + qdd * dt), dt)
+
+
 def _read_numeric(mj_model: mujoco.MjModel, name: str, field: str, override_arg: str) -> np.ndarray:
     """Returns custom numeric `name`'s data, or raises a ValueError explaining the convention."""
     numeric_id = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_NUMERIC, name)

@@ -5,17 +5,19 @@ The failsafe-trajectory shield of provably safe RL for manipulators (Thumm & Alt
 control period, q_next = q + qd dt (`td3x.sim.limits`), so between two steps the arm moves on the
 straight joint-space segment from q to q_next.
 
-**The braking motion.** From a state (q, qd), `braking_motion` repeats
-``limits.step_positions(limits, q, qd, 0, dt)``: every joint decelerates at qdd_max towards 0
-inside eq. 3's limits. It is at rest after at most ceil(max_j qd_max_j / (qdd_max_j dt)) steps
-(`braking_steps` adds one against rounding, a static count K), and at rest it stays.
+**The braking motion.** From a state (q, qd, qdd), `braking_motion` repeats `limits.brake_step`:
+every joint decelerates at qdd_max towards 0 inside eq. 3's limits, or, where the env has a jerk
+limit (`EnvConfig.max_joint_jerk`), with its acceleration ramped at that limit, so that the
+failsafe keeps the jerk limit too. A static count K of steps (`braking_steps`) brings it to rest,
+at rest it stays, and a motion is verified only if it ends at rest.
 
 **The invariant.** The shield keeps: *braking from the current state is collision-free*. At reset
 the arm is at rest in a collision-free start, so braking (standing still) is collision-free. Each
 step either accepts the proposed step (q1, qd1) after verifying the segment q -> q1 and the whole
 braking motion from (q1, qd1), or takes the first braking step from (q, qd). Braking is
 deterministic, so braking from the first braking state is the rest of the current braking motion,
-verified when that state's predecessor was accepted. Either way the invariant holds again, and no
+verified when that state's predecessor was accepted (the env stores the acceleration the shield
+computed, `ShieldOutcome.qdd`, so the next brake starts from exactly the verified state). Either way the invariant holds again, and no
 state the arm passes through, at a step or between steps, collides. Self-collision pairs count as
 obstacles.
 
@@ -66,48 +68,62 @@ SLACK = 1e-4
 """Clearance (m) kept beyond r_D and the self-collision margin, against float32 rounding."""
 
 
-def braking_steps(joint_limits: limits.JointLimits, dt: float) -> int:
-    """K: control steps after which braking at qdd_max has brought every joint to rest.
+def braking_steps(joint_limits: limits.JointLimits, dt: float, jerk_max: float = math.inf) -> int:
+    """K: control steps after which braking (`limits.brake_step`) has brought every joint to rest.
 
-    A joint at speed |qd| <= qd_max loses qdd_max dt per braking step, so ceil(qd_max /
-    (qdd_max dt)) steps stop it; one more covers float32 rounding of the subtractions.
+    Without a jerk limit a joint at speed |qd| <= qd_max loses qdd_max dt per braking step, so
+    ceil(qd_max / (qdd_max dt)) steps stop it; one more covers float32 rounding of the
+    subtractions. With one, `limits.brake_horizon` bounds the ramp and the brake. The shield
+    checks that every verified braking motion ends at rest, so the count is part of no proof.
 
     Args:
       joint_limits: eq. 3's limits.
       dt: the control period (s).
+      jerk_max: the env's jerk limit (rad/s^3; math.inf: none).
 
     Returns:
       The static step count K >= 2.
     """
+    if jerk_max < math.inf:
+        return limits.brake_horizon(joint_limits, jerk_max, dt)
     qd_max = np.asarray(joint_limits.qd_max, np.float64)
     qdd_max = np.asarray(joint_limits.qdd_max, np.float64)
     return int(math.ceil(np.max(qd_max / (qdd_max * dt)) - 1e-9)) + 1
 
 
 def braking_motion(
-    joint_limits: limits.JointLimits, q: jax.Array, qd: jax.Array, dt: float, steps: int
-) -> tuple[jax.Array, jax.Array]:
-    """The states of braking at eq. 3's limits from (q, qd): `limits.step_positions` towards 0.
+    joint_limits: limits.JointLimits,
+    q: jax.Array,
+    qd: jax.Array,
+    qdd: jax.Array,
+    dt: float,
+    steps: int,
+    jerk_max: float = math.inf,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The states of braking to rest from (q, qd, qdd): `limits.brake_step`, repeated.
 
     Args:
       joint_limits: eq. 3's limits.
       q: joint angles (rad), shape (n,).
       qd: joint velocities (rad/s), shape (n,).
+      qdd: the last step's acceleration (rad/s^2), shape (n,), which a jerk limit acts on.
       dt: the control period (s).
       steps: how many braking steps (`braking_steps` reaches rest).
+      jerk_max: the env's jerk limit (rad/s^3; math.inf: none).
 
     Returns:
-      (qs, qds), each (steps, n): the state after each braking step (the start not included).
+      (qs, qds, qdds), each (steps, n): the state after each braking step (the start not included).
     """
+    jerk = None if math.isinf(jerk_max) else jerk_max
 
     def brake(carry, _):
-        q_next, qd_next = limits.step_positions(
-            joint_limits, carry[0], carry[1], jnp.zeros_like(carry[1]), dt
-        )
-        return (q_next, qd_next), (q_next, qd_next)
+        q, qd, qdd = carry
+        q_next, qd_next = limits.brake_step(joint_limits, q, qd, qdd, dt, jerk)
+        state = (q_next, qd_next, (qd_next - qd) / dt)
+        return state, state
 
-    _, (qs, qds) = jax.lax.scan(brake, (q, qd), None, length=steps)
-    return qs, qds
+    _, motion = jax.lax.scan(brake, (q, qd, qdd), None, length=steps)
+    return motion
 
 
 def joint_reach(scene: scenes.Scene) -> tuple[np.ndarray, np.ndarray]:
@@ -186,12 +202,14 @@ class ShieldOutcome:
     Attributes:
       q: the joint angles the arm goes to (rad), the proposal's or the braking step's.
       qd: the commanded velocity of that step (rad/s).
+      qdd: its acceleration (qd - qd0) / dt (rad/s^2), as the shield verified the braking from it.
       intervened: 1 where the step differs from the proposal.
       change: max_j |qd_j - qd_proposed,j| (rad/s), 0 where it did not intervene.
     """
 
     q: jax.Array
     qd: jax.Array
+    qdd: jax.Array
     intervened: jax.Array
     change: jax.Array
 
@@ -199,7 +217,14 @@ class ShieldOutcome:
 class Shield:
     """One scene's safety shield: the swept-margin check of a step and its braking motion."""
 
-    def __init__(self, arm: Arm, dt: float, r_W: float, fractions: tuple[float, ...] = (1.0,)):
+    def __init__(
+        self,
+        arm: Arm,
+        dt: float,
+        r_W: float,
+        fractions: tuple[float, ...] = (1.0,),
+        jerk_max: float = math.inf,
+    ):
         """Reads the swept bounds and the step counts from the arm's scene, once.
 
         Args:
@@ -209,12 +234,14 @@ class Shield:
           fractions: the candidate steps, largest first: 1.0 is the proposal, f < 1 the braking
             step's velocity moved the fraction f of the way to the proposal's
             (`EnvConfig.shield_fractions`).
+          jerk_max: the env's jerk limit (rad/s^3), which the braking keeps; math.inf: none.
         """
         self.fractions = tuple(float(f) for f in fractions)
+        self.jerk_max = float(jerk_max)
         scene = arm.scene
         self.arm = arm
         self.dt = dt
-        self.steps = braking_steps(arm.limits, dt)
+        self.steps = braking_steps(arm.limits, dt, self.jerk_max)
         reach, moves = joint_reach(scene)
         pairs = np.asarray(scene.self_pairs, int).reshape(-1, 2)
         i, j = pairs[:, 0], pairs[:, 1]
@@ -234,19 +261,24 @@ class Shield:
         self.pair_step_bound = pair_reach @ full / self.substeps
         """F_p (m): how far it can move each self-collision pair's capsules against each other."""
 
-    def nodes(self, q0: jax.Array, q1: jax.Array, qd1: jax.Array) -> jax.Array:
-        """The configurations checked for the step q0 -> q1 and the braking motion from (q1, qd1).
+    def braking(
+        self, q1: jax.Array, qd1: jax.Array, qdd1: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """The K-step braking motion from (q1, qd1, qdd1): `braking_motion` with this env's rules."""
+        return braking_motion(self.arm.limits, q1, qd1, qdd1, self.dt, self.steps, self.jerk_max)
+
+    def nodes(self, q0: jax.Array, q1: jax.Array, braking_qs: jax.Array) -> jax.Array:
+        """The configurations checked for the step q0 -> q1 and the braking motion after it.
 
         Args:
           q0: the current joint angles (rad), (n,).
           q1: the proposed next joint angles (rad), (n,).
-          qd1: the proposed step's velocity (rad/s), (n,).
+          braking_qs: the braking motion's joint angles from q1 (`braking`), (K, n).
 
         Returns:
           ((K + 1) S + 1, n): q0, then every segment's S - 1 inner nodes and its end.
         """
-        qs, _ = braking_motion(self.arm.limits, q1, qd1, self.dt, self.steps)
-        states = jnp.concatenate([q0[None], q1[None], qs])
+        states = jnp.concatenate([q0[None], q1[None], braking_qs])
         frac = jnp.arange(self.substeps, dtype=jnp.float32) / self.substeps
         inner = states[:-1, None] + frac[None, :, None] * (states[1:] - states[:-1])[:, None]
         return jnp.concatenate([inner.reshape(-1, q0.shape[-1]), states[-1:]])
@@ -276,6 +308,7 @@ class Shield:
         self,
         q0: jax.Array,
         qd0: jax.Array,
+        qdd0: jax.Array,
         q1: jax.Array,
         qd1: jax.Array,
         obstacles: geometry.Obstacles,
@@ -283,12 +316,16 @@ class Shield:
         """The first candidate step whose braking is verified, else the braking step from (q0, qd0).
 
         The candidates (`fractions`, checked in one vmapped batch) are the proposal itself and,
-        for f < 1, qd = qd_brake + f (qd1 - qd_brake), q = q0 + qd dt: eq. 3's window is a box
-        that holds both qd_brake and qd1, so it holds each of them too (a jerk limit does not).
+        for f < 1, qd = qd_brake + f (qd1 - qd_brake), q = q0 + qd dt: eq. 3's window and the
+        jerk limit's are boxes that hold both qd_brake and qd1, so they hold each of them too. A
+        candidate is taken when the step to it and its braking motion pass `verify` and that
+        motion ends at rest.
 
         Args:
           q0: the current commanded joint angles (rad), (n,).
           qd0: the current commanded velocity (rad/s), (n,).
+          qdd0: the current step's acceleration (rad/s^2), (n,): `ShieldOutcome.qdd` of the
+            step that led here (0 at rest after a reset).
           q1: the proposed next joint angles (rad), after eq. 3's projection.
           qd1: the proposed step's velocity (rad/s).
           obstacles: the episode's obstacles.
@@ -297,20 +334,30 @@ class Shield:
           The step to take and whether (and by how much) it differs from the proposal.
         """
         lim = self.arm.limits
-        brake_q, brake_qd = limits.step_positions(lim, q0, qd0, jnp.zeros_like(qd0), self.dt)
+        jerk = None if math.isinf(self.jerk_max) else self.jerk_max
+        brake_q, brake_qd = limits.brake_step(lim, q0, qd0, qdd0, self.dt, jerk)
         if self.fractions == (1.0,):
             q_c, qd_c = q1[None], qd1[None]
         else:
             f = jnp.asarray(self.fractions, jnp.float32)[:, None]
             qd_c = jnp.where(f == 1.0, qd1, brake_qd + f * (qd1 - brake_qd))
             q_c = jnp.where(f == 1.0, q1, jnp.clip(q0 + qd_c * self.dt, lim.q_min, lim.q_max))
-        check = jax.vmap(lambda q, qd: self.verify(self.nodes(q0, q, qd), obstacles))
-        safe = check(q_c, qd_c)
-        first = jnp.argmax(safe)  # the largest verified candidate
-        q = jnp.where(safe[first], q_c[first], brake_q)
-        qd = jnp.where(safe[first], qd_c[first], brake_qd)
+        qdd_c = (qd_c - qd0) / self.dt
+
+        def safe(q, qd, qdd):
+            qs, qds, _ = self.braking(q, qd, qdd)
+            return self.verify(self.nodes(q0, q, qs), obstacles) & jnp.all(qds[-1] == 0.0)
+
+        verified = jax.vmap(safe)(q_c, qd_c, qdd_c)
+        first = jnp.argmax(verified)  # the largest verified candidate
+        take = verified[first]
+        q = jnp.where(take, q_c[first], brake_q)
+        qd = jnp.where(take, qd_c[first], brake_qd)
+        qdd = jnp.where(take, qdd_c[first], (brake_qd - qd0) / self.dt)
         intervened = jnp.any(q != q1) | jnp.any(qd != qd1)
-        return ShieldOutcome(q=q, qd=qd, intervened=intervened, change=jnp.max(jnp.abs(qd - qd1)))
+        return ShieldOutcome(
+            q=q, qd=qd, qdd=qdd, intervened=intervened, change=jnp.max(jnp.abs(qd - qd1))
+        )
 
 
 def _swept_safe(margins: jax.Array, bounds: jax.Array) -> jax.Array:
