@@ -10,11 +10,13 @@ rollouts (``fuzzed_env_steps`` steps: with the shield on, a fuzz of that many st
     python benchmarks/shield_throughput.py --scene shelf pillars --num-envs 8 64 256
     python benchmarks/shield_throughput.py --num-envs 4096 65536 --steps 100 --json out.json  # GPU
     python benchmarks/shield_throughput.py --smoke --json /tmp/shield.json  # CPU, ~1 min
+    python benchmarks/shield_throughput.py --num-envs 256 --jerk 100  # the jerk-limited brake
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import platform
 import statistics
 import time
@@ -27,9 +29,11 @@ from td3x.evaluation import rollout
 from td3x.sim import env as env_lib
 
 
-def measure(scene: str, shield: bool, num_envs: int, steps: int, repeats: int) -> dict:
+def measure(
+    scene: str, shield: bool, num_envs: int, steps: int, repeats: int, jerk: float = math.inf
+) -> dict:
     """Times one configuration; returns its row of the results table."""
-    env = env_lib.make_env(scene, pool_size=1024, shield=shield)
+    env = env_lib.make_env(scene, pool_size=1024, shield=shield, max_joint_jerk=jerk)
     run = rollout.make_rollout(env, rollout.random_policy(env.action_size), num_envs, steps)
     key = jax.random.PRNGKey(0)
     t0 = time.perf_counter()
@@ -47,6 +51,7 @@ def measure(scene: str, shield: bool, num_envs: int, steps: int, repeats: int) -
     return {
         "scene": scene,
         "shield": shield,
+        "max_joint_jerk": jerk,
         "num_envs": num_envs,
         "steps": steps,
         "compile_s": round(compile_s, 2),
@@ -65,6 +70,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--num-envs", nargs="+", type=int, default=[8, 64, 256])
     parser.add_argument("--steps", type=int, default=50, help="control steps per timed rollout")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--jerk",
+        type=float,
+        default=math.inf,
+        help="the env's jerk limit (EnvConfig.max_joint_jerk, rad/s^3; the shield's brake keeps it)",
+    )
     parser.add_argument("--smoke", action="store_true", help="one scene, 8 envs, 20 steps")
     parser.add_argument("--json", help="write the rows here")
     args = parser.parse_args(argv)
@@ -80,7 +91,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for scene in args.scene:
         for num_envs in args.num_envs:
             off, on = (
-                measure(scene, shield, num_envs, args.steps, args.repeats)
+                measure(scene, shield, num_envs, args.steps, args.repeats, args.jerk)
                 for shield in (False, True)
             )
             rows += [off, on]

@@ -35,6 +35,7 @@ import jax
 import mujoco
 
 from td3x.baselines import brax_learners as brax_baselines
+from td3x.files import strict_json
 from td3x.training.config import check_config, default_hparams
 from td3x.training.loop import make_train
 from td3x.training.presets import PRESETS
@@ -65,11 +66,11 @@ def write_rows(path: str | None, header: str, args: argparse.Namespace, rows: li
     """Writes ``{"environment": header, "args": vars(args), "rows": rows}`` to ``path`` as JSON.
 
     Nothing where ``path`` is None. The scripts call it after every row where a run is long, so a
-    run cut off keeps what finished.
+    run cut off keeps what finished. Infinities (``--jerk inf``) and NaN are written as null.
     """
     if path:
         data = {"environment": header, "args": vars(args), "rows": rows}
-        Path(path).write_text(json.dumps(data, indent=2, default=str))
+        Path(path).write_text(strict_json(json.loads(json.dumps(data, default=str))))
 
 
 def peak_bytes() -> int | None:

@@ -109,7 +109,7 @@ def test_env_throughput_times_the_jerk_limits_side_by_side(tmp_path):
         ["--smoke", "--jerk", "inf", "100", "--json", str(out)]
     )
     rows = _rows(out)
-    assert [row["max_joint_jerk"] for row in rows] == [float("inf"), 100.0]
+    assert [row["max_joint_jerk"] for row in rows] == [None, 100.0]  # inf: none, written as null
     assert all(row["env_steps_per_s"] > 0 for row in rows)
 
 
@@ -297,9 +297,12 @@ def test_native_workers_that_die_raise_instead_of_hanging():
 
 def test_shield_throughput_smoke_counts_the_fuzzed_steps_and_no_shielded_collision(tmp_path):
     out = tmp_path / "shield.json"
-    importlib.import_module("shield_throughput").main(["--smoke", "--json", str(out)])
+    importlib.import_module("shield_throughput").main(
+        ["--smoke", "--jerk", "100", "--json", str(out)]
+    )
     off, on = _rows(out)
     assert (off["shield"], on["shield"]) == (False, True)
+    assert off["max_joint_jerk"] == on["max_joint_jerk"] == 100.0
     assert on["fuzzed_env_steps"] == 8 * 20 * 2  # --smoke: 8 envs, 20 steps, 2 timed rollouts
     assert on["collisions"] == 0 and off["shield_rate"] == 0
     assert on["env_steps_per_s"] > 0 and off["env_steps_per_s"] > 0

@@ -44,7 +44,7 @@ SHOWN: tuple[tuple[str, str], ...] = (
     ("joint_path_length_rad_mean", "joint path length rad"),
     ("cartesian_path_length_m_mean", "tool path length m"),
     ("jerk_mean_mean", "mean jerk rad/s^3 (executable successes)"),
-    ("jerk_max_mean", "max jerk rad/s^3 (executable successes)"),
+    ("jerk_max_mean", "per-trajectory max jerk rad/s^3 (mean over executable successes)"),
     ("min_clearance_m_mean", "least clearance m"),
     ("final_position_error_m_mean", "final position error m"),
     ("final_orientation_error_rad_mean", "final orientation error rad"),
