@@ -340,7 +340,7 @@ class ArmReachEnv(Env):
         return plain
 
     def _make_shield(self) -> shield.Shield:
-        """The safety shield of this env's arm, control period, r_W, `shield_fractions` and jerk limit."""
+        """The safety shield of this env's arm, control period, r_W, fractions and jerk limit."""
         config = self.config
         return shield.Shield(
             self.arm,

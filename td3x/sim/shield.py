@@ -17,9 +17,9 @@ step either accepts the proposed step (q1, qd1) after verifying the segment q ->
 braking motion from (q1, qd1), or takes the first braking step from (q, qd). Braking is
 deterministic, so braking from the first braking state is the rest of the current braking motion,
 verified when that state's predecessor was accepted (the env stores the acceleration the shield
-computed, `ShieldOutcome.qdd`, so the next brake starts from exactly the verified state). Either way the invariant holds again, and no
-state the arm passes through, at a step or between steps, collides. Self-collision pairs count as
-obstacles.
+computed, `ShieldOutcome.qdd`, so the next brake starts from exactly the verified state). Either
+way the invariant holds again, and no state the arm passes through, at a step or between steps,
+collides. Self-collision pairs count as obstacles.
 
 **Continuous-time soundness (the swept margin).** The motion is checked at nodes: the segment
 q -> q1 and each of the K braking segments split into S equal sub-segments (S = `Shield.substeps`).
