@@ -323,12 +323,13 @@ def test_the_servo_under_the_shield_never_collides():
     assert intervened > 0, "the servo's straight-line approaches must need the shield somewhere"
 
 
-def test_with_a_jerk_limit_the_shield_brakes_within_it_and_never_collides():
+@pytest.mark.parametrize("scene", ["shelf", "pillars", "overhead"])
+def test_with_a_jerk_limit_the_shield_brakes_within_it_and_never_collides(scene):
     """With `max_joint_jerk` the failsafe brake ramps its acceleration (`limits.brake_step`): the
     fuzz's actions never collide, and every step, the shield's interventions among them, keeps the
     jerk limit, where eq. 3's brake at qdd_max from the same states would not."""
     jerk = 100.0
-    on = td3x.make_env("shelf", pool_size=64, shield=True, max_joint_jerk=jerk)
+    on = td3x.make_env(scene, pool_size=64, shield=True, max_joint_jerk=jerk)
     assert on.shield.steps == limits.brake_horizon(on.limits, jerk, on.dt)
     state = jax.jit(jax.vmap(on.reset))(jax.random.split(jax.random.PRNGKey(1), N_ENVS))
 
