@@ -23,18 +23,19 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import math
 import os
 import platform
 import statistics
 import time
+from pathlib import Path
 
 import jax
 import mujoco
 import native_baselines
 
 from td3x.evaluation import rollout
+from td3x.files import strict_json
 from td3x.sim import env as env_lib
 from td3x.sim import env_config
 from td3x.sim.kinematics import KINEMATICS
@@ -253,11 +254,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
 def write(path: str | None, header: str, rows: list[dict]) -> None:
     """Writes ``{"environment": header, "rows": rows}`` to ``path``; nothing where it is None.
 
-    Called after every row, so a run cut off keeps what finished.
+    Called after every row, so a run cut off keeps what finished. Infinities (``--jerk inf``) are
+    written as null.
     """
     if path:
-        with open(path, "w") as f:
-            json.dump({"environment": header, "rows": rows}, f, indent=2)
+        Path(path).write_text(strict_json({"environment": header, "rows": rows}))
 
 
 if __name__ == "__main__":
