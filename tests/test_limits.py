@@ -157,20 +157,29 @@ def test_a_full_speed_run_at_a_position_limit_brakes_within_the_jerk_limit():
     assert q[150:].max() < -0.99 and np.abs(np.diff(q[150:])).max() < 0.05 * DT
 
 
-def test_fuzz_the_jerk_limit_holds_every_step_with_eq3():
-    """Random limits, dt, jerk limits and starts at rest (some at a limit); random, extreme and
-    limit-slamming commands for 200 steps: every step's acceleration differs from the previous one
-    by at most jerk dt, and eq. 3's speed, acceleration and position limits hold."""
-    limits, _, q0, desired = _fuzz_problem(seed=2)
-    rng = np.random.default_rng(2)
+def _jerk_fuzz_problem(seed: int):
+    """`_fuzz_problem`'s limits, starts and commands with random acceleration limits, dt and jerk
+    limits per trajectory; returns (limits, q0, desired, dt, jerk, each one's brake_horizon)."""
+    limits, _, q0, desired = _fuzz_problem(seed=seed)
+    rng = np.random.default_rng(seed)
     qdd_max = rng.uniform(5.0, 20.0, (N_TRAJ, N_JOINTS))
     limits = limits.replace(qdd_max=jnp.asarray(qdd_max, jnp.float32))
     dt = rng.uniform(0.02, 0.1, N_TRAJ)
     jerk = np.exp(rng.uniform(np.log(50.0), np.log(400.0), N_TRAJ))
-    horizon = max(
+    horizons = [
         lim.brake_horizon(jax.tree.map(lambda x, i=i: x[i], limits), jerk[i], dt[i])
         for i in range(N_TRAJ)
-    )
+    ]
+    return limits, q0, desired, dt, jerk, horizons
+
+
+def test_fuzz_the_jerk_limit_holds_every_step_with_eq3():
+    """Random limits, dt, jerk limits and starts at rest (some at a limit); random, extreme and
+    limit-slamming commands for 200 steps: every step's acceleration differs from the previous one
+    by at most jerk dt, and eq. 3's speed, acceleration and position limits hold."""
+    limits, q0, desired, dt, jerk, horizons = _jerk_fuzz_problem(seed=2)
+    qdd_max = np.asarray(limits.qdd_max, np.float64)
+    horizon = max(horizons)
 
     def rollout(limits, dt, jerk, q0, desired):
         def body(carry, qd_desired):
@@ -226,18 +235,9 @@ def test_fuzz_the_jerk_limited_brake_keeps_the_limit_and_comes_to_rest_in_the_ho
     """The jerk fuzz's runs, each switched at a random step to `brake_step`: from every state the
     jerk limit reached, the brake keeps the jerk limit and eq. 3, is at rest within
     `brake_horizon` steps and stays there (what the shield's failsafe relies on)."""
-    limits, _, q0, desired = _fuzz_problem(seed=3)
-    rng = np.random.default_rng(3)
-    qdd_max = rng.uniform(5.0, 20.0, (N_TRAJ, N_JOINTS))
-    limits = limits.replace(qdd_max=jnp.asarray(qdd_max, jnp.float32))
-    dt = rng.uniform(0.02, 0.1, N_TRAJ)
-    jerk = np.exp(rng.uniform(np.log(50.0), np.log(400.0), N_TRAJ))
-    horizons = [
-        lim.brake_horizon(jax.tree.map(lambda x, i=i: x[i], limits), jerk[i], dt[i])
-        for i in range(N_TRAJ)
-    ]
+    limits, q0, desired, dt, jerk, horizons = _jerk_fuzz_problem(seed=3)
     horizon = max(horizons)
-    switch = rng.integers(1, N_STEPS - horizon, N_TRAJ)
+    switch = np.random.default_rng(4).integers(1, N_STEPS - horizon, N_TRAJ)
 
     def rollout(limits, dt, jerk, q0, desired, switch):
         def body(carry, inputs):
