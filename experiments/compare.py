@@ -28,7 +28,7 @@ import dataclasses
 import sys
 
 from td3x.compare.comparison import run_comparison
-from td3x.compare.config import load_config
+from td3x.compare.config import CompareConfig, load_config
 from td3x.compare.registry import PLANNERS
 from td3x.compare.results import load_reused, write_outputs
 from td3x.sim import servo
@@ -91,9 +91,11 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Runs the comparison the flags describe; prints the report."""
-    args = _parser().parse_args(argv)
+def settings(args: argparse.Namespace) -> CompareConfig:
+    """The config file with the flags' overrides; exits with the reason where they do not fit.
+
+    ``--seeds S`` alone also caps the config's SAC and PPO seeds at S.
+    """
     config = load_config(args.config)
     changes = {}
     rewards = flags.run_overrides(args)["reward"]
@@ -103,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         changes["scene"] = args.scene
     if args.seeds:
         changes["seeds"] = args.seeds
+        if config.brax_seeds is not None and not args.brax_seeds:  # fewer seeds for all
+            changes["brax_seeds"] = min(config.brax_seeds, args.seeds)
     if args.brax_seeds:
         changes["brax_seeds"] = args.brax_seeds
     if args.num_problems:
@@ -117,7 +121,16 @@ def main(argv: list[str] | None = None) -> int:
         changes["td3x_servo"] = {**config.td3x_servo, **servo_fields}
     planners = tuple(args.planners or config.planners)
     changes["planners"] = tuple(p for p in planners if p not in args.skip)
-    config = dataclasses.replace(config, **changes)
+    try:
+        return dataclasses.replace(config, **changes)
+    except ValueError as err:  # before any work
+        raise SystemExit(f"compare.py: {err}") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the comparison the flags describe; prints the report."""
+    args = _parser().parse_args(argv)
+    config = settings(args)
     try:
         problems_path, reuse = load_reused(args.reuse, args.rerun, args.problems)
     except ValueError as err:  # before any work

@@ -244,6 +244,24 @@ def test_compare_script_reward_flag_changes_how_every_planner_is_scored(tmp_path
         load_reused([tmp_path, mixed])
 
 
+def test_compare_script_seeds_cap_the_brax_seeds_and_bad_counts_exit_cleanly():
+    script = _compare_script()
+    config = str(Path(__file__).parents[1] / "experiments/configs/compare_executable_gpu.yaml")
+
+    def settings(*flags):
+        return script.settings(
+            script._parser().parse_args(["--config", config, "--out", "x", *flags])
+        )
+
+    assert (settings().seeds, settings().brax_seeds) == (3, 3)
+    assert (settings("--seeds", "1").seeds, settings("--seeds", "1").brax_seeds) == (1, 1)
+    assert settings("--seeds", "5", "--brax-seeds", "2").brax_seeds == 2
+    with pytest.raises(
+        SystemExit, match=r"compare.py: brax_seeds must lie in \[1, seeds=1\], got 2"
+    ):
+        settings("--seeds", "1", "--brax-seeds", "2")
+
+
 def test_td3x_servo_replaces_the_fine_positioning_of_td3x_alone():
     plain = config_from_mapping(TINY)
     assert run_spec(plain, "td3x").env["servo"] == {"law": "time_optimal"}  # the preset's
