@@ -25,6 +25,7 @@ all.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import flax.struct
@@ -327,7 +328,7 @@ def brake_step(
     qd_prev: jax.Array,
     qdd_prev: jax.Array,
     dt: float | jax.Array,
-    jerk_max: float | jax.Array | None = None,
+    jerk_max: float | jax.Array = math.inf,
 ) -> tuple[jax.Array, jax.Array]:
     """One control step of braking to rest inside eq. 3's limits: the safety shield's failsafe.
 
@@ -348,12 +349,13 @@ def brake_step(
       qd_prev: velocity commanded at the previous step, rad/s.
       qdd_prev: acceleration of the previous step, rad/s^2 (unused without a jerk limit).
       dt: control period, s.
-      jerk_max: the jerk limit, rad/s^3 (None: none).
+      jerk_max: the jerk limit, rad/s^3 (a Python math.inf, the default: none, as
+        `EnvConfig.max_joint_jerk` has it; may be traced where finite).
 
     Returns:
       (q_next, qd): the braking step, as `step_positions` returns it.
     """
-    if jerk_max is None:
+    if isinstance(jerk_max, float | int) and math.isinf(jerk_max):
         return step_positions(limits, q, qd_prev, jnp.zeros_like(qd_prev), dt)
     speed = jnp.abs(qd_prev)
     target = -jnp.sign(qd_prev) * jnp.minimum(

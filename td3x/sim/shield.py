@@ -114,11 +114,10 @@ def braking_motion(
     Returns:
       (qs, qds, qdds), each (steps, n): the state after each braking step (the start not included).
     """
-    jerk = None if math.isinf(jerk_max) else jerk_max
 
     def brake(carry, _):
         q, qd, qdd = carry
-        q_next, qd_next = limits.brake_step(joint_limits, q, qd, qdd, dt, jerk)
+        q_next, qd_next = limits.brake_step(joint_limits, q, qd, qdd, dt, jerk_max)
         state = (q_next, qd_next, (qd_next - qd) / dt)
         return state, state
 
@@ -334,8 +333,7 @@ class Shield:
           The step to take and whether (and by how much) it differs from the proposal.
         """
         lim = self.arm.limits
-        jerk = None if math.isinf(self.jerk_max) else self.jerk_max
-        brake_q, brake_qd = limits.brake_step(lim, q0, qd0, qdd0, self.dt, jerk)
+        brake_q, brake_qd = limits.brake_step(lim, q0, qd0, qdd0, self.dt, self.jerk_max)
         if self.fractions == (1.0,):
             q_c, qd_c = q1[None], qd1[None]
         else:
