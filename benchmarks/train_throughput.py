@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import platform
 import statistics
 import time
@@ -70,7 +69,7 @@ def write_rows(path: str | None, header: str, args: argparse.Namespace, rows: li
     """
     if path:
         data = {"environment": header, "args": vars(args), "rows": rows}
-        Path(path).write_text(strict_json(json.loads(json.dumps(data, default=str))))
+        Path(path).write_text(strict_json(data, default=str))
 
 
 def peak_bytes() -> int | None:

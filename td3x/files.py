@@ -13,7 +13,7 @@ import json
 import math
 import os
 import platform
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -73,12 +73,15 @@ def as_lists(value: Any) -> Any:
     return value
 
 
-def strict_json(data: Any, indent: int | None = 2) -> str:
+def strict_json(
+    data: Any, indent: int | None = 2, default: Callable[[Any], Any] | None = None
+) -> str:
     """JSON text any reader takes: NaN and infinities written as ``null``, not Python's tokens.
 
     Args:
       data: mappings, sequences and scalars (numpy scalars as their Python values).
       indent: as `json.dumps`'s.
+      default: as `json.dumps`'s: what to write for any other object (None: refuse it).
 
     Returns:
       The text (`json.dumps` with ``allow_nan=False``).
@@ -95,7 +98,7 @@ def strict_json(data: Any, indent: int | None = 2) -> str:
             return None
         return value
 
-    return json.dumps(finite(data), indent=indent, allow_nan=False)
+    return json.dumps(finite(data), indent=indent, allow_nan=False, default=default)
 
 
 def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
