@@ -3,10 +3,13 @@
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+import td3x
 from td3x import cli
 from td3x.compare.config import load_config
+from td3x.evaluation import problems
 from td3x.sim import criteria
 from td3x.training.settings import read_config_file, resolve_settings
 
@@ -139,11 +142,19 @@ def test_heldout_vs_planner_pairs_the_problems_both_solved(tmp_path):
             "jerk_integrated_sq": 3e4,
         },
     ]
-    (compare / "results.json").write_text(json.dumps({"planners": {"rrt": {"scores": [scores]}}}))
+    saved = {"config": {"reward": {}}, "planners": {"rrt": {"scores": [scores], "info": {}}}}
+    (compare / "results.json").write_text(json.dumps(saved))
+    np.savez(compare / "trajectories.npz")  # as `compare.results.write_outputs` leaves it
+    env = td3x.make_env("open", pool_size=8)
+    for folder in (evals, compare):  # both scored the same three problems
+        problems.save_problem_set(folder / "problems.npz", problems.make_problem_set(env, 3, 0))
     out = _tool("heldout_vs_planner").main([str(evals), str(compare)])
     assert out["td3x"] == pytest.approx(2 / 3) and out["rrt"] == pytest.approx(2 / 3)
     assert out["both"] == 1
     assert out["execution_time_s"] == {"td3x": 3.0, "rrt": 2.0}
     assert out["jerk_max"] == {"td3x": 120.0, "rrt": 200.0}
-    with pytest.raises(SystemExit, match="no planner 'sac'"):
+    with pytest.raises(SystemExit, match=r"holds no results of \['sac'\]"):
         _tool("heldout_vs_planner").main([str(evals), str(compare), "--planner", "sac"])
+    problems.save_problem_set(evals / "problems.npz", problems.make_problem_set(env, 3, 1))
+    with pytest.raises(SystemExit, match="hold different problems"):
+        _tool("heldout_vs_planner").main([str(evals), str(compare)])

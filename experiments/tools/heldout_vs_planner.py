@@ -22,10 +22,12 @@ from __future__ import annotations
 import argparse
 import csv
 import gzip
-import json
 from pathlib import Path
 
 import numpy as np
+
+from td3x.compare import results
+from td3x.evaluation import problems
 
 MEASURES = ("execution_time_s", "jerk_mean", "jerk_max", "jerk_integrated_sq")
 
@@ -49,22 +51,22 @@ def eval_rows(folder: Path, phase: str) -> list[dict]:
     return [{k: value(v) for k, v in row.items()} for row in rows]
 
 
-def planner_rows(folder: Path, planner: str) -> list[dict]:
-    """The planner's first-seed scores of a comparison folder, one per problem, in order."""
-    data = json.loads((folder / "results.json").read_text())
-    if planner not in data["planners"]:
-        raise SystemExit(f"{folder} has no planner {planner!r}: {sorted(data['planners'])}")
-    scores = sorted(data["planners"][planner]["scores"][0], key=lambda s: s["problem"])
-    return [{k: np.nan if v is None else v for k, v in s.items()} for s in scores]
+def planner_rows(folder: Path, planner: str) -> tuple[Path, list[dict]]:
+    """The comparison's problems.npz and the planner's first-seed scores, one per problem."""
+    try:
+        problems_path, runs = results.load_results(folder, [planner])
+    except ValueError as err:
+        raise SystemExit(f"heldout_vs_planner.py: {err}") from None
+    return problems_path, sorted(runs[planner].scores[0], key=lambda s: s["problem"])
 
 
-def same_problems(eval_dir: Path, compare_dir: Path) -> None:
+def same_problems(eval_path: Path, compare_path: Path) -> None:
     """Exits unless the comparison's problems are the eval's (or its first ones)."""
-    a, b = (np.load(d / "problems.npz") for d in (eval_dir, compare_dir))
-    for key in ("problems.start_q", "problems.target_pos", "problems.target_quat"):
-        head = a[key][: len(b[key])]
-        if head.shape != b[key].shape or not np.allclose(head, b[key]):
-            raise SystemExit(f"{eval_dir} and {compare_dir} scored different problems ({key})")
+    mine, theirs = (problems.load_problem_set(p).problems for p in (eval_path, compare_path))
+    for name in ("start_q", "target_pos", "target_quat"):
+        a, b = getattr(mine, name), getattr(theirs, name)
+        if len(a) < len(b) or not np.allclose(a[: len(b)], b):
+            raise SystemExit(f"{eval_path} and {compare_path} hold different problems ({name})")
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -77,16 +79,14 @@ def main(argv: list[str] | None = None) -> dict:
         "--phase", choices=("fine_positioning", "alone"), default="fine_positioning"
     )
     args = parser.parse_args(argv)
+    compare_problems, theirs = planner_rows(args.compare_dir, args.planner)
     if (args.eval_dir / "problems.npz").exists():
-        same_problems(args.eval_dir, args.compare_dir)
+        same_problems(args.eval_dir / "problems.npz", compare_problems)
     else:
         print(
             f"(not checked that both scored the same problems: {args.eval_dir} has no problems.npz)"
         )
-    mine, theirs = (
-        eval_rows(args.eval_dir, args.phase),
-        planner_rows(args.compare_dir, args.planner),
-    )
+    mine = eval_rows(args.eval_dir, args.phase)
     if len(mine) < len(theirs):
         raise SystemExit(f"{len(mine)} problems in {args.eval_dir}, {len(theirs)} in the planner's")
     if len(mine) > len(theirs):  # a pool seed's first problems are the same for every count
