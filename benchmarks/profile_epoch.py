@@ -26,7 +26,8 @@ its leaves are; (h) float64 / int64 leaves of the train state, and equations wit
 or a host callback in the epoch's jaxpr; (i) ``--trace DIR`` wraps the timed rounds (the phases'
 and the epoch's calls, each program under its own name) in ``jax.profiler.trace`` (TensorBoard's
 profile plugin or Perfetto). ``--kinematics tree mjx`` profiles both `EnvConfig.kinematics`
-paths in one process, a row each.
+paths in one process, a row each; ``--replay cdf tree`` and ``--matmul-dtype float32 bfloat16``
+do the same for the PER sampler (`TrainConfig.per_sum_tree`) and the matmul precision.
 
     python benchmarks/profile_epoch.py --smoke --json /tmp/profile.json                 # CPU, tiny
     python benchmarks/profile_epoch.py --num-envs 64 --batch-sizes 256 --utd 1 8 \\
@@ -57,7 +58,7 @@ from train_throughput import environment, peak_bytes, write_rows
 from td3x.agent import noise, replay, td3
 from td3x.agent.networks import normalize
 from td3x.sim.wrappers import AutoResetWrapper, brax_training
-from td3x.training.config import Hparams, check_config, default_hparams
+from td3x.training.config import MATMUL_DTYPES, Hparams, check_config, default_hparams
 from td3x.training.loop import Trainer, TrainState, make_train
 from td3x.training.settings import RunSpec, build_env, read_config_file, resolve_settings
 
@@ -83,6 +84,8 @@ def make_spec(  # noqa: PLR0913
     batch: int,
     utd: int,
     kinematics: str | None,
+    per_sum_tree: bool | None = None,
+    matmul_dtype: str | None = None,
 ) -> RunSpec:
     """The config file's run with the script's sizes (flags that are None keep the file's)."""
     spec = resolve_settings(settings)
@@ -95,6 +98,8 @@ def make_spec(  # noqa: PLR0913
         "prefill_env_steps": args.prefill,
         "actor_hidden": None if args.actor_hidden is None else tuple(args.actor_hidden),
         "critic_hidden": None if args.critic_hidden is None else tuple(args.critic_hidden),
+        "per_sum_tree": per_sum_tree,
+        "matmul_dtype": matmul_dtype,
     }
     cfg = dataclasses.replace(spec.train, **{k: v for k, v in given.items() if v is not None})
     cfg = dataclasses.replace(
@@ -293,6 +298,8 @@ def _spec_row(spec: RunSpec) -> dict[str, Any]:
         "buffer_capacity": cfg.buffer_capacity,
         "prioritized": cfg.prioritized,
         "policy_delay": cfg.policy_delay,
+        "per_sum_tree": cfg.per_sum_tree,
+        "matmul_dtype": cfg.matmul_dtype,
         "actor_hidden": list(cfg.actor_hidden),
         "critic_hidden": list(cfg.critic_hidden),
         "pool_size": spec.env.get("pool_size"),
@@ -401,7 +408,8 @@ def print_row(row: dict[str, Any]) -> None:
     print(
         f"{row['scene']} ({row['mode']}, {row['kinematics']} kinematics) envs {row['num_envs']} batch {row['batch_size']} utd "
         f"{row['updates_per_step']} capacity {row['buffer_capacity']} critic "
-        f"{row['critic_hidden']} (epoch compile {row['epoch_compile_s']} s)"
+        f"{row['critic_hidden']} PER {'sum tree' if row['per_sum_tree'] else 'CDF'} matmul "
+        f"{row['matmul_dtype']} (epoch compile {row['epoch_compile_s']} s)"
     )
     print(f"  {'phase':8s} {'ms/step':>10s} {'ms/call':>10s} {'share':>7s}")
     for name in PHASES:
@@ -448,6 +456,19 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         choices=("tree", "mjx"),
         help="EnvConfig.kinematics to profile, one row each (default: the config's)",
     )
+    parser.add_argument(
+        "--replay",
+        nargs="+",
+        choices=("cdf", "tree"),
+        help="PER sampler to profile, one row each: the O(capacity) CDF or the sum tree "
+        "(TrainConfig.per_sum_tree; default: the config's)",
+    )
+    parser.add_argument(
+        "--matmul-dtype",
+        nargs="+",
+        choices=MATMUL_DTYPES,
+        help="TrainConfig.matmul_dtype to profile, one row each (default: the config's)",
+    )
     parser.add_argument("--repeats", type=int, default=5, help="timed rounds (median)")
     parser.add_argument("--trace", help="write a jax.profiler trace of the timed epochs here")
     parser.add_argument("--smoke", action="store_true", help="tiny CPU sizes on the open scene")
@@ -466,11 +487,13 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         args.num_envs or [base.num_envs],
         args.batch_sizes or [base.batch_size],
         args.utd or [base.updates_per_step],
-        args.kinematics or [None],  # innermost: the paths' rows of one size run back to back
+        [None] if args.replay is None else [r == "tree" for r in args.replay],
+        args.matmul_dtype or [None],
+        args.kinematics or [None],  # innermost: the variants of one size run back to back
     )
     envs: dict[str, Any] = {}  # the env does not depend on the sizes: one per env setting
-    for n, batch, utd, kinematics in sizes:
-        spec = make_spec(settings, args, n, batch, utd, kinematics)
+    for n, batch, utd, tree, dtype, kinematics in sizes:
+        spec = make_spec(settings, args, n, batch, utd, kinematics, tree, dtype)
         key = json.dumps([spec.scene, spec.mode, dict(spec.env)], sort_keys=True, default=str)
         if key not in envs:
             envs[key] = build_env(spec)
