@@ -55,6 +55,32 @@ def test_cubic_has_constant_jerk_6a_and_known_integral():
     assert one.integrated_sq == pytest.approx(36 * 0.8**2 * duration, rel=1e-6)
 
 
+def test_phase_split_parts_sum_to_the_whole_and_the_handover_goes_to_the_second():
+    rng = np.random.default_rng(0)
+    q = np.cumsum(rng.normal(size=(21, 2)), axis=0) * 0.01
+    whole_jerk = trajectory.jerk_stats(q, DT).integrated_sq
+    whole_path = trajectory.joint_path_length(q)
+    for b in range(-1, 23):
+        split = trajectory.phase_split(q, DT, b)
+        assert sum(split.jerk_integrated_sq) == pytest.approx(whole_jerk, rel=1e-12)
+        assert sum(split.joint_path_length) == pytest.approx(whole_path, rel=1e-12)
+        assert split.second_time_s == pytest.approx((20 - min(max(b, 0), 20)) * DT)
+    # The first phase's jerk ends with j[b] (samples q[b-3..b]): nothing before b = 3.
+    for b in (0, 1, 2):
+        assert trajectory.phase_split(q, DT, b).jerk_integrated_sq == (0.0, whole_jerk)
+    j2 = (trajectory.jerks(q, DT) ** 2).sum(axis=1)
+    weight = 20 * DT / 18  # jerk_stats's: duration over its 18 jerk samples
+    first = trajectory.phase_split(q, DT, 5).jerk_integrated_sq[0]
+    assert first == pytest.approx(weight * j2[:3].sum(), rel=1e-12)  # j[3], j[4], j[5]
+    assert trajectory.phase_split(q, DT, 5).joint_path_length[0] == pytest.approx(
+        trajectory.joint_path_length(q[:6]), rel=1e-12
+    )
+    assert trajectory.phase_split(q, DT, 20) == trajectory.phase_split(q, DT, 99)
+    assert trajectory.phase_split(q, DT, 20).jerk_integrated_sq == (whole_jerk, 0.0)
+    short = trajectory.phase_split(straight_line(steps=2), DT, 1)
+    assert np.isnan(short.jerk_integrated_sq).all() and short.joint_path_length[1] > 0
+
+
 def test_braking_tail_stops_each_joint_at_its_limit():
     # Final velocities 1 and -0.25 rad/s; 10 rad/s^2 at dt 0.05 removes 0.5 rad/s a step: joint 0
     # moves 0.5 * 0.05 = 0.025 then stops, joint 1 stops at once; the last row repeats (at rest).

@@ -197,6 +197,58 @@ def jerk_stats(q: np.ndarray, dt: float) -> JerkStats:
 
 
 @dataclasses.dataclass(frozen=True)
+class PhaseSplit:
+    """A trajectory's integrated squared jerk and joint path length, split between two phases.
+
+    The first phase holds samples q[0..b] (its steps 1..b), the second the steps b+1..T. Each
+    finite-difference quantity goes to the phase that commanded the last step it spans: path
+    segment q[k-1] -> q[k] and jerk sample j[k] (which spans q[k-3..k]) belong to the second
+    phase when k > b. So the jerk of the handover itself (j[b+1..b+3], which reach back into the
+    first phase) counts to the second phase, whose first step caused it. Every jerk sample keeps
+    the weight `jerk_stats` gives it (duration / (T - 2), the whole trajectory's), so the two
+    parts sum to the whole, and so do the path lengths, to float rounding.
+
+    Attributes:
+      second_time_s: (T - b) dt, the second phase's duration, s.
+      jerk_integrated_sq: (first, second), rad^2/s^5; NaN both with fewer than 4 samples (as
+        `jerk_stats`).
+      joint_path_length: (first, second), rad.
+    """
+
+    second_time_s: float
+    jerk_integrated_sq: tuple[float, float]
+    joint_path_length: tuple[float, float]
+
+
+def phase_split(q: np.ndarray, dt: float, boundary: int) -> PhaseSplit:
+    """Splits `jerk_stats`'s integrated squared jerk and `joint_path_length` at a sample.
+
+    Args:
+      q: joint angles (T+1, n), rad.
+      dt: sample period, s.
+      boundary: b, the last sample of the first phase (clipped to [0, T]; T: no second phase).
+
+    Returns:
+      The `PhaseSplit`.
+    """
+    q, dt = _positions(q), _check_dt(dt)
+    steps = len(q) - 1
+    b = min(max(int(boundary), 0), steps)
+    segments = np.linalg.norm(np.diff(q, axis=0), axis=1)  # segment k-1 ends at sample k
+    path = (float(segments[:b].sum()), float(segments[b:].sum()))
+    j2 = (jerks(q, dt) ** 2).sum(axis=1)  # j2[m] is at sample m + 3
+    if j2.shape[0] == 0:
+        jerk = (float("nan"), float("nan"))
+    else:
+        cut = max(b - 2, 0)  # the first jerk sample at k = m + 3 > b
+        weight = steps * dt / j2.shape[0]
+        jerk = (float(weight * j2[:cut].sum()), float(weight * j2[cut:].sum()))
+    return PhaseSplit(
+        second_time_s=execution_time(steps - b, dt), jerk_integrated_sq=jerk, joint_path_length=path
+    )
+
+
+@dataclasses.dataclass(frozen=True)
 class Trajectory:
     """A sampled joint trajectory with its derivatives (the export format's columns).
 
