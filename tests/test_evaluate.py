@@ -315,6 +315,100 @@ def test_trajectories_scored_together_score_as_each_alone_across_blocks(monkeypa
         evaluate.score_trajectories(env, ps, [NUM], qs[:1])
 
 
+def test_score_record_splits_time_jerk_and_path_where_the_servo_took_over():
+    """q_0 = 1e-4 k^3 rad: every jerk sample is 6e-4 / dt^3, each weighted 10 dt / 8 (the 8
+    samples of 10 steps). Servo from step 7 (6 policy steps): j[3..6] are the policy's, j[7..10]
+    the servo's, the path 1e-4 (6^3) against 1e-4 (10^3 - 6^3); from step 1, all the servo's."""
+    env, ps = pillars_env(), pool_set()
+    steps, dt = 10, ps.dt
+    k = np.arange(steps + 1, dtype=np.float64)
+    q = np.repeat(np.asarray(ps.problems.start_q, np.float64)[:, None], steps + 1, axis=1)
+    q[:, :, 0] += 1e-4 * k**3
+    servo_start = np.full(NUM, steps)
+    servo_start[0], servo_start[2] = 6, 0
+    record = evaluate.EpisodeRecord(
+        q=q,
+        lengths=np.full(NUM, steps),
+        env_success=np.zeros(NUM, bool),
+        env_collision=np.zeros(NUM, bool),
+        shielded=np.zeros(NUM, np.int32),
+        servo_start=servo_start,
+    )
+    per_problem, summary = evaluate.score_record(env, ps, record, seconds=0.0)
+    jerk_sq = (6e-4 / dt**3) ** 2
+    whole = steps * dt * jerk_sq
+    expected = {
+        0: (4 * dt, 4 * 10 * dt / 8 * jerk_sq, 4 * 10 * dt / 8 * jerk_sq, 0.0216, 0.0784),
+        1: (0.0, whole, 0.0, 0.1, 0.0),  # never: the whole is the policy's
+        2: (10 * dt, 0.0, whole, 0.0, 0.1),
+    }
+    names = (
+        "fine_positioning_time_s",
+        "jerk_integrated_sq_policy",
+        "jerk_integrated_sq_fine_positioning",
+        "joint_path_length_policy_rad",
+        "joint_path_length_fine_positioning_rad",
+    )
+    for i, values in expected.items():
+        s = per_problem[i]
+        assert s["jerk_integrated_sq"] == pytest.approx(whole, rel=1e-6)
+        assert s["joint_path_length_rad"] == pytest.approx(0.1, rel=1e-9)
+        for name, value in zip(names, values, strict=True):
+            assert s[name] == pytest.approx(value, rel=1e-6, abs=1e-12), (i, name)
+    # The path parts are averaged over every problem, the jerk and time over successes (none).
+    path = [s["joint_path_length_policy_rad"] for s in per_problem]
+    assert summary["joint_path_length_policy_rad_mean"] == pytest.approx(np.mean(path))
+    assert np.isnan(summary["jerk_integrated_sq_policy_mean"])
+    assert np.isnan(summary["fine_positioning_time_s_mean"])
+    # A record without servo_start (made before it existed) reads as no servo anywhere.
+    old = evaluate.EpisodeRecord(
+        q=q,
+        lengths=record.lengths,
+        env_success=record.env_success,
+        env_collision=record.env_collision,
+        shielded=record.shielded,
+    )
+    for s in evaluate.score_record(env, ps, old, seconds=0.0)[0]:
+        assert s["fine_positioning_time_s"] == 0.0
+        assert s["jerk_integrated_sq_fine_positioning"] == 0.0
+        assert s["joint_path_length_fine_positioning_rad"] == 0.0
+        assert s["jerk_integrated_sq_policy"] == pytest.approx(s["jerk_integrated_sq"], rel=1e-12)
+        assert s["joint_path_length_policy_rad"] == s["joint_path_length_rad"]
+
+
+def test_the_record_keeps_the_servos_first_step_of_each_episode():
+    """`EpisodeRecord.servo_start` against the env's own ``servo`` metric, stepped apart."""
+    cfg = reward.RewardConfig(max_steps_one_episode=STEPS)
+    env = td3x.make_env(
+        "open", pool_size=16, filter_order=0, reward=cfg, servo={"capture_radius": 0.3}
+    )
+    ps = problems.problem_set_from(env, jax.tree.map(lambda x: x[:NUM], env.pool), seed=0)
+    weights = jax.random.normal(jax.random.PRNGKey(5), (env.observation_size, 6)) * 0.5
+
+    def policy(obs):
+        return jnp.tanh(obs @ weights)
+
+    record, _ = evaluate.record_episodes(env, ps, policy)
+
+    def body(state, _):
+        state = jax.vmap(env.step)(state, jax.vmap(policy)(state.obs))
+        return state, (state.metrics["servo"], state.done)
+
+    start = jax.vmap(env.reset_to_problem)(ps.problems, ps.obstacles)
+    servo_on, done = (np.asarray(x) > 0 for x in jax.lax.scan(body, start, None, STEPS)[1])
+    for i in range(NUM):
+        length = int(np.argmax(done[:, i])) + 1 if done[:, i].any() else STEPS
+        on = np.flatnonzero(servo_on[:length, i])
+        assert record.lengths[i] == length
+        assert record.servo_start[i] == (on[0] if on.size else length), i
+    assert (record.servo_start < record.lengths).any()  # not vacuous
+    assert (record.servo_start > 0).any()
+    per_problem, _ = evaluate.score_record(env, ps, record, seconds=0.0)
+    for i, s in enumerate(per_problem):
+        steps = record.lengths[i] - record.servo_start[i]
+        assert s["fine_positioning_time_s"] == pytest.approx(steps * ps.dt)
+
+
 def test_conditions_name_the_filter_the_servo_and_the_shield():
     assert (
         evaluate.conditions(td3x.make_env("open", filter_order=3, filter_cutoff_hz=2.5))

@@ -56,8 +56,15 @@ SUCCESS_ONLY: dict[str, str] = {
     "jerk_mean": "success",
     "jerk_max": "success",
     "jerk_integrated_sq": "success",
+    "fine_positioning_time_s": "success",
+    "jerk_integrated_sq_policy": "success",
+    "jerk_integrated_sq_fine_positioning": "success",
 }
-"""Metrics `summarize` averages over the successful problems only, and which success counts."""
+"""Metrics `summarize` averages over the successful problems only, and which success counts.
+
+The phase columns of `score_record` follow the whole they split: the fine-positioning time as
+the execution time, the jerk parts as ``jerk_integrated_sq`` (successes only); the joint path
+parts, as ``joint_path_length_rad``, over every problem."""
 _NOT_SUMMARIZED = ("problem",)
 _MEASURED = (
     "execution_time_s", "execution_time_eq17_s", "joint_path_length_rad", "cartesian_path_length_m", "jerk_mean",
@@ -424,6 +431,10 @@ class EpisodeRecord:
       env_success: the env's ``success`` metric at that step, (P,) bool.
       env_collision: the env's ``collision`` metric at that step, (P,) bool.
       shielded: steps of the episode the env's safety shield changed (`EnvConfig.shield`), (P,).
+      servo_start: steps before the first one the fine-positioning servo commanded (the env's
+        ``servo`` metric, `EnvConfig.servo`), so the policy commanded q[1..s] and the servo
+        q[s+1..]; the episode's length where it never did, (P,). None (a record made without
+        it) reads as never.
     """
 
     q: jax.Array
@@ -431,6 +442,7 @@ class EpisodeRecord:
     env_success: jax.Array
     env_collision: jax.Array
     shielded: jax.Array
+    servo_start: jax.Array | None = None
 
 
 @struct.dataclass
@@ -444,6 +456,7 @@ class _Carry:
     success: jax.Array
     collision: jax.Array
     shielded: jax.Array
+    servo_start: jax.Array
 
 
 def _traced(policy: DeterministicPolicy) -> DeterministicPolicy:
@@ -474,6 +487,7 @@ def _record_episodes(
         success=off,
         collision=off,
         shielded=jnp.zeros(count, jnp.int32),
+        servo_start=jnp.full(count, jnp.iinfo(jnp.int32).max, jnp.int32),
     )
 
     def body(carry: _Carry, _) -> tuple[_Carry, jax.Array]:
@@ -489,6 +503,12 @@ def _record_episodes(
             collision=jnp.where(ends, state.metrics["collision"] > 0, carry.collision),
             shielded=carry.shielded
             + (carry.alive & (state.metrics["shield_intervened"] > 0)).astype(jnp.int32),
+            # The first servo step sets it to the steps before it; later ones find it smaller.
+            servo_start=jnp.where(
+                carry.alive & (state.metrics["servo"] > 0),
+                jnp.minimum(carry.servo_start, carry.length),
+                carry.servo_start,
+            ),
         )
         return nxt, q
 
@@ -500,6 +520,7 @@ def _record_episodes(
         env_success=final.success,
         env_collision=final.collision,
         shielded=final.shielded,
+        servo_start=jnp.minimum(final.servo_start, final.length),
     )
 
 
@@ -583,7 +604,8 @@ def evaluate_policy(
 
     Returns:
       ``(per_problem, summary)``: one score dict per problem, plus ``problem`` (its index),
-      ``env_success`` and ``env_collision`` (the env's step metrics at the episode's end); and
+      ``env_success`` and ``env_collision`` (the env's step metrics at the episode's end) and
+      the phase columns of `phase_columns` (policy against fine-positioning servo); and
       `summarize` of those, plus ``env_agreement_rate`` (fraction of problems where the score's
       success under the env's task and its collision equal the env's) and ``inference_time_s`` (the whole batch).
     """
@@ -611,19 +633,22 @@ def score_record(
       ``(per_problem, summary)`` as `evaluate_policy`.
     """
     count = problem_set.num_problems
+    qs = [np.asarray(record.q[i, : int(record.lengths[i]) + 1], np.float64) for i in range(count)]
     per_problem = score_trajectories(
         env,
         problem_set,
         range(count),
-        [record.q[i, : int(record.lengths[i]) + 1] for i in range(count)],
+        qs,
         planning_time_s=seconds / count,
         limit_tol=limit_tol,
     )
+    starts = record.lengths if record.servo_start is None else record.servo_start
     for i, score in enumerate(per_problem):
         score.update(
             problem=i,
             env_success=bool(record.env_success[i]),
             env_collision=bool(record.env_collision[i]),
+            **phase_columns(qs[i], problem_set.dt, int(starts[i])),
         )
     summary = summarize(per_problem)
     agree = [
@@ -636,6 +661,38 @@ def score_record(
         shield_rate=float(np.sum(record.shielded) / max(int(np.sum(record.lengths)), 1)),
     )
     return per_problem, summary
+
+
+def phase_columns(q: np.ndarray, dt: float, servo_start: int) -> dict[str, float]:
+    """One episode's time, integrated squared jerk and joint path, policy against servo.
+
+    Split at sample ``servo_start`` (`EpisodeRecord.servo_start`) by `trajectory.phase_split`:
+    a path segment or jerk sample goes to the phase that commanded the last step it spans, so the
+    handover's jerk counts to the servo, and the parts sum to ``jerk_integrated_sq`` and
+    ``joint_path_length_rad`` (to float rounding).
+
+    Args:
+      q: the episode's joint angles (T+1, n), rad.
+      dt: the control period, s.
+      servo_start: steps the policy commanded before the servo's first (T or more: it never did).
+
+    Returns:
+      ``fine_positioning_time_s`` ((T - servo_start) dt, 0 if it never ran),
+      ``jerk_integrated_sq_policy``, ``jerk_integrated_sq_fine_positioning`` (rad^2/s^5; NaN
+      with fewer than 4 samples or a non-finite q, as the whole), ``joint_path_length_policy_rad``
+      and ``joint_path_length_fine_positioning_rad`` (NaN for a non-finite q).
+    """
+    split = trajectory.phase_split(q, dt, servo_start)
+    jerk, path = split.jerk_integrated_sq, split.joint_path_length
+    if not np.isfinite(q).all():
+        jerk = path = (float("nan"), float("nan"))
+    return {
+        "fine_positioning_time_s": split.second_time_s,
+        "jerk_integrated_sq_policy": jerk[0],
+        "jerk_integrated_sq_fine_positioning": jerk[1],
+        "joint_path_length_policy_rad": path[0],
+        "joint_path_length_fine_positioning_rad": path[1],
+    }
 
 
 def _mean_std(values: np.ndarray) -> tuple[float, float]:
