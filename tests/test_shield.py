@@ -144,6 +144,11 @@ def test_shield_refuses_dynamic_mode_and_bad_fractions():
     for bad in [(), (0.5,), (1.0, 1.0), (1.0, 0.0)]:
         with pytest.raises(ValueError, match="shield_fractions"):
             td3x.make_env("open", pool_size=16, shield=True, shield_fractions=bad)
+    for bad in [(), (0.5, 0.5), (1.5,), (0.5, 0.0)]:
+        with pytest.raises(ValueError, match="shield_slide_fractions"):
+            td3x.make_env("open", pool_size=16, shield=True, shield_slide_fractions=bad)
+    with pytest.raises(ValueError, match="shield_slide must be True or False"):
+        td3x.make_env("open", pool_size=16, shield=True, shield_slide="yes")
 
 
 # -- the guarantee ---------------------------------------------------------------------------------
@@ -193,6 +198,17 @@ def test_far_from_obstacles_the_shield_leaves_the_step_unchanged_bit_for_bit(sce
         )
 
     outcome, (d_obs, d_pair) = jax.tree.map(np.asarray, shielded(*flat))
+    # The same with the slide on (its candidates come after the proposal's), where an obstacle
+    # is near enough to slide along.
+    if scene == "shelf":
+        sliding = shield.Shield(
+            on.arm, on.dt, on.config.reward.r_W, slide=on.config.shield_slide_fractions
+        )
+        slid = jax.jit(jax.vmap(functools.partial(sliding.apply, obstacles=on.obstacles)))
+        slid = jax.tree.map(np.asarray, slid(*flat))
+        assert np.all(np.isfinite(slid.q)) and np.all(np.isfinite(slid.qd))
+    else:
+        slid = outcome
     # Far from everything: at every checked configuration each capsule (pair) clears r_D (the
     # self-collision margin) by more than half of what one full-speed sub-step can move it.
     sh, slack = on.shield, shield.SLACK
@@ -204,6 +220,9 @@ def test_far_from_obstacles_the_shield_leaves_the_step_unchanged_bit_for_bit(sce
     np.testing.assert_array_equal(outcome.q[far], flat[3][far])
     np.testing.assert_array_equal(outcome.qd[far], flat[4][far])
     assert not outcome.intervened[far].any() and np.all(outcome.change[far] == 0)
+    np.testing.assert_array_equal(slid.q[far], flat[3][far])
+    np.testing.assert_array_equal(slid.qd[far], flat[4][far])
+    assert not slid.intervened[far].any() and np.all(slid.change[far] == 0)
     # In the env: where the shield accepted, the step is the unshielded one. The two envs' steps
     # are different XLA programs, whose float32 rounding differs by an ulp here and there
     # (2.4e-7 rad under the tests' XLA flags), whatever the shield does.
@@ -323,22 +342,38 @@ def test_the_servo_under_the_shield_never_collides():
     assert intervened > 0, "the servo's straight-line approaches must need the shield somewhere"
 
 
-@pytest.mark.parametrize("scene", ["shelf", "pillars", "overhead"])
-def test_with_a_jerk_limit_the_shield_brakes_within_it_and_never_collides(scene):
-    """With `max_joint_jerk` the failsafe brake ramps its acceleration (`limits.brake_step`): the
-    fuzz's actions never collide, and every step, the shield's interventions among them, keeps the
-    jerk limit, where eq. 3's brake at qdd_max from the same states would not."""
-    jerk = 100.0
-    on = td3x.make_env(scene, pool_size=64, shield=True, max_joint_jerk=jerk)
-    assert on.shield.steps == limits.brake_horizon(on.limits, jerk, on.dt)
-    state = jax.jit(jax.vmap(on.reset))(jax.random.split(jax.random.PRNGKey(1), N_ENVS))
+JERK = 100.0
+"""The jerk limit of the jerk-limited rollouts (rad/s^3), the `executable` preset's."""
+
+
+@functools.cache
+def jerk_rollout(scene: str, slide: bool = False):
+    """The scene's shielded env with `JERK` (and the slide or not), and one compiled scan of it
+    recording each step's previous state, next state and metrics."""
+    on = td3x.make_env(scene, pool_size=64, shield=True, max_joint_jerk=JERK, shield_slide=slide)
 
     def body(state, action):
         nxt = jax.vmap(on.step)(state, action)
         return nxt, (state.pipeline_state, nxt.pipeline_state, nxt.metrics)
 
     run = jax.jit(lambda s, a: jax.lax.scan(body, s, a)[1])
-    prev, arm, metrics = jax.tree.map(np.asarray, run(state, fuzz_actions()))
+    return on, lambda state, actions: jax.tree.map(np.asarray, run(state, actions))
+
+
+@pytest.mark.parametrize("slide", [False, True], ids=["brake", "slide"])
+@pytest.mark.parametrize("scene", ["shelf", "pillars", "overhead"])
+def test_with_a_jerk_limit_the_shield_brakes_within_it_and_never_collides(scene, slide):
+    """With `max_joint_jerk` the failsafe brake ramps its acceleration (`limits.brake_step`): the
+    fuzz's actions never collide, and every step, the shield's interventions among them, keeps the
+    jerk limit, where eq. 3's brake at qdd_max from the same states would not. With the slide
+    (`EnvConfig.shield_slide`) too: its steps are projected onto the same windows and verified as
+    every candidate is."""
+    jerk = JERK
+    on, run = jerk_rollout(scene, slide)
+    assert on.shield.steps == limits.brake_horizon(on.limits, jerk, on.dt)
+    assert on.shield.slide == (on.config.shield_slide_fractions if slide else ())
+    state = jax.jit(jax.vmap(on.reset))(jax.random.split(jax.random.PRNGKey(1), N_ENVS))
+    prev, arm, metrics = run(state, fuzz_actions())
     assert np.all(metrics["d_o"] > on.config.reward.r_D)
     assert np.all(metrics["d_self"] > on.config.self_collision_margin)
     assert np.all(metrics["collision"] == 0)
@@ -351,3 +386,39 @@ def test_with_a_jerk_limit_the_shield_brakes_within_it_and_never_collides(scene)
     _, hard = brake(prev.q_cmd[intervened], prev.qd_cmd[intervened])
     hard_qdd = (np.asarray(hard) - prev.qd_cmd[intervened]) / on.dt
     assert np.abs(hard_qdd - prev.qdd_cmd[intervened]).max() > 2 * jerk * on.dt
+
+
+def test_an_arm_pressed_against_an_obstacle_stays_braked_and_slides_along_it_with_the_slide():
+    """The deadlock the slide is for: arms at rest 1-3 cm outside r_D pushed at the nearest
+    margin (with a smaller sideways part), under the jerk limit. Braked, they stop against it and
+    stand for the rest of the rollout; with the slide they move along it, never nearer than
+    r_D + SLACK."""
+    brake_env, brake_run = jerk_rollout("shelf", False)
+    slide_env, slide_run = jerk_rollout("shelf", True)
+    starts = near_obstacle_starts(brake_env, N_ENVS, seed=1)
+    eps = 1e-3  # the gradient of d_o, as the test above takes it
+    probes = starts[:, None] + eps * np.eye(6, dtype=np.float32)[None]
+    d0, _ = brake_env.arm.configuration_distances(starts)
+    d1, _ = brake_env.arm.configuration_distances(probes.reshape(-1, 6))
+    g = (d1.reshape(N_ENVS, 6) - d0[:, None]) / eps
+    side = np.random.default_rng(0).normal(size=g.shape)
+    side -= np.sum(side * g, 1, keepdims=True) / np.sum(g * g, 1, keepdims=True) * g
+    push = -g / np.linalg.norm(g, axis=1, keepdims=True)
+    push += 0.5 * side / np.linalg.norm(side, axis=1, keepdims=True)
+    push /= np.max(np.abs(push), axis=1, keepdims=True)
+    actions = jnp.broadcast_to(jnp.asarray(push, jnp.float32), (STEPS, N_ENVS, 6))
+    kin = brake_env.kinematics.native(starts)
+    problem = jax.tree.map(lambda x: x[:N_ENVS], brake_env.pool).replace(
+        start_q=jnp.asarray(starts), start_pos=kin.tool_pos, start_quat=kin.tool_quat
+    )
+    state = jax.jit(jax.vmap(brake_env.reset_to_problem))(problem)  # the shield plays no part
+    late = slice(STEPS // 2, None)
+    moved = {}
+    for env, run in ((brake_env, brake_run), (slide_env, slide_run)):
+        _, arm, metrics = run(state, actions)
+        assert np.all(metrics["collision"] == 0)
+        assert np.all(metrics["d_o"] > env.config.reward.r_D + shield.SLACK)
+        assert np.all(metrics["d_self"] > env.config.self_collision_margin + shield.SLACK)
+        moved[env.shield.slide != ()] = np.any(np.abs(arm.qd_cmd[late]) > 0, axis=(0, 2))
+    assert not moved[False].any(), "braked, every arm stands in the rollout's second half"
+    assert moved[True].mean() >= 0.5, moved[True]

@@ -340,7 +340,7 @@ class ArmReachEnv(Env):
         return plain
 
     def _make_shield(self) -> shield.Shield:
-        """The safety shield of this env's arm, control period, r_W, fractions and jerk limit."""
+        """The safety shield of this env's arm, dt, r_W, fractions, jerk limit and slide."""
         config = self.config
         return shield.Shield(
             self.arm,
@@ -348,6 +348,7 @@ class ArmReachEnv(Env):
             config.reward.r_W,
             tuple(config.shield_fractions),
             config.max_joint_jerk,
+            tuple(config.shield_slide_fractions) if config.shield_slide else (),
         )
 
     def step(self, state: State, action: jax.Array) -> State:

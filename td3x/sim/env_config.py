@@ -86,6 +86,19 @@ class EnvConfig:
         the way to the proposal's (within eq. 3's limits, which hold both), so a rejected
         proposal may keep part of its intent instead of braking. (1.0,) (the default): the
         proposal or the braking step. Each fraction costs one more check of the braking motion.
+      shield_slide: after the proposal's candidates the shield tries the slide at each of
+        ``shield_slide_fractions`` (`Shield.slide_step`): the proposal's velocity less its
+        component that closes in on the nearest margins (the gradient of a smooth minimum of the
+        obstacle and self-collision margins), projected onto eq. 3's and the jerk limit's window
+        as the env projects an action, so that an arm pressed against an obstacle by a policy
+        that keeps pushing into it moves along it instead of standing braked. Each is verified
+        like every candidate: the guarantee is the same, and a proposal that passes is still
+        taken bit for bit. It costs one gradient of the margins and one more braking check per
+        slide fraction. False (the default): no slide.
+      shield_slide_fractions: the slide's steps, largest first, each the braking step's
+        velocity moved that fraction of the way to the slide's (as ``shield_fractions`` scale
+        the proposal). Near a margin the swept bound lets the arm move only slowly, whatever
+        the direction, so the slower steps are the ones that free a pressed arm.
       pool_size: number of (start, target) problems drawn at construction.
       pool_seed: seed of that draw.
       start_curriculum: fraction of the training pool whose starts are moved near their
@@ -131,6 +144,8 @@ class EnvConfig:
     shield: bool = False
     eval_shield: bool = False
     shield_fractions: tuple[float, ...] = (1.0,)
+    shield_slide: bool = False
+    shield_slide_fractions: tuple[float, ...] = (1.0, 0.5, 0.25)
     pool_size: int = 4096
     pool_seed: int = 0
     start_curriculum: float = 0.0
@@ -195,6 +210,18 @@ def check(config: EnvConfig) -> None:
         raise ValueError(
             "shield_fractions must start at 1.0 and decrease strictly within (0, 1], got "
             f"{config.shield_fractions!r}"
+        )
+    if not isinstance(config.shield_slide, bool):
+        raise ValueError(f"shield_slide must be True or False, got {config.shield_slide!r}")
+    slide = tuple(config.shield_slide_fractions)
+    if not (
+        slide
+        and all(0 < f <= 1 for f in slide)
+        and all(a > b for a, b in zip(slide, slide[1:], strict=False))
+    ):
+        raise ValueError(
+            "shield_slide_fractions must decrease strictly within (0, 1], got "
+            f"{config.shield_slide_fractions!r}"
         )
     seen = config.flag_tolerances
     if seen is not None and not (

@@ -99,8 +99,8 @@ class StepStatus:
       eq17: 1 when this step meets the paper's eq. 17 (`criteria.EQ17`) without a collision.
       servo: 1 when the fine-positioning servo commanded this step (`EnvConfig.servo`).
       shield_intervened: 1 when the safety shield replaced this step's proposed motion by its
-        braking step, or by a scaled one (`EnvConfig.shield`, ``shield_fractions``; always 0
-        without it).
+        braking step, or by a scaled one or a slide (`EnvConfig.shield`, ``shield_fractions``,
+        ``shield_slide``; always 0 without it).
       shield_change: how much it changed the commanded velocity, max_j |qd_j - qd_proposed,j|
         (rad/s; 0 when it did not intervene).
       nan: 1 when the simulation went non-finite; the episode terminates with zero reward.

@@ -13,13 +13,22 @@ at rest it stays, and a motion is verified only if it ends at rest.
 
 **The invariant.** The shield keeps: *braking from the current state is collision-free*. At reset
 the arm is at rest in a collision-free start, so braking (standing still) is collision-free. Each
-step either accepts the proposed step (q1, qd1) after verifying the segment q -> q1 and the whole
+step either accepts a candidate step (q1, qd1) after verifying the segment q -> q1 and the whole
 braking motion from (q1, qd1), or takes the first braking step from (q, qd). Braking is
 deterministic, so braking from the first braking state is the rest of the current braking motion,
 verified when that state's predecessor was accepted (the env stores the acceleration the shield
 computed, `ShieldOutcome.qdd`, so the next brake starts from exactly the verified state). Either
 way the invariant holds again, and no state the arm passes through, at a step or between steps,
 collides. Self-collision pairs count as obstacles.
+
+**The candidates.** `Shield.apply` tries, in order, the proposal, the steps a fraction of the way
+from the braking step's velocity to it (`EnvConfig.shield_fractions`) and, with
+`EnvConfig.shield_slide`, the slide at its own fractions (`Shield.slide_step`): the proposal's
+velocity less its component that closes in on the nearest margin (to first order), projected onto
+the limits as the env projects an action, so that an arm pressed against an obstacle by a policy
+that keeps pushing into it moves along it instead of standing braked for the rest of the episode.
+It takes the first one verified. How a candidate is made is no part of the proof: each is verified
+as above, so the invariant holds whichever is taken, and a verified proposal comes first.
 
 **Continuous-time soundness (the swept margin).** The motion is checked at nodes: the segment
 q -> q1 and each of the K braking segments split into S equal sub-segments (S = `Shield.substeps`).
@@ -66,6 +75,14 @@ from td3x.sim.arm import Arm
 
 SLACK = 1e-4
 """Clearance (m) kept beyond r_D and the self-collision margin, against float32 rounding."""
+
+SLIDE_SOFTNESS = 0.005
+"""tau (m) of the smooth minimum whose gradient the slide removes (`Shield.slide_normal`): margins
+within a few tau of the smallest share its direction, those farther count next to nothing."""
+
+SLIDE_FAR = 1.0
+"""Margins (m) beyond this are cut to it before the smooth minimum: far and +inf ones (a capsule
+with nothing to check) then weigh nothing and keep every gradient finite."""
 
 
 def braking_steps(joint_limits: limits.JointLimits, dt: float, jerk_max: float = math.inf) -> int:
@@ -223,6 +240,7 @@ class Shield:
         r_W: float,
         fractions: tuple[float, ...] = (1.0,),
         jerk_max: float = math.inf,
+        slide: tuple[float, ...] = (),
     ):
         """Reads the swept bounds and the step counts from the arm's scene, once.
 
@@ -234,9 +252,13 @@ class Shield:
             step's velocity moved the fraction f of the way to the proposal's
             (`EnvConfig.shield_fractions`).
           jerk_max: the env's jerk limit (rad/s^3), which the braking keeps; math.inf: none.
+          slide: after the proposal's candidates, the slide (`slide_step`) at these fractions,
+            largest first, as ``fractions`` scale the proposal (`EnvConfig.shield_slide`,
+            ``shield_slide_fractions``); (): no slide.
         """
         self.fractions = tuple(float(f) for f in fractions)
         self.jerk_max = float(jerk_max)
+        self.slide = tuple(float(f) for f in slide)
         scene = arm.scene
         self.arm = arm
         self.dt = dt
@@ -303,6 +325,87 @@ class Shield:
         )
         return jnp.all(jnp.stack([_swept_safe(m, bound) for m, bound in margins]))
 
+    def margins(self, q: jax.Array, obstacles: geometry.Obstacles) -> jax.Array:
+        """The margins `verify` checks, at one configuration, without the slack.
+
+        Args:
+          q: joint angles (rad), (n,).
+          obstacles: the episode's obstacles.
+
+        Returns:
+          (C + P,): each obstacle-checked capsule's d_o - r_D, then each self-collision pair's
+          distance less the self-collision margin (m; +inf for a capsule with nothing to check).
+        """
+        caps = self.arm.kinematics.forward(q).capsules
+        return jnp.concatenate(
+            [
+                self.arm.capsule_clearances(caps, obstacles) - self.arm.r_D,
+                self.arm.pair_distances(caps) - self.arm.self_collision_margin,
+            ]
+        )
+
+    def slide_normal(self, q: jax.Array, obstacles: geometry.Obstacles) -> jax.Array:
+        """g: the joint-space gradient at q of a smooth minimum of the `margins`.
+
+        The smooth minimum is -tau log sum_i exp(-min(m_i, `SLIDE_FAR`) / tau), tau =
+        `SLIDE_SOFTNESS`: its gradient is the margins' gradients weighted by softmax(-m / tau),
+        so near the one smallest margin it is that margin's gradient, and where two are about
+        as small (a capsule between two boards, or two capsules on one) it is a blend of both
+        instead of whichever happens to be smaller at this step. (Each capsule's own minimum
+        over the obstacles stays the hard one of `Arm.capsule_clearances`.)
+
+        Args:
+          q: joint angles (rad), (n,).
+          obstacles: the episode's obstacles.
+
+        Returns:
+          (n,) in m/rad: the direction in which the nearest margins grow fastest (0 where no
+          margin is below `SLIDE_FAR`).
+        """
+
+        def smallest(q):
+            m = jnp.minimum(self.margins(q, obstacles), SLIDE_FAR)
+            return -SLIDE_SOFTNESS * jax.nn.logsumexp(-m / SLIDE_SOFTNESS)
+
+        return jax.grad(smallest)(q)
+
+    def slide_step(
+        self,
+        q0: jax.Array,
+        qd0: jax.Array,
+        qdd0: jax.Array,
+        qd1: jax.Array,
+        obstacles: geometry.Obstacles,
+    ) -> tuple[jax.Array, jax.Array]:
+        """The slide: the proposal's velocity less the part that closes in on the nearest margins.
+
+        With g = `slide_normal` at q0, qd = qd1 - min(0, g . qd1) g / |g|^2: only an approaching
+        component is removed, to first order the nearest margins stop shrinking and the rest of
+        the proposal goes on. It is then projected as the env projects an action
+        (`limits.limit_jerk` where there is a jerk limit, then `limits.step_positions`: eq. 3's
+        window relative to qd0 and the jerk limit's relative to qdd0), so it keeps every limit
+        the proposal keeps. Nothing here is part of the proof: the slide is one more candidate
+        that `apply` verifies like every other.
+
+        Args:
+          q0: the current commanded joint angles (rad), (n,).
+          qd0: the current commanded velocity (rad/s), (n,).
+          qdd0: the current step's acceleration (rad/s^2), (n,).
+          qd1: the proposed step's velocity (rad/s).
+          obstacles: the episode's obstacles.
+
+        Returns:
+          (q, qd): the slide step's joint angles and velocity.
+        """
+        g = self.slide_normal(q0, obstacles)
+        gg = jnp.sum(g * g)
+        approach = jnp.minimum(jnp.sum(g * qd1), 0.0)
+        qd = qd1 - jnp.where(gg > 0, approach / jnp.where(gg > 0, gg, 1.0), 0.0) * g
+        lim = self.arm.limits
+        if self.jerk_max < math.inf:
+            qd = limits.limit_jerk(lim, q0, qd, qd0, qdd0, self.jerk_max, self.dt, self.steps)
+        return limits.step_positions(lim, q0, qd0, qd, self.dt)
+
     def apply(
         self,
         q0: jax.Array,
@@ -314,11 +417,14 @@ class Shield:
     ) -> ShieldOutcome:
         """The first candidate step whose braking is verified, else the braking step from (q0, qd0).
 
-        The candidates (`fractions`, checked in one vmapped batch) are the proposal itself and,
-        for f < 1, qd = qd_brake + f (qd1 - qd_brake), q = q0 + qd dt: eq. 3's window and the
-        jerk limit's are boxes that hold both qd_brake and qd1, so they hold each of them too. A
-        candidate is taken when the step to it and its braking motion pass `verify` and that
-        motion ends at rest.
+        The candidates (checked in one vmapped batch, in this order) are the proposal at each of
+        `fractions`: the proposal itself and, for f < 1, qd = qd_brake + f (qd1 - qd_brake),
+        q = q0 + qd dt (eq. 3's window and the jerk limit's are boxes that hold both qd_brake
+        and qd1, so they hold each of them too); then the slide (`slide_step`, projected into
+        those windows as the proposal is) at each of ``slide``'s fractions, by the same rule.
+        A candidate is taken when the step to it and its braking motion pass `verify` and that
+        motion ends at rest, so every candidate, the slide's too, keeps the invariant, and a
+        verified proposal is taken as it is, bit for bit.
 
         Args:
           q0: the current commanded joint angles (rad), (n,).
@@ -334,12 +440,21 @@ class Shield:
         """
         lim = self.arm.limits
         brake_q, brake_qd = limits.brake_step(lim, q0, qd0, qdd0, self.dt, self.jerk_max)
-        if self.fractions == (1.0,):
-            q_c, qd_c = q1[None], qd1[None]
-        else:
-            f = jnp.asarray(self.fractions, jnp.float32)[:, None]
-            qd_c = jnp.where(f == 1.0, qd1, brake_qd + f * (qd1 - brake_qd))
-            q_c = jnp.where(f == 1.0, q1, jnp.clip(q0 + qd_c * self.dt, lim.q_min, lim.q_max))
+
+        def scaled(q, qd, fractions):
+            """A step (q, qd) at each of ``fractions``, from the braking step's velocity."""
+            if fractions == (1.0,):
+                return q[None], qd[None]
+            f = jnp.asarray(fractions, jnp.float32)[:, None]
+            qd_f = jnp.where(f == 1.0, qd, brake_qd + f * (qd - brake_qd))
+            q_f = jnp.where(f == 1.0, q, jnp.clip(q0 + qd_f * self.dt, lim.q_min, lim.q_max))
+            return q_f, qd_f
+
+        q_c, qd_c = scaled(q1, qd1, self.fractions)
+        if self.slide:
+            slide = self.slide_step(q0, qd0, qdd0, qd1, obstacles)
+            q_s, qd_s = scaled(*slide, self.slide)
+            q_c, qd_c = jnp.concatenate([q_c, q_s]), jnp.concatenate([qd_c, qd_s])
         qdd_c = (qd_c - qd0) / self.dt
 
         def safe(q, qd, qdd):
@@ -347,7 +462,7 @@ class Shield:
             return self.verify(self.nodes(q0, q, qs), obstacles) & jnp.all(qds[-1] == 0.0)
 
         verified = jax.vmap(safe)(q_c, qd_c, qdd_c)
-        first = jnp.argmax(verified)  # the largest verified candidate
+        first = jnp.argmax(verified)  # the first verified: the proposal's before the slide's
         take = verified[first]
         q = jnp.where(take, q_c[first], brake_q)
         qd = jnp.where(take, qd_c[first], brake_qd)

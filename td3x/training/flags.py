@@ -42,6 +42,8 @@ _ENV_FLAGS = (
     "shield",
     "eval_shield",
     "shield_fractions",
+    "shield_slide",
+    "shield_slide_fractions",
 )
 
 
