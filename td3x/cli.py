@@ -179,6 +179,7 @@ def _eval(args: argparse.Namespace) -> int:
             seed=args.seed,
             shield=args.shield,
             servo=servo_fields,
+            shield_slide=args.shield_slide,
         )
         print(f"{args.policy}: {args.episodes} fresh problems (rates: fractions of them)")
         report.print_phases(scores, _SCORES)
@@ -193,6 +194,7 @@ def _eval(args: argparse.Namespace) -> int:
         video=args.video,
         shield=args.shield,
         servo=servo_fields,
+        shield_slide=args.shield_slide,
     )
 
 
@@ -405,6 +407,14 @@ def build_parser() -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         help="score with the safety shield (td3x.sim.shield) on or off; default: as the run "
         "evaluated (on where it trained with --shield or --eval-shield)",
+    )
+    ev.add_argument(
+        "--shield-slide",
+        default=None,
+        action=argparse.BooleanOptionalAction,
+        help="with the shield, also try the slide: the proposal less its part that closes in on "
+        "the nearest obstacle, at the run's shield_slide_fractions (EnvConfig.shield_slide); "
+        "default: as the run evaluated",
     )
     ev.add_argument(
         "--servo",

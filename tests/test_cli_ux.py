@@ -171,6 +171,26 @@ def test_eval_scores_the_fine_positioning_with_the_servo_settings_given(trained,
         assert exit_info.value.code == 2 and says in err and "Traceback" not in err
 
 
+def test_eval_passes_the_shield_and_its_slide_to_both_ways_of_scoring(monkeypatch, capsys):
+    """``--shield-slide`` reaches `policy_file.score_policy` (no ``--out``) and
+    `report.evaluate_run` (with it); left out, both score as the run evaluated (None)."""
+    from td3x.evaluation import policy_file
+
+    asked = []
+    monkeypatch.setattr(policy_file, "score_policy", lambda *a, **k: asked.append(k) or {})
+    monkeypatch.setattr(report, "print_phases", lambda *a, **k: None)
+    monkeypatch.setattr(report, "evaluate_run", lambda *a, **k: asked.append(k) or 0)
+    assert cli.main(["eval", "run", "--shield", "--shield-slide"]) == 0
+    assert cli.main(["eval", "run", "--no-shield-slide", "--out", "report"]) == 0
+    assert cli.main(["eval", "run"]) == 0
+    capsys.readouterr()
+    assert [(k["shield"], k["shield_slide"]) for k in asked] == [
+        (True, True),
+        (None, False),
+        (None, None),
+    ]
+
+
 def test_eval_help_names_the_files_it_writes(capsys):
     with pytest.raises(SystemExit):
         cli.main(["eval", "--help"])

@@ -326,6 +326,20 @@ def test_policy_scoring_shields_as_the_run_evaluated_unless_told(run_env, asked,
         assert env.config.shield is expected and (env.shield is not None) is expected
 
 
+def test_policy_scoring_slides_as_the_run_evaluated_unless_told():
+    meta = {"scene": "open", "mode": "kinematic", "reward": {}, "env": {"pool_size": 16}}
+    for servo in policy_file.PHASES.values():
+        plain = policy_file.phase_env(meta, servo, True)
+        sliding = policy_file.phase_env(meta, servo, True, shield_slide=True)
+        assert plain.shield.slide == () and not plain.config.shield_slide
+        assert sliding.shield.slide == sliding.config.shield_slide_fractions == (1.0, 0.5, 0.25)
+        assert evaluate.conditions(plain).endswith(", shield on")
+        assert evaluate.conditions(sliding).endswith(", shield on (slide)")
+    run = {**meta, "env": {**meta["env"], "shield": True, "shield_slide": True}}
+    assert policy_file.phase_env(run, False).shield.slide != ()
+    assert policy_file.phase_env(run, False, shield_slide=False).shield.slide == ()
+
+
 def test_the_servo_under_the_shield_never_collides():
     """With the shield on the servo's own collision guard is skipped: the shield checks its steps."""
     on = td3x.make_env("shelf", pool_size=64, shield=True, servo={"capture_radius": 10.0})

@@ -171,7 +171,10 @@ def fine_positioning_task(trained: reward.RewardConfig) -> dict[str, Any]:
 
 
 def phase_env(
-    meta: Mapping[str, Any], servo: bool | Mapping[str, Any], shield: bool | None = None
+    meta: Mapping[str, Any],
+    servo: bool | Mapping[str, Any],
+    shield: bool | None = None,
+    shield_slide: bool | None = None,
 ) -> env_lib.ArmReachEnv:
     """The env a policy is scored in: `env_for_policy` alone, or with the fine-positioning phase.
 
@@ -183,8 +186,12 @@ def phase_env(
     takes over it acts as it learned to.
     ``shield`` switches the safety shield (`EnvConfig.shield`) on or off; None scores as the run
     evaluated: with the shield where it trained or evaluated with one (``eval_shield``).
+    ``shield_slide`` switches the shield's slide candidate (`EnvConfig.shield_slide`) on or off;
+    None keeps the run's.
     """
     extra = {} if shield is None else {"shield": bool(shield), "eval_shield": False}
+    if shield_slide is not None:
+        extra["shield_slide"] = bool(shield_slide)
     if not isinstance(servo, Mapping) and not servo:
         return env_for_policy(meta, servo=None, **extra)
     trained = reward.RewardConfig(**(meta["reward"] or {}))
@@ -201,6 +208,7 @@ def score_policy(
     seed: int = 0,
     shield: bool | None = None,
     servo: Mapping[str, Any] | None = None,
+    shield_slide: bool | None = None,
 ) -> dict[str, tuple[dict[str, float], dict[str, str]]]:
     """Scores an exported policy on fresh problems of its own scene, alone and with the servo.
 
@@ -210,6 +218,8 @@ def score_policy(
       seed: seed of the draw.
       shield: the safety shield on or off in both phases (`phase_env`); None keeps the run's.
       servo: `td3x.sim.servo.ServoConfig` fields replacing the run's fine positioning.
+      shield_slide: the shield's slide on or off in both phases (`phase_env`); None keeps the
+        run's.
 
     Returns:
       For each of `PHASES`: ``(summary, criteria)``, `scoring.summarize`'s rates and means
@@ -221,7 +231,7 @@ def score_policy(
     policy, meta = load_policy(path)
     out = {}
     for phase, with_servo in PHASES.items():
-        env = phase_env(meta, (servo or True) if with_servo else False, shield)
+        env = phase_env(meta, (servo or True) if with_servo else False, shield, shield_slide)
         problem_set = problems.make_problem_set(env, num_problems, seed)
         record, seconds = scoring.record_episodes(env, problem_set, policy)
         _, summary = scoring.score_record(env, problem_set, record, seconds)

@@ -105,6 +105,7 @@ def evaluate_run(  # noqa: PLR0913 (td3x eval's options, one each)
     video: bool = False,
     shield: bool | None = None,
     servo: Mapping[str, Any] | None = None,
+    shield_slide: bool | None = None,
 ) -> int:
     """Scores a policy on a problem set and writes the report (see the module docstring).
 
@@ -118,6 +119,8 @@ def evaluate_run(  # noqa: PLR0913 (td3x eval's options, one each)
       video: also render problem 0.
       shield: the safety shield on or off (`EnvConfig.shield`); None scores as the run evaluated.
       servo: `td3x.sim.servo.ServoConfig` fields replacing the run's fine positioning.
+      shield_slide: the shield's slide candidate on or off (`EnvConfig.shield_slide`); None
+        scores as the run evaluated.
 
     Returns:
       0 (a CLI exit status).
@@ -130,7 +133,7 @@ def evaluate_run(  # noqa: PLR0913 (td3x eval's options, one each)
     out = Path(out) if out is not None else run_dir / "eval"
     out.mkdir(parents=True, exist_ok=True)
     policy, meta = policy_file.load_policy(policy_path)
-    env = policy_file.phase_env(meta, servo=False, shield=shield)
+    env = policy_file.phase_env(meta, servo=False, shield=shield, shield_slide=shield_slide)
     problem_set = _problem_set(env, problems, num_problems, seed, out)
     print(
         f"{policy_path}: {problem_set.num_problems} problems of scene '{problem_set.scene}' "
@@ -139,7 +142,7 @@ def evaluate_run(  # noqa: PLR0913 (td3x eval's options, one each)
     summaries, records, scores = {}, {}, {}
     for phase, with_servo in policy_file.PHASES.items():
         setting = (servo or True) if with_servo else False
-        phase_env = policy_file.phase_env(meta, setting, shield)
+        phase_env = policy_file.phase_env(meta, setting, shield, shield_slide)
         began = time.perf_counter()
         record, seconds = evaluate.record_episodes(phase_env, problem_set, policy)
         rolled = time.perf_counter()

@@ -385,7 +385,7 @@ def conditions(env: ArmReachEnv) -> str:
     E.g. ``Butterworth filter order 2 at 3 Hz, jerk limit 100 rad/s^3, fine positioning on, no
     shield`` (the jerk limit only where there is one; the servo's law and capture where they are
     not the defaults, ``fine positioning on (time-optimal, clear-way capture)``; ``shield on``
-    with `EnvConfig.shield`):
+    with `EnvConfig.shield`, ``shield on (slide)`` with its ``shield_slide`` too):
     every printed success rate names these beside its criterion.
     """
     config = env.config
@@ -406,7 +406,9 @@ def conditions(env: ArmReachEnv) -> str:
             *(["clear-way capture"] if config.servo.clear_path_nodes else []),
         ]
         servo = f"on ({', '.join(kinds)})" if kinds else "on"
-    shield = "shield on" if config.shield else "no shield"
+    shield = "no shield"
+    if config.shield:
+        shield = "shield on (slide)" if config.shield_slide else "shield on"
     return f"{action_filter}{jerk}, fine positioning {servo}, {shield}"
 
 
