@@ -11,6 +11,10 @@ rollouts (``fuzzed_env_steps`` steps: with the shield on, a fuzz of that many st
     python benchmarks/shield_throughput.py --num-envs 4096 65536 --steps 100 --json out.json  # GPU
     python benchmarks/shield_throughput.py --smoke --json /tmp/shield.json  # CPU, ~1 min
     python benchmarks/shield_throughput.py --num-envs 256 --jerk 100  # the jerk-limited brake
+    python benchmarks/shield_throughput.py --num-envs 256 --jerk 100 --slide  # and with the slide
+
+With ``--slide`` a third configuration follows the two: the shield with its slide
+(`EnvConfig.shield_slide`, at the default fractions), priced against the same env without the shield.
 """
 
 from __future__ import annotations
@@ -30,10 +34,18 @@ from td3x.sim import env as env_lib
 
 
 def measure(
-    scene: str, shield: bool, num_envs: int, steps: int, repeats: int, jerk: float = math.inf
+    scene: str,
+    shield: bool,
+    num_envs: int,
+    steps: int,
+    repeats: int,
+    jerk: float = math.inf,
+    slide: bool = False,
 ) -> dict:
     """Times one configuration; returns its row of the results table."""
-    env = env_lib.make_env(scene, pool_size=1024, shield=shield, max_joint_jerk=jerk)
+    env = env_lib.make_env(
+        scene, pool_size=1024, shield=shield, shield_slide=slide, max_joint_jerk=jerk
+    )
     run = rollout.make_rollout(env, rollout.random_policy(env.action_size), num_envs, steps)
     key = jax.random.PRNGKey(0)
     t0 = time.perf_counter()
@@ -51,6 +63,7 @@ def measure(
     return {
         "scene": scene,
         "shield": shield,
+        "shield_slide": slide,
         "max_joint_jerk": jerk,
         "num_envs": num_envs,
         "steps": steps,
@@ -76,6 +89,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
         default=math.inf,
         help="the env's jerk limit (EnvConfig.max_joint_jerk, rad/s^3; the shield's brake keeps it)",
     )
+    parser.add_argument(
+        "--slide",
+        action="store_true",
+        help="also time the shield with its slide (EnvConfig.shield_slide) after the two",
+    )
     parser.add_argument("--smoke", action="store_true", help="one scene, 8 envs, 20 steps")
     parser.add_argument("--json", help="write the rows here")
     args = parser.parse_args(argv)
@@ -84,24 +102,29 @@ def main(argv: list[str] | None = None) -> list[dict]:
     rows = []
     header, _ = environment()
     print(f"{header}, {platform.node()}")
+    configurations = [(True, False)] + [(True, True)] * args.slide
     print(
-        f"{'scene':8s} {'envs':>6s} {'off steps/s':>12s} {'on steps/s':>12s} {'cost':>6s} "
-        "rate  collisions off / on"
+        f"{'scene':8s} {'envs':>6s} {'shield':>12s} {'steps/s':>12s} {'cost':>6s} rate  collisions"
     )
     for scene in args.scene:
         for num_envs in args.num_envs:
-            off, on = (
-                measure(scene, shield, num_envs, args.steps, args.repeats, args.jerk)
-                for shield in (False, True)
-            )
-            rows += [off, on]
+            off = measure(scene, False, num_envs, args.steps, args.repeats, args.jerk)
+            rows.append(off)
             write_rows(args.json, header, args, rows)  # after every row: a cut run keeps them
-            cost = off["env_steps_per_s"] / on["env_steps_per_s"]
             print(
-                f"{scene:8s} {num_envs:6d} {off['env_steps_per_s']:12,.0f} "
-                f"{on['env_steps_per_s']:12,.0f} {cost:5.1f}x {on['shield_rate']:.3f} "
-                f"{off['collisions']} / {on['collisions']}"
+                f"{scene:8s} {num_envs:6d} {'off':>12s} {off['env_steps_per_s']:12,.0f} "
+                f"{'':6s} {'':5s} {off['collisions']}"
             )
+            for shield, slide in configurations:
+                on = measure(scene, shield, num_envs, args.steps, args.repeats, args.jerk, slide)
+                rows.append(on)
+                write_rows(args.json, header, args, rows)
+                cost = off["env_steps_per_s"] / on["env_steps_per_s"]
+                print(
+                    f"{scene:8s} {num_envs:6d} {'on (slide)' if slide else 'on':>12s} "
+                    f"{on['env_steps_per_s']:12,.0f} {cost:5.1f}x {on['shield_rate']:.3f} "
+                    f"{on['collisions']}"
+                )
     return rows
 
 

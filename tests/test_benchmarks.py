@@ -306,3 +306,31 @@ def test_shield_throughput_smoke_counts_the_fuzzed_steps_and_no_shielded_collisi
     assert on["fuzzed_env_steps"] == 8 * 20 * 2  # --smoke: 8 envs, 20 steps, 2 timed rollouts
     assert on["collisions"] == 0 and off["shield_rate"] == 0
     assert on["env_steps_per_s"] > 0 and off["env_steps_per_s"] > 0
+
+
+def test_shield_throughput_slide_adds_the_shield_with_its_slide_after_the_two(monkeypatch):
+    module = importlib.import_module("shield_throughput")
+    calls = []
+
+    def fake_measure(scene, shield, num_envs, steps, repeats, jerk, slide=False):
+        calls.append((scene, shield, slide, num_envs))
+        return {
+            "env_steps_per_s": 100.0 if not shield else 10.0,
+            "shield_rate": 0.5,
+            "collisions": 0,
+            "shield": shield,
+            "shield_slide": slide,
+        }
+
+    monkeypatch.setattr(module, "measure", fake_measure)
+    rows = module.main(["--smoke", "--slide"])
+    assert calls == [
+        ("shelf", False, False, 8),
+        ("shelf", True, False, 8),
+        ("shelf", True, True, 8),
+    ]
+    assert [row["shield_slide"] for row in rows] == [False, False, True]
+    assert module.main(["--smoke"]) and calls[3:] == [
+        ("shelf", False, False, 8),
+        ("shelf", True, False, 8),
+    ]
