@@ -72,6 +72,39 @@ def test_rollout_records_each_episode_to_its_first_done():
     assert np.abs(np.diff(q, axis=1)).max() > 0.01  # the arm moved
 
 
+def test_a_set_too_large_for_the_device_is_recorded_in_halves_with_the_same_record(
+    monkeypatch,
+):
+    """Out of device memory, the recording halves its batch until it fits; nothing changes."""
+    env, ps = pillars_env(), pool_set()
+    whole, _ = evaluate.record_episodes(env, ps, mixing_policy)
+    in_threes, _ = evaluate.record_episodes(
+        env, ps, mixing_policy, chunk=3
+    )  # 3 + 3 + 2 padded to 3
+    record = evaluate._record_episodes
+    sizes = []
+
+    def small_device(env, policy, num_steps, tasks, layouts):
+        sizes.append(tasks.start_q.shape[0])
+        if sizes[-1] > 2:
+            raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying ...")
+        return record(env, policy, num_steps, tasks, layouts)
+
+    monkeypatch.setattr(evaluate, "_record_episodes", small_device)
+    with pytest.warns(UserWarning, match="recording them 2 at a time"):
+        halved, seconds = evaluate.record_episodes(env, ps, mixing_policy)
+    assert sizes[:2] == [NUM, 4] and set(sizes[2:]) == {2} and seconds > 0
+    for other in (in_threes, halved):
+        for field in ("q", "lengths", "env_success", "env_collision", "shielded", "servo_start"):
+            np.testing.assert_array_equal(getattr(other, field), getattr(whole, field), field)
+    assert (whole.lengths < STEPS).any() and (whole.lengths == STEPS).any()  # not vacuous
+    monkeypatch.setattr(evaluate, "_record_episodes", lambda *a: 1 / 0)
+    with pytest.raises(ZeroDivisionError):  # any other error is the caller's
+        evaluate.record_episodes(env, ps, mixing_policy)
+    with pytest.raises(ValueError, match="chunk must be at least 1"):
+        evaluate.record_episodes(env, ps, mixing_policy, chunk=0)
+
+
 def test_actor_policies_of_one_architecture_share_one_compiled_rollout():
     """Seeds' policies are data to the rollout: a second seed compiles nothing, and still counts."""
     env, ps = pillars_env(), pool_set()

@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import math
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -531,35 +532,79 @@ def record_episodes(
     problem_set: ProblemSet,
     policy: DeterministicPolicy,
     max_steps: int | None = None,
+    chunk: int | None = None,
 ) -> tuple[EpisodeRecord, float]:
     """Records the policy's deterministic episodes on every problem, timed.
 
-    The jitted rollout is cached per (env, policy structure, steps, set size): policies that are
+    The jitted rollout is cached per (env, policy structure, steps, batch size): policies that are
     pytrees (`networks.ActorPolicy`) of one architecture share it, other callables compile once per
-    object. It runs twice, once to compile and once timed.
+    object. It runs twice, once to compile and once timed. The episodes run ``chunk`` problems at a
+    time (all at once if None; the last batch padded with repeats of the last problem); where the
+    device runs out of memory the batch is halved and the recording starts over, with a warning,
+    so a set too large for the card still gets its record. Each problem's episode depends on its
+    problem alone, so the record is the same for every batch size.
 
     Args:
       env: the env the set was made for.
       problem_set: the problems (each with its own obstacle layout).
       policy: ``policy(obs) -> action`` for one observation, jittable.
       max_steps: steps to run (the env's ``max_steps`` if None).
+      chunk: problems per jitted rollout (None: the whole set).
 
     Returns:
-      The record (numpy arrays) and the wall-clock seconds of the compiled batched rollout.
+      The record (numpy arrays) and the wall-clock seconds of the compiled batched rollouts.
 
     Raises:
-      ValueError: the set does not match the env, or max_steps < 1.
+      ValueError: the set does not match the env, max_steps < 1 or chunk < 1.
     """
     problems.check_compatible(env, problem_set)
     num_steps = env.max_steps if max_steps is None else int(max_steps)
     if num_steps < 1:
         raise ValueError(f"max_steps must be at least 1, got {num_steps}")
-    args = (_traced(policy), num_steps, problem_set.problems, problem_set.obstacles)
-    jax.block_until_ready(_record_episodes(env, *args))
-    began = time.perf_counter()
-    record = jax.block_until_ready(_record_episodes(env, *args))
-    seconds = time.perf_counter() - began
-    return jax.tree.map(np.asarray, record), seconds
+    count = problem_set.num_problems
+    chunk = count if chunk is None else int(chunk)
+    if chunk < 1:
+        raise ValueError(f"chunk must be at least 1, got {chunk}")
+    chunk = min(chunk, count)
+    while True:
+        try:
+            return _record_in_batches(env, problem_set, _traced(policy), num_steps, chunk)
+        except jax.errors.JaxRuntimeError as error:
+            if "RESOURCE_EXHAUSTED" not in str(error) or chunk == 1:
+                raise
+            tried, chunk = chunk, (chunk + 1) // 2
+            warnings.warn(
+                f"out of device memory recording {tried} episodes at once; "
+                f"recording them {chunk} at a time",
+                stacklevel=2,
+            )
+
+
+def _record_in_batches(
+    env: ArmReachEnv,
+    problem_set: ProblemSet,
+    policy: DeterministicPolicy,
+    num_steps: int,
+    batch: int,
+) -> tuple[EpisodeRecord, float]:
+    """`record_episodes` in batches of ``batch`` problems: one compile, the batches timed."""
+    count = problem_set.num_problems
+    inputs = (problem_set.problems, problem_set.obstacles)
+
+    def rows(begin: int):
+        index = np.minimum(np.arange(begin, begin + batch), count - 1)
+        return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[index]), inputs)
+
+    jax.block_until_ready(_record_episodes(env, policy, num_steps, *rows(0)))
+    parts, seconds = [], 0.0
+    for begin in range(0, count, batch):
+        tasks, layouts = rows(begin)
+        began = time.perf_counter()
+        part = jax.block_until_ready(_record_episodes(env, policy, num_steps, tasks, layouts))
+        seconds += time.perf_counter() - began
+        parts.append(jax.tree.map(np.asarray, part))
+    record = jax.tree.map(lambda *xs: np.concatenate(xs)[:count], *parts)
+    return record, seconds
 
 
 def rollout_policy(
