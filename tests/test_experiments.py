@@ -102,6 +102,28 @@ def test_every_executable_variant_parses():
         assert _variant_spec(str(ROOT / config), flags).train.num_envs == 32
 
 
+def test_the_shield_variants_train_with_the_shield_and_the_time_limit_reaches_td3x(
+    tmp_path, monkeypatch
+):
+    ablation = _ablation()
+    config, variants = ablation.FAMILIES["executable"]
+    base = _variant_spec(str(ROOT / config), [])
+    shield, slide = (
+        _variant_spec(str(ROOT / config), variants[name]).env
+        for name in ("shield in training", "shield with the slide in training")
+    )
+    assert not base.env.get("shield") and shield["shield"] and not shield.get("shield_slide")
+    assert slide["shield"] and slide["shield_slide"]
+    calls = []
+    monkeypatch.setattr(ablation, "_td3x", lambda *args: calls.append(args))
+    ablation.run_variant(tmp_path, "shield in training", ["--shield"], 0, config, 8, 2.5)
+    train, evaluate = calls
+    assert train[0] == "train" and train[-3:] == ("--shield", "--time-limit-min", "2.5")
+    assert evaluate[0] == "eval" and "--time-limit-min" not in evaluate
+    ablation.run_variant(tmp_path, "filter off", ["--filter-order", "0"], 0, config, 8)
+    assert "--time-limit-min" not in calls[2]
+
+
 def test_the_executable_comparison_keeps_each_learner_preset_task_and_filter():
     from td3x.compare.learners import run_spec
 

@@ -1,9 +1,12 @@
 """Ablations, one lever removed at a time, every variant scored on the same held-out problems.
 
     python experiments/tools/ablation.py OUT [--family executable|paper] [--config FILE]
-        [--only NAME ...] [--episodes N] [--seeds N]
+        [--only NAME ...] [--episodes N] [--seeds N] [--train-minutes M]
     e.g. python experiments/tools/ablation.py /tmp/ablation   (~30 min on 2 CPU cores)
          python experiments/tools/ablation.py /tmp/paper --family paper --seeds 3
+         python experiments/tools/ablation.py $OUT/pillars --config \
+             experiments/configs/pillars_executable_gpu.yaml --only executable "filter off" \
+             --train-minutes 2.5 --episodes 512        # one GPU call
 
 Two families: ``executable``, the executable preset's levers (`EXECUTABLE_VARIANTS`, from
 experiments/configs/open_executable_cpu.yaml); ``paper``, the paper's improvements each switched
@@ -11,7 +14,8 @@ off alone from the ``paper`` preset as printed (`PAPER_VARIANTS`, from
 experiments/configs/open_paper_cpu.yaml; on a GPU use shelf_paper_gpu.yaml): what the paper's
 -26 % against TD3 is made of. Each variant is `td3x train --config FILE` with its flags, then
 `td3x eval` (no shield) on EPISODES problems drawn with seed 9137; runs go to
-OUT/<variant>[-s<seed>], finished ones are reused. The table (markdown, printed and written to
+OUT/<variant>[-s<seed>], finished ones are reused; ``--train-minutes`` stops each training at that
+wall-clock limit (`td3x train --time-limit-min`), so several variants fit one device call. The table (markdown, printed and written to
 OUT/ablation.md) gives, for the policy alone and with the fine-positioning phase, the executable
 success rate and the paper's eq. 17 rate (both at 1 cm / 0.01 rad), the collision rate, the mean
 execution time of the executable successes, and the mean and max joint jerk over all problems
@@ -45,6 +49,9 @@ EXECUTABLE_VARIANTS: dict[str, list[str]] = {
     "no servo in training": ["--no-servo"],
     "no tolerance curriculum": ["--no-tolerance-curriculum"],
     "no eq. 14/15 terms": ["--reward-w-t", "0", "--reward-w-l", "0"],
+    # The shield in training too, so a step into an obstacle is never taken nor paid for.
+    "shield in training": ["--shield"],
+    "shield with the slide in training": ["--shield", "--shield-slide"],
     "paper preset, executable task": [
         "--preset",
         "paper",
@@ -95,7 +102,13 @@ def without_hparams(config: str, out: Path) -> str:
 
 
 def run_variant(  # noqa: PLR0913
-    root: Path, name: str, flags: list[str], seed: int, config: str, episodes: int
+    root: Path,
+    name: str,
+    flags: list[str],
+    seed: int,
+    config: str,
+    episodes: int,
+    train_minutes: float | None = None,
 ) -> Path:
     """Trains and scores one variant (skipped where its report exists); returns its report dir."""
     slug = name.replace(" ", "_").replace(".", "").replace(",", "").replace("/", "")
@@ -106,6 +119,8 @@ def run_variant(  # noqa: PLR0913
     if name == DEFAULT_HPARAMS:
         config = without_hparams(config, root)
     print(f"[ablation] {name}, seed {seed}: training into {run}", flush=True)
+    if train_minutes is not None:
+        flags = [*flags, "--time-limit-min", str(train_minutes)]
     _td3x(
         "train", "--config", config, "--out", str(run), "--seed", str(seed), "--quiet", *flags,
     )  # fmt: skip
@@ -172,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", nargs="+", metavar="VARIANT", help="variants (default: all)")
     parser.add_argument("--episodes", type=int, default=128)
     parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument(
+        "--train-minutes", type=float, help="wall-clock limit of each training (default: none)"
+    )
     args = parser.parse_args(argv)
     default_config, variants = FAMILIES[args.family]
     config = args.config or default_config
@@ -182,7 +200,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name in args.only or list(variants):
         reports = [
-            run_variant(args.out, name, variants[name], seed, config, args.episodes)
+            run_variant(
+                args.out, name, variants[name], seed, config, args.episodes, args.train_minutes
+            )
             for seed in range(args.seeds)
         ]
         rows.append((name, reports))
