@@ -8,7 +8,8 @@
 # shield fuzz and cost follow (benchmarks/shield_throughput.py: FUZZ_ENVS envs x FUZZ_STEPS random
 # steps, default 64, with the shield off and on) into $OUT/<scene>_shield_fuzz.json. With SERVO set
 # (FIELD=VALUE settings of td3x.sim.servo.ServoConfig) the EPISODES problems are scored once more,
-# shielded, with that fine positioning (`td3x eval --servo`).
+# shielded, with that fine positioning (`td3x eval --servo`). With SLIDE=1 every shielded evaluation
+# also tries the shield's slide (`td3x eval --shield-slide`).
 #   SCENES="shelf" MINUTES=5 EPISODES=512 SHIELD_EPISODES=4096 OUT=$OUT bash experiments/gpu_executable.sh
 # With POLICY set (a policy file or run directory, e.g. a committed experiments/results/*/policy_best.msgpack)
 # nothing trains: that policy is scored as above, for the one scene of SCENES.
@@ -20,6 +21,7 @@
 set -uo pipefail
 OUT=${OUT:-gpu_out}; MINUTES=${MINUTES:-5}; SCENES=${SCENES:-shelf}; EPISODES=${EPISODES:-512}
 SHIELD_EPISODES=${SHIELD_EPISODES:-0}
+slide=""; [ "${SLIDE:-0}" = 1 ] && slide=--shield-slide
 mkdir -p "$OUT"
 source benchmarks/install_wheelhouse.sh || exit 1  # also writes $OUT/host.txt
 if [ -n "${POLICY:-}" ] && [ "$(echo $SCENES | wc -w)" -ne 1 ]; then
@@ -40,11 +42,11 @@ for scene in $SCENES; do
     | grep -v warp | tee "$OUT/${scene}_eval.log" | tail -30
   tar czf "$OUT/$scene.tgz" -C "$work" .  # again below: a run cut off at the limit still returns this
   if [ "$SHIELD_EPISODES" -gt 0 ]; then
-    python3 -m td3x.cli eval "$policy" --episodes "$SHIELD_EPISODES" --seed 9137 --shield \
+    python3 -m td3x.cli eval "$policy" --episodes "$SHIELD_EPISODES" --seed 9137 --shield $slide \
       --out "$work/eval_shield" 2>&1 | grep -v warp | tee -a "$OUT/${scene}_eval.log" | tail -30
   fi
   if [ -n "${SERVO:-}" ]; then  # e.g. SERVO="law=time_optimal clear_path_nodes=16"
-    python3 -m td3x.cli eval "$policy" --episodes "$EPISODES" --seed 9137 --shield --servo $SERVO \
+    python3 -m td3x.cli eval "$policy" --episodes "$EPISODES" --seed 9137 --shield $slide --servo $SERVO \
       --out "$work/eval_servo" 2>&1 | grep -v warp | tee -a "$OUT/${scene}_eval.log" | tail -30
   fi
   tar czf "$OUT/$scene.tgz" -C "$work" .
