@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from brax.envs.wrappers import training as brax_training
 from mujoco import mjx
+from scipy.spatial.transform import Rotation
 
 import td3x
 from td3x.evaluation import rollout as rollouts
@@ -514,6 +515,32 @@ def test_markov_observation_appends_velocities_filter_lines_and_the_previous_act
     np.testing.assert_allclose(rest[:, :lines], expected, rtol=1e-6)
     assert np.abs(expected).max() > 0.1
     np.testing.assert_array_equal(rest[:, lines:], 0.5)
+
+
+def test_the_rotation_and_goal_errors_are_observable_and_reset_to_checks_the_goal():
+    fields = ("eq1", "rotation_error", "goal_joint_error")
+    env = small_env("open", observation=fields)
+    assert env.observation_size == EQ1_SIZE + 3 + 6
+    problem = jax.tree.map(lambda x: np.asarray(x[0]), env.pool)
+    with pytest.raises(ValueError, match="observes goal_joint_error: reset_to needs target_q"):
+        env.reset_to(problem.start_q, problem.target_pos, problem.target_quat)
+    with pytest.raises(ValueError, match="target_q reaches .* from the target pose"):
+        env.reset_to(problem.start_q, problem.target_pos, problem.target_quat, problem.start_q)
+    with pytest.raises(ValueError, match="target_q must be 6 finite joint angles"):
+        env.reset_to(problem.start_q, problem.target_pos, problem.target_quat, [0.0] * 5)
+    state = env.reset_to(problem.start_q, problem.target_pos, problem.target_quat, problem.target_q)
+    start = env.reset_to_problem(jax.tree.map(jnp.asarray, problem), env.obstacles)
+    np.testing.assert_allclose(state.obs, start.obs, atol=1e-6)
+    state = jax.jit(env.step)(state, jnp.full(env.action_size, 0.5))
+    arm = state.pipeline_state
+    rotation, goal = state.obs[EQ1_SIZE : EQ1_SIZE + 3], state.obs[EQ1_SIZE + 3 :]
+    expected = Rotation.from_quat(problem.target_quat) * Rotation.from_quat(arm.tool_quat).inv()
+    np.testing.assert_allclose(rotation, expected.as_rotvec(), atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(rotation), state.obs[EQ1_SIZE - 4], atol=1e-5)
+    np.testing.assert_allclose(goal, problem.target_q - np.asarray(arm.q), atol=1e-6)
+    assert np.abs(goal).max() > 0.1  # not vacuous
+    plain = small_env("open")  # no goal observed: reset_to goes on without target_q
+    assert plain.reset_to(problem.start_q, problem.target_pos).obs.shape == (EQ1_SIZE,)
 
 
 def random_configurations(env, n: int, seed: int = 0) -> np.ndarray:

@@ -194,6 +194,21 @@ def test_orientation_error_hand_values():
     assert np.isfinite(float(rounded)) and float(rounded) < 1e-6
 
 
+def test_rotation_vector_hand_values_and_scipy():
+    vec = jax.jit(rotations.rotation_vector)
+    ident = jnp.array([0.0, 0.0, 0.0, 1.0])
+    z90 = jnp.array([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    np.testing.assert_allclose(vec(ident, z90), [0.0, 0.0, np.pi / 2], atol=1e-6)  # 90 deg about z
+    np.testing.assert_allclose(vec(z90, ident), [0.0, 0.0, -np.pi / 2], atol=1e-6)  # and back
+    np.testing.assert_allclose(vec(ident, -z90), [0.0, 0.0, np.pi / 2], atol=1e-6)  # double cover
+    np.testing.assert_allclose(vec(z90, z90), [0.0, 0.0, 0.0], atol=1e-7)
+    r_t, r_g = Rotation.random(200, random_state=7), Rotation.random(200, random_state=8)
+    v = vec(jnp.asarray(r_t.as_quat(), jnp.float32), jnp.asarray(r_g.as_quat(), jnp.float32))
+    np.testing.assert_allclose(v, (r_g * r_t.inv()).as_rotvec(), atol=3e-5)  # world frame
+    theta = rotations.orientation_error(jnp.asarray(r_t.as_quat()), jnp.asarray(r_g.as_quat()))
+    np.testing.assert_allclose(np.linalg.norm(v, axis=-1), theta, atol=3e-5)
+
+
 def test_orientation_error_small_angle_float32():
     rng = np.random.default_rng(6)
     axes = rng.normal(size=(300, 3))

@@ -49,6 +49,20 @@ EXECUTABLE_VARIANTS: dict[str, list[str]] = {
     "no servo in training": ["--no-servo"],
     "no tolerance curriculum": ["--no-tolerance-curriculum"],
     "no eq. 14/15 terms": ["--reward-w-t", "0", "--reward-w-l", "0"],
+    # The direction of the orientation error (D has only its angle), and the problem's goal
+    # configuration: which inverse-kinematics branch to arrive in (the pillars' failures at rest).
+    "observation + rotation error": [
+        "--observation",
+        "markov",
+        "joint_accelerations",
+        "rotation_error",
+    ],
+    "observation + goal joint error": [
+        "--observation",
+        "markov",
+        "joint_accelerations",
+        "goal_joint_error",
+    ],
     # The shield in training too, so a step into an obstacle is never taken nor paid for.
     "shield in training": ["--shield"],
     "shield with the slide in training": ["--shield", "--shield-slide"],

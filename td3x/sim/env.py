@@ -64,6 +64,9 @@ from td3x.sim.wrappers import ENV_PARAMS_KEY, Env, State
 with contextlib.redirect_stdout(io.StringIO()):  # mjx prints a notice when optional warp is absent
     from mujoco import mjx
 
+GOAL_POSE_TOL = 1e-3
+"""How far `ArmReachEnv.reset_to`'s target_q may leave the target pose: m and rad alike."""
+
 
 class ArmReachEnv(Env):
     """The FR5 reach-a-pose task in a confined cell (brax Env API)."""
@@ -247,20 +250,24 @@ class ArmReachEnv(Env):
         )
         return self._start(problem, obstacles)
 
-    def reset_to(self, start_q, target_pos, target_quat=None) -> State:
+    def reset_to(self, start_q, target_pos, target_quat=None, target_q=None) -> State:
         """Starts an episode on a given problem, checked in Python first.
 
         Args:
           start_q: start joint angles (rad), inside the joint limits and collision-free.
           target_pos: target tool position (m), inside the arm's reach and above the floor.
           target_quat: target orientation (x, y, z, w); None keeps the start orientation.
+          target_q: joint angles of the target pose (`Problem.target_q`, within `GOAL_POSE_TOL`
+            of it), needed where the env observes ``goal_joint_error``; None elsewhere (the
+            problem then holds start_q there, which nothing reads).
 
         Returns:
           The episode's first state.
 
         Raises:
           ValueError: an input has the wrong shape, a joint is out of its limits, the start is in
-            collision, or the target lies outside the workspace.
+            collision, the target lies outside the workspace, or target_q is missing where it is
+            observed or does not reach the target pose.
         """
         start_q = np.asarray(start_q, dtype=np.float32)
         target_pos = np.asarray(target_pos, dtype=np.float32)
@@ -289,15 +296,42 @@ class ArmReachEnv(Env):
         quat = kin.tool_quat if target_quat is None else jnp.asarray(target_quat, jnp.float32)
         if quat.shape != (4,):
             raise ValueError(f"target_quat must be (x, y, z, w), got shape {quat.shape}")
+        goal_q = self._checked_goal(target_q, target_pos, quat / jnp.linalg.norm(quat))
         problem = Problem(
             start_q=jnp.asarray(start_q),
-            target_q=jnp.asarray(start_q),
+            target_q=jnp.asarray(start_q if goal_q is None else goal_q),
             target_pos=jnp.asarray(target_pos),
             target_quat=quat / jnp.linalg.norm(quat),
             start_pos=kin.tool_pos,
             start_quat=kin.tool_quat,
         )
         return self._start(problem, self.obstacles)
+
+    def _checked_goal(self, target_q, target_pos, target_quat) -> np.ndarray | None:
+        """`reset_to`'s target_q, checked against the target pose (None where none is given)."""
+        if target_q is None:
+            if "goal_joint_error" in self.observation_fields:
+                raise ValueError(
+                    "this env observes goal_joint_error: reset_to needs target_q, the joint "
+                    "angles of the target pose"
+                )
+            return None
+        goal = np.asarray(target_q, dtype=np.float32)
+        n = self.action_size
+        if goal.shape != (n,) or not np.all(np.isfinite(goal)):
+            raise ValueError(f"target_q must be {n} finite joint angles, got {target_q}")
+        low, high = np.asarray(self.limits.q_min), np.asarray(self.limits.q_max)
+        if np.any((goal < low) | (goal > high)):
+            raise ValueError(f"target_q {goal.tolist()} is outside the joint limits")
+        kin = jax.tree.map(lambda x: x[0], self.kinematics.native(goal[None]))
+        miss = float(np.linalg.norm(np.asarray(kin.tool_pos) - target_pos))
+        turn = float(rotations.orientation_error(kin.tool_quat, target_quat))
+        if miss > GOAL_POSE_TOL or turn > GOAL_POSE_TOL:
+            raise ValueError(
+                f"target_q reaches {miss:.4f} m and {turn:.4f} rad from the target pose "
+                f"(at most {GOAL_POSE_TOL} each)"
+            )
+        return goal
 
     def reset_to_problem(
         self, problem: Problem, obstacles: geometry.Obstacles | None = None

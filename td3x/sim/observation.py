@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from td3x.sim import rotations
+
 
 @struct.dataclass
 class Flags:
@@ -92,6 +94,18 @@ FIELDS: dict[str, Field] = {
         "joint; none with the filter off)",
         lambda joints, sections: 2 * sections * joints,
         lambda arm, flags, inc: (arm.filter_state.z / inc).reshape(-1),
+    ),
+    "rotation_error": Field(
+        "the rotation vector from the tool's orientation to the target's (rad, world frame): the "
+        "direction of the orientation error, which eq. 1's D gives only as an angle",
+        lambda joints, sections: 3,
+        lambda arm, flags, inc: rotations.rotation_vector(arm.tool_quat, arm.problem.target_quat),
+    ),
+    "goal_joint_error": Field(
+        "the problem's goal configuration minus the joint angles (rad; `Problem.target_q`, a "
+        "collision-free solution of the target pose): the inverse-kinematics branch to arrive in",
+        lambda joints, sections: joints,
+        lambda arm, flags, inc: arm.problem.target_q - arm.q,
     ),
 }
 """Every observable field by name."""

@@ -210,3 +210,27 @@ def orientation_error(q_t: jax.Array, q_g: jax.Array) -> jax.Array:
     """
     q_rel = quat_mul_xyzw(quat_conjugate_xyzw(geometry.normalize(q_t)), geometry.normalize(q_g))
     return 2.0 * jnp.arctan2(geometry.safe_norm(q_rel[..., :3]), jnp.abs(q_rel[..., 3]))
+
+
+def rotation_vector(q_from: jax.Array, q_to: jax.Array) -> jax.Array:
+    """The shortest rotation from one orientation to another as a world-frame rotation vector.
+
+    q_rel = q_to . q_from* (the rotation that, applied after q_from, gives q_to), sign-folded to
+    w >= 0; the result is its axis times its angle theta = 2 atan2(||v_rel||, w_rel), in [0, pi],
+    so its norm is `orientation_error`'s theta.
+
+    Args:
+        q_from: orientations (..., 4), (x, y, z, w), unit.
+        q_to: target orientations (..., 4), (x, y, z, w), unit; broadcasts against `q_from`.
+
+    Returns:
+        (..., 3) rotation vectors, rad.
+    """
+    relative = quat_mul_xyzw(q_to, quat_conjugate_xyzw(q_from))
+    relative = jnp.where(relative[..., 3:] < 0, -relative, relative)
+    vector = relative[..., :3]
+    sin_half = jnp.linalg.norm(vector, axis=-1, keepdims=True)
+    angle = 2.0 * jnp.arctan2(sin_half, relative[..., 3:])
+    # angle / sin(angle / 2) -> 2 as the angle -> 0; the guard keeps the gradient finite there.
+    scale = jnp.where(sin_half > 1e-7, angle / jnp.maximum(sin_half, 1e-7), 2.0)
+    return scale * vector

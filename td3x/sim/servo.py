@@ -147,14 +147,8 @@ def pose_error(
     The rotation vector is the axis times the angle of the shortest rotation from the tool's
     orientation to the target's, in the world frame (quaternions (x, y, z, w)).
     """
-    relative = rotations.quat_mul_xyzw(target_quat, rotations.quat_conjugate_xyzw(tool_quat))
-    relative = jnp.where(relative[3] < 0, -relative, relative)
-    vector = relative[:3]
-    sin_half = jnp.linalg.norm(vector)
-    angle = 2.0 * jnp.arctan2(sin_half, relative[3])
-    # angle / sin(angle / 2) -> 2 as the angle -> 0; the guard keeps the gradient finite there.
-    scale = jnp.where(sin_half > 1e-7, angle / jnp.maximum(sin_half, 1e-7), 2.0)
-    return jnp.concatenate([target_pos - tool_pos, scale * vector])
+    rotation = rotations.rotation_vector(tool_quat, target_quat)
+    return jnp.concatenate([target_pos - tool_pos, rotation])
 
 
 def proportional_velocity(
