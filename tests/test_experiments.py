@@ -135,6 +135,9 @@ def test_the_executable_comparison_keeps_each_learner_preset_task_and_filter():
     assert (paper.reward.get("r_T", 0.01), paper.reward.get("theta_T", 0.01)) == (0.01, 0.01)
     assert vanilla.env["filter_order"] == 0
     assert {"td3x_unshielded", "teaching_ruckig"} <= set(config.planners)
+    # td3x scored with the shield's slide, as its held-out runs are.
+    assert td3x_spec.env["shield_slide"] and td3x_spec.env["eval_shield"]
+    assert not paper.env.get("shield") and not paper.env.get("eval_shield")
 
 
 def test_heldout_vs_planner_pairs_the_problems_both_solved(tmp_path):

@@ -40,6 +40,12 @@ hparams:
 env:
   pool_size: 16384
   start_curriculum: 0.5
+  # td3x is scored with the shield (eval_shield) and its slide, as its held-out runs are
+  # (experiments/README.md, "The slide at scale"); the other learners run no shield, so it is theirs
+  # to ignore.
+  shield_slide: true
+# td3x_servo (ServoConfig fields) would change its training too, where the clear-way check of
+# the held-out runs would cost about a shield's check per env step: so td3x keeps its preset's servo.
 reward:
   collision_penalty: 100
 train_time_limit_s: 120
