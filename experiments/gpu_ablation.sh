@@ -10,7 +10,7 @@
 #   FAMILY=paper CONFIG=experiments/configs/shelf_paper_gpu.yaml VARIANTS="paper preset|filter off" \
 #     OUT=$OUT bash experiments/gpu_ablation.sh
 set -uo pipefail
-OUT=${OUT:-gpu_out}; MINUTES=${MINUTES:-2.5}; EPISODES=${EPISODES:-512}
+OUT=${OUT:-gpu_out}; MINUTES=${MINUTES:-2.5}; EPISODES=${EPISODES:-512}; SEEDS=${SEEDS:-1}
 CONFIG=${CONFIG:-experiments/configs/pillars_executable_gpu.yaml}; FAMILY=${FAMILY:-executable}
 VARIANTS=${VARIANTS:-executable|observation + goal joint error}
 IFS='|' read -ra variants <<< "$VARIANTS"
@@ -22,7 +22,7 @@ for variant in "${variants[@]}"; do
   finished+=("$variant")
   python3 experiments/tools/ablation.py "$runs" --family "$FAMILY" --config "$CONFIG" \
     --only "${finished[@]}" \
-    --train-minutes "$MINUTES" --episodes "$EPISODES" 2>&1 | grep -v warp >> "$OUT/ablation.log"
+    --train-minutes "$MINUTES" --episodes "$EPISODES" --seeds "$SEEDS" 2>&1 | grep -v warp >> "$OUT/ablation.log"
   cp "$runs/ablation.md" "$OUT/" 2>/dev/null
   tar czf "$OUT/ablation_runs.tgz" -C "$runs" --exclude=checkpoints --exclude=trajectories \
     --exclude='*.png' --exclude='*.npz' .
