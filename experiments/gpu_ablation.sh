@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One device call on an offline GPU host: install the carried wheelhouse, then run the ablation
 # variants of VARIANTS ('|'-separated names of experiments/tools/ablation.py's FAMILY, default
-# executable; paper for the paper's improvements) on CONFIG, each trained for MINUTES and scored (no shield) on EPISODES held-out problems (seed 9137).
+# executable; paper for the paper's improvements) on CONFIG, each trained for MINUTES (SEEDS seeds,
+# default 1) and scored without the shield on EPISODES held-out problems (seed 9137).
 # After every variant the table so far ($OUT/ablation.md) and the runs' metrics, settings, policies
 # and evaluation summaries ($OUT/ablation_runs.tgz, no checkpoints) are written, so a call cut off at
 # the device's limit still returns what finished.
