@@ -2,6 +2,7 @@
 
 import functools
 import importlib.util
+import math
 
 import jax
 import jax.numpy as jnp
@@ -817,12 +818,15 @@ def test_time_optimal_servo_arrives_within_the_jerk_limit_sooner_than_the_propor
     assert 13 <= arrivals["time_optimal"] <= 16 < arrivals["proportional"], arrivals
 
 
-@pytest.mark.parametrize("law", ["proportional", "time_optimal"])
-def test_servo_stops_short_where_its_straight_path_is_blocked(law):
+@pytest.mark.parametrize(
+    ("law", "jerk"),
+    [("proportional", math.inf), ("time_optimal", math.inf), ("time_optimal", 100.0)],
+)
+def test_servo_stops_short_where_its_straight_path_is_blocked(law, jerk):
     wide = ServoConfig(
         capture_radius=0.5, capture_angle=3.2, law=law
     )  # captured at once, 31 cm off
-    env = small_env("open", filter_order=0, servo=wide, reward=EXECUTABLE_TASK)
+    env = small_env("open", filter_order=0, servo=wide, reward=EXECUTABLE_TASK, max_joint_jerk=jerk)
     problem = servo_problem(env, [0.7, 0.0, 0.0, 0.0, 0.0, 0.0])
     obstacles = blocking_ball(env, problem)  # 9 cm from the arm at the start
     start_q = np.asarray(problem.start_q)[None]
@@ -833,6 +837,9 @@ def test_servo_stops_short_where_its_straight_path_is_blocked(law):
     assert np.all(np.asarray(states.metrics["success"]) == 0)
     assert float(np.abs(states.pipeline_state.qd[-1]).max()) < 1e-3  # it stopped
     assert float(states.metrics["d_t"][-1]) > 0.1  # short of the target
+    if jerk < math.inf:  # the guard stops it in time by braking harder than the jerk limit
+        qd = np.concatenate([np.zeros((2, 6)), states.pipeline_state.qd])
+        assert np.abs(np.diff(qd, n=2, axis=0)).max() / env.dt**2 > 2 * jerk
     # Without the obstacle the same problem is solved.
     free = servo_rollout(env, problem)
     assert np.any(np.asarray(free.metrics["success"]) == 1)

@@ -617,6 +617,9 @@ class ArmReachEnv(Env):
         """A servo step whose new configuration nears a collision brakes instead (`ServoConfig`).
 
         Without a shield only: the shield verifies every step, the servo's too, and more strictly.
+        The brake is at qdd_max, so it breaks a jerk limit where it acts: a jerk-limited brake
+        begun one step ahead stops too late (the blocked problem of tests/test_env.py collides
+        with one). The shield, which checks the whole braking motion, keeps both.
         """
         caps = self.kinematics.forward(q_cmd).capsules
         d_o, d_self = self.arm.distances(caps, prev.obstacles)
