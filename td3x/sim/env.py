@@ -410,18 +410,16 @@ class ArmReachEnv(Env):
         if self.config.servo is not None:
             servo_on, qd_servo = self._servo(prev)
             qd_desired = jnp.where(servo_on, qd_servo, qd_desired)
-        if self.config.max_joint_jerk < math.inf:
-            qd_desired = limits.limit_jerk(
-                self.limits,
-                prev.q_cmd,
-                qd_desired,
-                prev.qd_cmd,
-                prev.qdd_cmd,
-                self.config.max_joint_jerk,
-                dt,
-                self._brake_horizon,
-            )
-        q_cmd, qd_cmd = limits.step_positions(self.limits, prev.q_cmd, prev.qd_cmd, qd_desired, dt)
+        q_cmd, qd_cmd = limits.command_step(
+            self.limits,
+            prev.q_cmd,
+            prev.qd_cmd,
+            prev.qdd_cmd,
+            qd_desired,
+            dt,
+            self.config.max_joint_jerk,
+            self._brake_horizon,
+        )
         if self.config.servo is not None and self.shield is None:
             q_cmd, qd_cmd = self._guard(prev, servo_on, q_cmd, qd_cmd)
         intervened, change = jnp.zeros((), bool), jnp.zeros((), jnp.float32)

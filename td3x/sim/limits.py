@@ -322,6 +322,36 @@ def step_positions(
     return q_next, qd
 
 
+def command_step(
+    limits: JointLimits,
+    q: jax.Array,
+    qd_prev: jax.Array,
+    qdd_prev: jax.Array,
+    qd_desired: jax.Array,
+    dt: float | jax.Array,
+    jerk_max: float = math.inf,
+    horizon: int | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """A desired velocity as the env commands it: `limit_jerk`, then `step_positions`.
+
+    Args:
+      limits: the joint limits.
+      q: current joint angles, rad, shape (n,).
+      qd_prev: velocity commanded at the previous step, rad/s.
+      qdd_prev: acceleration of the previous step, rad/s^2 (unused without a jerk limit).
+      qd_desired: desired velocity, rad/s.
+      dt: control period, s.
+      jerk_max: the jerk limit, rad/s^3 (a Python math.inf, the default: none).
+      horizon: `limit_jerk`'s brake look-ahead in steps (None: `brake_horizon`).
+
+    Returns:
+      (q_next, qd) as `step_positions`.
+    """
+    if jerk_max < math.inf:
+        qd_desired = limit_jerk(limits, q, qd_desired, qd_prev, qdd_prev, jerk_max, dt, horizon)
+    return step_positions(limits, q, qd_prev, qd_desired, dt)
+
+
 def brake_step(
     limits: JointLimits,
     q: jax.Array,
