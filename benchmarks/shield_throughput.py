@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     rows = []
     header, _ = environment()
     print(f"{header}, {platform.node()}")
-    configurations = [(True, False)] + [(True, True)] * args.slide
+    slides = [False] + [True] * args.slide
     print(
         f"{'scene':8s} {'envs':>6s} {'shield':>12s} {'steps/s':>12s} {'cost':>6s} rate  collisions"
     )
@@ -115,8 +115,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 f"{scene:8s} {num_envs:6d} {'off':>12s} {off['env_steps_per_s']:12,.0f} "
                 f"{'':6s} {'':5s} {off['collisions']}"
             )
-            for shield, slide in configurations:
-                on = measure(scene, shield, num_envs, args.steps, args.repeats, args.jerk, slide)
+            for slide in slides:
+                on = measure(scene, True, num_envs, args.steps, args.repeats, args.jerk, slide)
                 rows.append(on)
                 write_rows(args.json, header, args, rows)
                 cost = off["env_steps_per_s"] / on["env_steps_per_s"]

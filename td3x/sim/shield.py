@@ -315,15 +315,26 @@ class Shield:
           A bool scalar: every node clears r_D and the self-collision margin by more than SLACK
           and every sub-segment's two end margins sum to more than its swept bound.
         """
-        caps = jax.vmap(self.arm.kinematics.forward)(nodes).capsules
-        d_obs = jax.vmap(self.arm.capsule_clearances, in_axes=(0, None))(caps, obstacles)
-        d_pair = jax.vmap(self.arm.pair_distances)(caps)
+        obstacle, pair = jax.vmap(self._margin_parts, in_axes=(0, None))(nodes, obstacles)
         step = jnp.abs(jnp.diff(nodes, axis=0))
         margins = (
-            (d_obs - self.arm.r_D - SLACK, step @ self.obstacle_reach.T),
-            (d_pair - self.arm.self_collision_margin - SLACK, step @ self.pair_reach.T),
+            (obstacle - SLACK, step @ self.obstacle_reach.T),
+            (pair - SLACK, step @ self.pair_reach.T),
         )
         return jnp.all(jnp.stack([_swept_safe(m, bound) for m, bound in margins]))
+
+    def _margin_parts(
+        self, q: jax.Array, obstacles: geometry.Obstacles
+    ) -> tuple[jax.Array, jax.Array]:
+        """The obstacle margins (C,) and the self-collision pairs' (P,) at one configuration.
+
+        Each capsule's d_o - r_D, and each pair's distance less the self-collision margin (m).
+        """
+        caps = self.arm.kinematics.forward(q).capsules
+        return (
+            self.arm.capsule_clearances(caps, obstacles) - self.arm.r_D,
+            self.arm.pair_distances(caps) - self.arm.self_collision_margin,
+        )
 
     def margins(self, q: jax.Array, obstacles: geometry.Obstacles) -> jax.Array:
         """The margins `verify` checks, at one configuration, without the slack.
@@ -336,13 +347,7 @@ class Shield:
           (C + P,): each obstacle-checked capsule's d_o - r_D, then each self-collision pair's
           distance less the self-collision margin (m; +inf for a capsule with nothing to check).
         """
-        caps = self.arm.kinematics.forward(q).capsules
-        return jnp.concatenate(
-            [
-                self.arm.capsule_clearances(caps, obstacles) - self.arm.r_D,
-                self.arm.pair_distances(caps) - self.arm.self_collision_margin,
-            ]
-        )
+        return jnp.concatenate(self._margin_parts(q, obstacles))
 
     def slide_normal(self, q: jax.Array, obstacles: geometry.Obstacles) -> jax.Array:
         """g: the joint-space gradient at q of a smooth minimum of the `margins`.
@@ -382,8 +387,8 @@ class Shield:
         With g = `slide_normal` at q0, qd = qd1 - min(0, g . qd1) g / |g|^2: only an approaching
         component is removed, to first order the nearest margins stop shrinking and the rest of
         the proposal goes on. It is then projected as the env projects an action
-        (`limits.limit_jerk` where there is a jerk limit, then `limits.step_positions`: eq. 3's
-        window relative to qd0 and the jerk limit's relative to qdd0), so it keeps every limit
+        (`limits.command_step`: eq. 3's window relative to qd0 and the jerk limit's relative to
+        qdd0), so it keeps every limit
         the proposal keeps. Nothing here is part of the proof: the slide is one more candidate
         that `apply` verifies like every other.
 
@@ -401,10 +406,9 @@ class Shield:
         gg = jnp.sum(g * g)
         approach = jnp.minimum(jnp.sum(g * qd1), 0.0)
         qd = qd1 - jnp.where(gg > 0, approach / jnp.where(gg > 0, gg, 1.0), 0.0) * g
-        lim = self.arm.limits
-        if self.jerk_max < math.inf:
-            qd = limits.limit_jerk(lim, q0, qd, qd0, qdd0, self.jerk_max, self.dt, self.steps)
-        return limits.step_positions(lim, q0, qd0, qd, self.dt)
+        return limits.command_step(
+            self.arm.limits, q0, qd0, qdd0, qd, self.dt, self.jerk_max, self.steps
+        )
 
     def apply(
         self,
