@@ -201,24 +201,14 @@ def check(config: EnvConfig) -> None:
             "commanded angles with an error the shield's bound does not cover"
         )
     fractions = tuple(config.shield_fractions)
-    if not (
-        fractions
-        and fractions[0] == 1.0
-        and all(0 < f <= 1 for f in fractions)
-        and all(a > b for a, b in zip(fractions, fractions[1:], strict=False))
-    ):
+    if not (_decreasing_fractions(fractions) and fractions[0] == 1.0):
         raise ValueError(
             "shield_fractions must start at 1.0 and decrease strictly within (0, 1], got "
             f"{config.shield_fractions!r}"
         )
     if not isinstance(config.shield_slide, bool):
         raise ValueError(f"shield_slide must be True or False, got {config.shield_slide!r}")
-    slide = tuple(config.shield_slide_fractions)
-    if not (
-        slide
-        and all(0 < f <= 1 for f in slide)
-        and all(a > b for a, b in zip(slide, slide[1:], strict=False))
-    ):
+    if not _decreasing_fractions(tuple(config.shield_slide_fractions)):
         raise ValueError(
             "shield_slide_fractions must decrease strictly within (0, 1], got "
             f"{config.shield_slide_fractions!r}"
@@ -249,3 +239,12 @@ def check(config: EnvConfig) -> None:
             "curriculum_start must be three positive finite numbers (r_T m, theta_T rad, "
             f"v_T rad/s), got {config.curriculum_start!r}"
         )
+
+
+def _decreasing_fractions(values: tuple[float, ...]) -> bool:
+    """Whether ``values`` is a non-empty, strictly decreasing run of fractions in (0, 1]."""
+    return (
+        bool(values)
+        and all(0 < f <= 1 for f in values)
+        and all(a > b for a, b in zip(values, values[1:], strict=False))
+    )
